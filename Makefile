@@ -1,0 +1,23 @@
+# Two commands do everything on a fresh machine: `make demo` and `make test`.
+# Both run `make setup` first, which is idempotent (scripts/setup.sh).
+VENV   := .venv
+PY     := $(VENV)/bin/python
+OUT    ?= out/demo
+PYTEST_ARGS ?=
+
+.PHONY: setup demo test test-all bench clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	$(PY) workflows/demo.py --out $(OUT)
+
+test: setup
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+test-all: setup
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+clean:
+	rm -rf out .pytest_cache

@@ -1,0 +1,26 @@
+"""ddfenics: model-free data-driven computational mechanics on FEniCSx.
+
+Kirchdoerfer-Ortiz distance minimisation (paper §2.1), energy-based history (§2.2) and
+adaptive goal-oriented data sampling (§3). Modules that need dolfinx are imported lazily, so
+that data sets, loading paths and oracles work without it.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "MaterialDataSet": "dataset", "load_dataset": "dataset", "load_datasets": "dataset",
+    "save_datasets": "dataset", "append_batch": "dataset", "list_datasets": "dataset",
+    "LoadingPath": "loading_path", "ResponsePath": "response", "FormatError": "errors",
+    "Metric": "metric", "isotropic_stiffness": "metric",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'ddfenics' has no attribute {name!r}")

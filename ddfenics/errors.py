@@ -1,0 +1,17 @@
+"""Exceptions raised for user mistakes, with messages that name what is wrong and where."""
+
+from __future__ import annotations
+
+
+class FormatError(ValueError):
+    """A file does not follow its documented format (docs/formats.md).
+
+    The message names the file, the object inside it (data set, array) and the defect.
+    """
+
+    def __init__(self, path: object, defect: str, where: str | None = None) -> None:
+        self.path = str(path)
+        self.where = where
+        self.defect = defect
+        loc = f"{self.path}" + (f" [{where}]" if where else "")
+        super().__init__(f"{loc}: {defect}")
