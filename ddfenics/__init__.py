@@ -10,6 +10,11 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+try:  # the dolfinx wheel needs MPI loaded before dolfinx/petsc4py: make `import ddfenics` enough
+    import dolfinx_solver  # noqa: F401
+except ImportError:  # data sets, paths and oracles work without dolfinx
+    pass
+
 __version__ = "0.1.0"
 
 _LAZY = {

@@ -234,20 +234,24 @@ def _open_checked(path: str | os.PathLike) -> Iterator[h5py.File]:
     except OSError as exc:
         raise FormatError(p, f"not a readable HDF5 file ({exc})") from exc
     with f:
-        if f.attrs.get("format") != FORMAT:
-            raise FormatError(p, f"not a material data file (attribute format={f.attrs.get('format')!r}, "
-                                 f"expected {FORMAT!r})")
-        if f.attrs.get("format_version") != FORMAT_VERSION:
-            raise FormatError(p, f"unsupported format_version {f.attrs.get('format_version')!r} "
-                                 f"(this version reads {FORMAT_VERSION})")
+        fmt, version = _plain(f.attrs.get("format")), _plain(f.attrs.get("format_version"))
+        if fmt != FORMAT:
+            raise FormatError(p, f"not a material data file (attribute format={fmt!r}, expected {FORMAT!r})")
+        if version != FORMAT_VERSION:
+            raise FormatError(p, f"unsupported format_version {version!r} (this version reads {FORMAT_VERSION})")
         if _GROUP not in f:
             raise FormatError(p, f"missing group /{_GROUP}")
         yield f
 
 
+def _plain(v: Any) -> Any:
+    """HDF5 attribute value as a plain Python object (for messages and comparisons)."""
+    return v.item() if isinstance(v, np.generic) else v
+
+
 def _read_group(path: object, g: h5py.Group, name: str) -> MaterialDataSet:
     where = f"data set {name!r}"
-    notation = g.attrs.get("notation")
+    notation = _plain(g.attrs.get("notation"))
     if notation not in NOTATIONS:
         raise FormatError(path, f"unknown notation {notation!r} (expected one of {NOTATIONS})", where)
     for req in ("strain", "stress", "path_id", "step", "batch", "provenance"):
@@ -257,8 +261,8 @@ def _read_group(path: object, g: h5py.Group, name: str) -> MaterialDataSet:
     for k in ("strain", "stress"):
         if arrays[k].ndim != 2 or arrays[k].shape[1] not in COMPONENTS:
             raise FormatError(path, f"{k} must have shape (N, 6) or (N, 3), got {arrays[k].shape}", where)
-    if int(g.attrs.get("ncomp", -1)) != arrays["strain"].shape[1]:
-        raise FormatError(path, f"attribute ncomp={g.attrs.get('ncomp')!r} does not match strain shape "
+    if _plain(g.attrs.get("ncomp", -1)) != arrays["strain"].shape[1]:
+        raise FormatError(path, f"attribute ncomp={_plain(g.attrs.get('ncomp'))!r} does not match strain shape "
                                 f"{arrays['strain'].shape}", where)
     try:
         provenance = [json.loads(s) for s in g["provenance"].asstr()[()]]
@@ -301,6 +305,8 @@ def _locked_copy(path: str | os.PathLike) -> Iterator[Path]:
     p.parent.mkdir(parents=True, exist_ok=True)
     with open(p.with_name(p.name + ".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
+        for stale in p.parent.glob(f".{p.name}.*.tmp"):  # left by a writer that crashed
+            stale.unlink(missing_ok=True)
         tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
         if p.exists():
             with _open_checked(p):

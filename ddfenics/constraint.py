@@ -1,0 +1,252 @@
+"""The constraint set C_k and the projection P_C onto it (paper eq. 1-3, 9-13).
+
+Given a material state y = (eps*, sig*) at every material point, the closest compatible and
+equilibrated state z = (eps, sig) solves, with one matrix K = sum_e w_e B_e^T C_e B_e,
+
+    K u   = sum_e w_e B_e^T C_e eps*_e                 (eq. 10, u meets the Dirichlet data)
+    K eta = f_{k+1} - sum_e w_e B_e^T sig*_e            (eq. 11, eta meets the homogeneous data)
+    eps_e = B_e u,   sig_e = sig*_e + C_e B_e eta       (eq. 12, 13)
+
+K depends neither on the data nor on the load step: it is assembled and factored once per
+simulation and reused for both solves of every iteration of every step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from time import perf_counter
+
+from .fem_utils import mandel_strain  # noqa: I001  (dolfinx_solver first)
+import numpy as np
+import ufl
+from dolfinx import fem, mesh as dmesh
+import dolfinx.fem.petsc as fpetsc
+from petsc4py import PETSc
+
+from .bcs import BodyForce, Dirichlet, Pressure, Traction
+from .boundary import BoundaryData
+from .material_points import MaterialPoints
+from .metric import Metric
+
+LINEAR_SOLVERS = ("mumps-lu", "mumps-cholesky", "cg-gamg")
+
+
+def stiffness_form(V: fem.FunctionSpace, metrics: Sequence[Metric], region_tags: Sequence[int | None],
+                   dx: ufl.Measure, cell_tags: dmesh.MeshTags | None) -> ufl.Form:
+    """a(u, v) = sum_r int_{Omega_r} C_r eps(u) . eps(v) dx: the bilinear form of K."""
+    v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
+    groups: dict[int, list[int]] = {}
+    for r, m in enumerate(metrics):
+        key = next((i for i, other in enumerate(metrics[:r]) if np.array_equal(other.C, m.C)), r)
+        groups.setdefault(key, []).append(r)
+    if len(groups) == 1:
+        C = ufl.as_matrix(metrics[0].C.tolist())
+        return ufl.inner(C * mandel_strain(du), mandel_strain(v)) * dx
+    if cell_tags is None or any(t is None for t in region_tags):
+        raise ValueError("regions with different metrics need cell_tags and a tag per region")
+    dxr = ufl.Measure("dx", domain=V.mesh, subdomain_data=cell_tags, metadata=dx.metadata())
+    a = 0
+    for key, regions in groups.items():
+        C = ufl.as_matrix(metrics[key].C.tolist())
+        a = a + ufl.inner(C * mandel_strain(du), mandel_strain(v)) * dxr(tuple(int(region_tags[r]) for r in regions))
+    return a
+
+
+class ConstraintSet:
+    """Compatibility, equilibrium and boundary conditions of a displacement space.
+
+    Parameters
+    ----------
+    V : vector Lagrange displacement space (P1 or P2; tetrahedra, hexahedra, 2D cells).
+    points : the material points (quadrature fields) of the problem.
+    metrics : the metric of each region (``points.region`` indexes this list).
+    dirichlet, loads : boundary conditions and loads (:mod:`ddfenics.bcs`).
+    facet_tags, cell_tags : mesh tags that integer ``where`` values refer to.
+    region_tags : the cell tag of each region (None: all cells, single region only).
+    linear_solver : "mumps-lu" (default), "mumps-cholesky" or "cg-gamg".
+    """
+
+    def __init__(self, V: fem.FunctionSpace, points: MaterialPoints, metrics: Sequence[Metric],
+                 dirichlet: Sequence[Dirichlet] = (), loads: Sequence[Traction | Pressure | BodyForce] = (),
+                 facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
+                 region_tags: Sequence[int | None] = (None,), linear_solver: str = "mumps-lu",
+                 rtol: float = 1e-12) -> None:
+        if linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(f"unknown linear_solver {linear_solver!r}; choose one of {LINEAR_SOLVERS}")
+        if len(region_tags) != len(metrics):
+            raise ValueError(f"{len(metrics)} metrics but {len(region_tags)} region tags")
+        self.V = V
+        self.mesh = V.mesh
+        self.points = points
+        self.metrics = list(metrics)
+        self.gdim = self.mesh.geometry.dim
+        self.boundary = BoundaryData(V, dirichlet, loads, facet_tags, cell_tags, points.dx)
+        self.u = fem.Function(V, name="displacement")
+        self.eta = fem.Function(V, name="multiplier")
+        self._Ceps_star = points.function()
+        self._sig_star = points.function()
+        self._eps_u = points.strain_expression(self.u)
+        self._eps_eta = points.strain_expression(self.eta)
+        v = ufl.TestFunction(V)
+        self._a = fem.form(stiffness_form(V, self.metrics, region_tags, points.dx, cell_tags))
+        self._L_u = fem.form(ufl.inner(self._Ceps_star, mandel_strain(v)) * points.dx)
+        self._L_s = fem.form(ufl.inner(self._sig_star, mandel_strain(v)) * points.dx)
+        self._b = fpetsc.create_vector(V)
+        t0 = perf_counter()
+        self.K = fpetsc.assemble_matrix(self._a, bcs=self.boundary.bcs_u)
+        self.K.assemble()
+        t1 = perf_counter()
+        self._ksp = self._make_solver(linear_solver, rtol)
+        #: one-off set-up times (s): matrix assembly and factorisation (or preconditioner set-up)
+        self.setup_timings = {"assemble_matrix": t1 - t0, "factorise": perf_counter() - t1}
+        #: accumulated wall time of the projection phases (s): rhs, solve, evaluate
+        self.timings = {"rhs": 0.0, "solve": 0.0, "evaluate": 0.0}
+        self.n_solves = 0
+
+    def _make_solver(self, kind: str, rtol: float) -> PETSc.KSP:
+        ksp = PETSc.KSP().create(self.mesh.comm)
+        ksp.setOperators(self.K)
+        pc = ksp.getPC()
+        if kind.startswith("mumps"):
+            ksp.setType("preonly")
+            pc.setType("lu" if kind == "mumps-lu" else "cholesky")
+            pc.setFactorSolverType("mumps")
+            if kind == "mumps-cholesky":
+                self.K.setOption(PETSc.Mat.Option.SPD, True)
+        else:
+            ksp.setType("cg")
+            ksp.setTolerances(rtol=rtol, atol=0.0, max_it=5000)
+            pc.setType("gamg")
+            self.K.setNearNullSpace(self._rigid_body_modes())
+            ksp.setInitialGuessNonzero(True)
+        ksp.setUp()  # the factorisation happens here, once
+        return ksp
+
+    def _rigid_body_modes(self) -> PETSc.NullSpace:
+        V = self.V
+        x = V.tabulate_dof_coordinates()[: V.dofmap.index_map.size_local, : self.gdim]
+        coords = PETSc.Vec().createWithArray(x.reshape(-1).copy(), bsize=self.gdim, comm=self.mesh.comm)
+        return PETSc.NullSpace().createRigidBody(coords)
+
+    # ------------------------------------------------------------------ per load step
+    def set_time(self, t: float) -> None:
+        """Boundary values and loads at time ``t``; assembles f_{k+1} (once per step)."""
+        self.boundary.set_time(t)
+
+    @property
+    def t(self) -> float | None:
+        return self.boundary.t
+
+    # ------------------------------------------------------------------ projection P_C
+    def project(self, eps_star: np.ndarray, sig_star: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest compatible and equilibrated state to (eps*, sig*): eq. (10)-(13).
+
+        Returns (eps, sig) at the material points; ``self.u`` and ``self.eta`` hold the
+        displacement and the multiplier.
+        """
+        if self.t is None:
+            raise RuntimeError("set_time(t) must be called before project()")
+        pts, tm, bd = self.points, self.timings, self.boundary
+        t0 = perf_counter()
+        pts.assign(self._Ceps_star, self.apply_metric(eps_star))
+        pts.assign(self._sig_star, sig_star)
+        # eq. (10): K u = sum w B^T C eps*, u = g on the Dirichlet boundary
+        self._assemble_rhs(self._L_u)
+        fpetsc.apply_lifting(self._b, [self._a], bcs=[bd.bcs_u])
+        self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        fpetsc.set_bc(self._b, bd.bcs_u)
+        t1 = perf_counter()
+        self._solve(self.u)
+        t2 = perf_counter()
+        # eq. (11): K eta = f - sum w B^T sig*, eta = 0 on the Dirichlet boundary
+        self._assemble_rhs(self._L_s)
+        self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self._b.aypx(-1.0, bd.f)
+        fpetsc.set_bc(self._b, bd.bcs_homogeneous)
+        t3 = perf_counter()
+        self._solve(self.eta)
+        t4 = perf_counter()
+        eps = pts.evaluate(self._eps_u)                                   # eq. (12)
+        sig = sig_star + self.apply_metric(pts.evaluate(self._eps_eta))  # eq. (13)
+        t5 = perf_counter()
+        tm["rhs"] += (t1 - t0) + (t3 - t2)
+        tm["solve"] += (t2 - t1) + (t4 - t3)
+        tm["evaluate"] += t5 - t4
+        return eps, sig
+
+    def elastic_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The linear elastic solution with the metric as stiffness: K u = f, u = g on the
+        Dirichlet boundary; returns (B u, C B u). Used to inform a first assignment."""
+        if self.t is None:
+            raise RuntimeError("set_time(t) must be called before elastic_state()")
+        bd = self.boundary
+        with self._b.localForm() as b_local:
+            b_local.set(0.0)
+        self._b.axpy(1.0, bd.f)
+        fpetsc.apply_lifting(self._b, [self._a], bcs=[bd.bcs_u])
+        self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        fpetsc.set_bc(self._b, bd.bcs_u)
+        self._solve(self.u)
+        eps = self.points.evaluate(self._eps_u)
+        return eps, self.apply_metric(eps)
+
+    def apply_metric(self, values: np.ndarray) -> np.ndarray:
+        """C_e v_e at every material point (each point with its region's metric)."""
+        if len(self.metrics) == 1:
+            return values @ self.metrics[0].C.T
+        out = np.empty_like(values)
+        for r, m in enumerate(self.metrics):
+            sel = self.points.region == r
+            out[sel] = values[sel] @ m.C.T
+        return out
+
+    def _assemble_rhs(self, form: fem.Form) -> None:
+        with self._b.localForm() as b_local:
+            b_local.set(0.0)
+        fpetsc.assemble_vector(self._b, form)
+
+    def _solve(self, w: fem.Function) -> None:
+        self._ksp.solve(self._b, w.x.petsc_vec)
+        reason = self._ksp.getConvergedReason()
+        if reason < 0:
+            raise RuntimeError(f"linear solve failed (PETSc KSP converged reason {reason})")
+        w.x.scatter_forward()
+        self.n_solves += 1
+
+    # ------------------------------------------------------------------ checks and outputs
+    def _internal_minus_external(self, sig: np.ndarray) -> PETSc.Vec:
+        """sum_e w_e B_e^T sig_e - f, assembled (a new vector)."""
+        self.points.assign(self._sig_star, sig)
+        r = fpetsc.create_vector(self.V)
+        with r.localForm() as rl:
+            rl.set(0.0)
+        fpetsc.assemble_vector(r, self._L_s)
+        r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        r.axpy(-1.0, self.boundary.f)
+        return r
+
+    def residual(self, sig: np.ndarray) -> np.ndarray:
+        """Equilibrium residual sum_e w_e B_e^T sig_e - f (eq. 2) at this rank's owned dofs,
+        with the Dirichlet rows zeroed (there it is the reaction)."""
+        r = self._internal_minus_external(sig)
+        fpetsc.set_bc(r, self.boundary.bcs_homogeneous)
+        out = r.array.copy()
+        r.destroy()
+        return out
+
+    def reactions(self, sig: np.ndarray) -> np.ndarray:
+        """Reaction force of every Dirichlet condition (sum of the residual over its dofs)."""
+        r = self._internal_minus_external(sig)
+        out = self.boundary.reactions(r)
+        r.destroy()
+        return out
+
+    @property
+    def dirichlet_specs(self) -> list[Dirichlet]:
+        return list(self.boundary.dirichlet)
+
+    def destroy(self) -> None:
+        self._ksp.destroy()
+        self.K.destroy()
+        self._b.destroy()
+        self.boundary.destroy()

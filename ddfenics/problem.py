@@ -1,0 +1,99 @@
+"""A data-driven boundary value problem: mesh, material regions, boundary conditions, loads.
+
+:class:`DDProblem` ties together the material points (quadrature fields), the constraint
+set (projection P_C, paper eq. 9-13) and the data projection (P_D, eq. 14). It is built once
+per simulation: forms and expressions are compiled and K is assembled and factored here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from .material_points import MaterialPoints  # noqa: I001  (dolfinx_solver first)
+import numpy as np
+from dolfinx import fem, mesh as dmesh
+
+from .bcs import BodyForce, Dirichlet, Pressure, Traction
+from .constraint import ConstraintSet
+from .projection import DataProjection, Region
+from .search import DEFAULT_BACKEND
+
+
+def default_quadrature_degree(V: fem.FunctionSpace) -> int:
+    """2x2x2 Gauss points on linear hexahedra (paper §4.1); exact stiffness on simplices."""
+    p = V.ufl_element().embedded_superdegree
+    simplex = V.mesh.topology.cell_name() in ("interval", "triangle", "tetrahedron")
+    return max(1, 2 * (p - 1)) if simplex else 2 * p
+
+
+class DDProblem:
+    """Data-driven problem on a vector Lagrange displacement space.
+
+    Parameters
+    ----------
+    V : displacement space, ``fem.functionspace(mesh, ("Lagrange", 1 or 2, (gdim,)))``.
+    regions : material regions; with several, each has a cell ``tag`` of ``cell_tags``.
+    dirichlet, loads : see :mod:`ddfenics.bcs`.
+    facet_tags, cell_tags : mesh tags referred to by integer ``where``/``tag`` values.
+    quadrature_degree : default :func:`default_quadrature_degree`.
+    linear_solver : "mumps-lu" (default), "mumps-cholesky", "cg-gamg".
+    search_backend : nearest-neighbour backend (``ddfenics.search.BACKENDS``).
+    search_workers : threads per search query (keep 1 under MPI).
+    tie_tolerance : relative distance within which data points tie (see
+        :mod:`ddfenics.projection`); 0 leaves ties to round-off.
+    """
+
+    def __init__(self, V: fem.FunctionSpace, regions: Sequence[Region],
+                 dirichlet: Sequence[Dirichlet] = (), loads: Sequence[Traction | Pressure | BodyForce] = (),
+                 facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
+                 quadrature_degree: int | None = None, linear_solver: str = "mumps-lu",
+                 search_backend: str = DEFAULT_BACKEND, search_workers: int = 1,
+                 tie_tolerance: float = 1e-8) -> None:
+        msh = V.mesh
+        gdim = msh.geometry.dim
+        if V.ufl_element().reference_value_shape != (gdim,) or V.ufl_element().family_name not in ("P", "Q", "Lagrange"):
+            raise ValueError(f"V must be a vector Lagrange space with {gdim} components")
+        regions = list(regions)
+        if not regions:
+            raise ValueError("at least one material region is needed")
+        ncomp = 6 if gdim == 3 else 3
+        for r in regions:
+            if r.metric.ncomp != ncomp:
+                raise ValueError(f"region {r.name!r}: a {gdim}D problem needs {ncomp}-component data and metric, "
+                                 f"got {r.metric.ncomp}")
+        self.V = V
+        self.mesh = msh
+        self.regions = regions
+        self.facet_tags = facet_tags
+        self.cell_tags = cell_tags
+        cell_region = self._cell_regions(regions, cell_tags)
+        self.quadrature_degree = default_quadrature_degree(V) if quadrature_degree is None else int(quadrature_degree)
+        self.points = MaterialPoints(V, self.quadrature_degree, cell_region)
+        self.constraint = ConstraintSet(V, self.points, [r.metric for r in regions], dirichlet, loads,
+                                        facet_tags, cell_tags, [r.tag for r in regions], linear_solver)
+        self.projection = DataProjection(regions, self.points.region, search_backend, search_workers,
+                                         tie_tolerance)
+
+    def _cell_regions(self, regions: Sequence[Region], cell_tags: dmesh.MeshTags | None) -> np.ndarray:
+        msh = self.mesh
+        n = msh.topology.index_map(msh.topology.dim).size_local
+        if len(regions) == 1 and regions[0].tag is None:
+            return np.zeros(n, dtype=np.int64)
+        if cell_tags is None:
+            raise ValueError("several regions (or a region with a tag) need cell_tags")
+        if any(r.tag is None for r in regions):
+            raise ValueError("with several regions, every region needs a cell tag")
+        out = np.full(n, -1, dtype=np.int64)
+        for i, r in enumerate(regions):
+            cells = cell_tags.find(int(r.tag))
+            cells = cells[cells < n]
+            if msh.comm.allreduce(len(cells)) == 0:
+                raise ValueError(f"region {r.name!r}: no cell carries tag {r.tag}")
+            if np.any(out[cells] >= 0):
+                raise ValueError(f"region {r.name!r} overlaps another region")
+            out[cells] = i
+        missing = msh.comm.allreduce(int(np.count_nonzero(out < 0)))
+        if missing:
+            raise ValueError(f"{missing} cell(s) belong to no region (cell tags of the regions: "
+                             f"{[r.tag for r in regions]})")
+        return out

@@ -1,0 +1,132 @@
+"""The projection P_D onto the data set (paper eq. 14): nearest material states.
+
+Every material point searches only the data set of its region (D = D_1 x ... x D_M, §2.1),
+in the whitened space of its region's metric, where eq. (8) is Euclidean. The search is
+warm-started with the distance to each point's previous assignment, an upper bound of its
+nearest distance that prunes the tree walk.
+
+Ties. With the elastic metric, a displacement-driven step from a homogeneous state puts the
+mechanical state at exactly equal distance from the previous and the next data point (in 1D:
+z = (eps_1, sig_0) is E(eps_1 - eps_0)^2/2 from both). Round-off then decides point by point
+and splits a homogeneous state into a mixed local fixed point. Ties within a relative
+``tie_tolerance`` are therefore broken the same way everywhere: away from the current
+assignment (to a distinct state), so the iteration does not stop at a tie. Such moves never
+increase the global distance; the solver stops when only tie moves remain and the global
+distance no longer falls (two data points tied for good would otherwise alternate).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dataset import MaterialDataSet
+from .metric import Metric
+from .search import DEFAULT_BACKEND, build_index, nearest
+
+
+@dataclass
+class Region:
+    """A material region: its data set, its metric and the cell tag of its cells.
+
+    ``tag = None`` means every cell (single-region problems only).
+    """
+
+    dataset: MaterialDataSet
+    metric: Metric
+    tag: int | None = None
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.dataset, MaterialDataSet):
+            raise TypeError(f"region {self.name!r}: dataset must be a MaterialDataSet, got {type(self.dataset).__name__}")
+        if not isinstance(self.metric, Metric):
+            raise TypeError(f"region {self.name!r}: metric must be a ddfenics.Metric, got {type(self.metric).__name__}")
+        if len(self.dataset) == 0:
+            raise ValueError(f"region {self.name!r}: the data set is empty")
+        if self.dataset.ncomp != self.metric.ncomp:
+            raise ValueError(f"region {self.name!r}: data set has {self.dataset.ncomp} components, "
+                             f"the metric {self.metric.ncomp}")
+
+
+class DataProjection:
+    """Nearest-neighbour projection of the mechanical states onto the regions' data sets.
+
+    Parameters
+    ----------
+    regions : the material regions.
+    point_region : (M,) region index of every material point of this rank.
+    backend : search backend (:data:`ddfenics.search.BACKENDS`).
+    workers : threads per query (keep 1 under MPI).
+    tie_tolerance : relative distance within which two data points count as equally near.
+    """
+
+    def __init__(self, regions: Sequence[Region], point_region: np.ndarray,
+                 backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8) -> None:
+        if not 0.0 <= tie_tolerance < 1e-2:
+            raise ValueError(f"tie_tolerance must lie in [0, 0.01), got {tie_tolerance}")
+        self.tie_tolerance = float(tie_tolerance)
+        self.regions = list(regions)
+        self.point_region = np.asarray(point_region)
+        self.ncomp = self.regions[0].metric.ncomp
+        self._members = [np.flatnonzero(self.point_region == r) for r in range(len(self.regions))]
+        self._z = [r.metric.whiten(r.dataset.strain, r.dataset.stress) for r in self.regions]
+        self._index = [build_index(z, backend, workers) for z in self._z]
+
+    def states(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Material states (eps*, sig*) of per-point data indices."""
+        M = self.point_region.shape[0]
+        eps = np.empty((M, self.ncomp))
+        sig = np.empty((M, self.ncomp))
+        for r, sel in zip(self.regions, self._members):
+            eps[sel] = r.dataset.strain[index[sel]]
+            sig[sel] = r.dataset.stress[index[sel]]
+        return eps, sig
+
+    def random_assignment(self, global_index: np.ndarray, n_global: int, seed: int) -> np.ndarray:
+        """Seeded random data indices (paper §2.1, first step), independent of the partition:
+        the draw of a point depends only on its global number."""
+        u = np.random.default_rng(seed).random(n_global)[global_index]
+        idx = np.empty(self.point_region.shape[0], dtype=np.int64)
+        for r, sel in zip(self.regions, self._members):
+            idx[sel] = np.minimum((u[sel] * len(r.dataset)).astype(np.int64), len(r.dataset) - 1)
+        return idx
+
+    def project(self, eps: np.ndarray, sig: np.ndarray, previous: np.ndarray | None = None,
+                warm_start: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Eq. (14): per-point nearest data index and local distance d_e (eq. 8).
+
+        ``previous`` (optional): the current assignment; it bounds the search (if
+        ``warm_start``) and loses ties (see the module docstring). Returns (index, d_e,
+        tie_move) where ``tie_move`` marks points that left a tied current assignment.
+        """
+        M = eps.shape[0]
+        idx = np.empty(M, dtype=np.int64)
+        dist = np.empty(M)
+        tie_move = np.zeros(M, dtype=bool)
+        for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
+            if sel.size == 0:
+                continue
+            z = reg.metric.whiten(eps[sel], sig[sel])
+            if previous is None:
+                dist[sel], idx[sel] = nearest(self._index[r], z)
+                continue
+            prev = previous[sel]
+            d_prev = np.sqrt(((z - self._z[r][prev]) ** 2).sum(axis=1))
+            upper = d_prev * (1.0 + 2.0 * self.tie_tolerance) if warm_start else None
+            k = min(2, len(reg.dataset))
+            d, i = nearest(self._index[r], z, upper, k=k)
+            if k == 1:
+                dist[sel], idx[sel] = d, i
+                continue
+            second = np.minimum(i[:, 1], len(reg.dataset) - 1)
+            pick_second = (i[:, 0] == prev) & (i[:, 1] < len(reg.dataset)) & \
+                (d[:, 1] <= d[:, 0] * (1.0 + self.tie_tolerance) + 1e-300) & \
+                np.any(self._z[r][second] != self._z[r][prev], axis=1)
+            col = pick_second.astype(np.int64)
+            rows = np.arange(sel.size)
+            dist[sel], idx[sel] = d[rows, col], i[rows, col]
+            tie_move[sel] = pick_second
+        return idx, dist, tie_move

@@ -1,0 +1,161 @@
+"""Exact nearest-neighbour search in the whitened phase space (projection P_D, paper eq. 14).
+
+The search runs in the space where the local distance of eq. (8) is Euclidean
+(:meth:`ddfenics.metric.Metric.whiten`). Backends are well-kept k-d trees behind one small
+interface; all are exact. Warm start: a query can carry an upper bound on its nearest
+distance (the distance to the point it was assigned before), which prunes the tree walk;
+queries far from the data otherwise cost 10-50x more.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+#: Number of bound buckets used to emulate per-query upper bounds with scalar-bound backends.
+_BOUND_BUCKETS = 8
+
+
+class NeighbourIndex(Protocol):
+    """An exact k-nearest-neighbour index over fixed points (N, dim)."""
+
+    name: str
+    n: int
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        """Distances and indices of the k nearest points of each row of ``x`` (shape (M,) for
+        k == 1, (M, k) otherwise). Points farther than ``bound`` may be reported missing:
+        distance inf and index ``n``."""
+        ...
+
+
+class CKDTreeIndex:
+    """scipy.spatial.cKDTree."""
+
+    name = "ckdtree"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, leafsize: int = 16) -> None:
+        from scipy.spatial import cKDTree
+
+        self.n = points.shape[0]
+        self.workers = workers
+        self._tree = cKDTree(points, leafsize=leafsize, balanced_tree=False, compact_nodes=False)
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        d, i = self._tree.query(x, k=k, distance_upper_bound=bound, workers=self.workers)
+        return d, i.astype(np.int64, copy=False)
+
+
+class PyKDTreeIndex:
+    """pykdtree (OpenMP-parallel C k-d tree; threads follow OMP_NUM_THREADS)."""
+
+    name = "pykdtree"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, leafsize: int = 16) -> None:
+        from pykdtree.kdtree import KDTree
+
+        self.n = points.shape[0]
+        self._tree = KDTree(np.ascontiguousarray(points), leafsize=leafsize)
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        d, i = self._tree.query(np.ascontiguousarray(x), k=k,
+                                distance_upper_bound=None if not np.isfinite(bound) else float(bound))
+        i = i.astype(np.int64, copy=False)
+        i[~np.isfinite(d)] = self.n
+        return d, i
+
+
+class SklearnKDTreeIndex:
+    """sklearn.neighbors.KDTree (no bound support; always a full query)."""
+
+    name = "sklearn"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, leafsize: int = 40) -> None:
+        from sklearn.neighbors import KDTree
+
+        self.n = points.shape[0]
+        self._tree = KDTree(points, leaf_size=leafsize)
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        d, i = self._tree.query(x, k=k)
+        return (d[:, 0], i[:, 0].astype(np.int64)) if k == 1 else (d, i.astype(np.int64))
+
+
+class BruteForceIndex:
+    """Exhaustive search in blocks (reference for tests; O(N M))."""
+
+    name = "brute"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, block: int = 2048) -> None:
+        self.n = points.shape[0]
+        self._p = np.asarray(points, dtype=np.float64)
+        self._p2 = (self._p**2).sum(axis=1)
+        self._block = block
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(x, dtype=np.float64)
+        kk = min(k, self.n)
+        D = np.empty((x.shape[0], kk))
+        I = np.empty((x.shape[0], kk), dtype=np.int64)
+        for s in range(0, x.shape[0], self._block):
+            xb = x[s:s + self._block]
+            d2 = (xb**2).sum(axis=1)[:, None] - 2.0 * xb @ self._p.T + self._p2[None, :]
+            part = np.argpartition(d2, kk - 1, axis=1)[:, :kk] if kk < self.n else np.tile(np.arange(self.n), (len(xb), 1))
+            pd = np.take_along_axis(d2, part, axis=1)
+            o = np.argsort(pd, axis=1, kind="stable")
+            I[s:s + self._block] = np.take_along_axis(part, o, axis=1)
+            # exact distances of the winners (the expanded form above loses digits)
+            diff = xb[:, None, :] - self._p[I[s:s + self._block]]
+            D[s:s + self._block] = np.sqrt((diff**2).sum(axis=2))
+        return (D[:, 0], I[:, 0]) if k == 1 else (D, I)
+
+
+BACKENDS: dict[str, type] = {
+    "ckdtree": CKDTreeIndex,
+    "pykdtree": PyKDTreeIndex,
+    "sklearn": SklearnKDTreeIndex,
+    "brute": BruteForceIndex,
+}
+
+#: Default backend, chosen from bench/search.py (see docs/benchmarks.md).
+DEFAULT_BACKEND = "ckdtree"
+
+
+def build_index(points: npt.ArrayLike, backend: str = DEFAULT_BACKEND, workers: int = 1) -> NeighbourIndex:
+    """Build an exact neighbour index of ``points`` (N, dim) with the named backend."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown search backend {backend!r}; available: {sorted(BACKENDS)}")
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[0] == 0:
+        raise ValueError(f"cannot build a search index over an array of shape {p.shape}: need (N>0, dim)")
+    return BACKENDS[backend](p, workers=workers)
+
+
+def nearest(index: NeighbourIndex, x: np.ndarray, upper: np.ndarray | None = None, k: int = 1
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Exact k nearest neighbours of each row of ``x`` ((M,) arrays for k == 1, else (M, k)).
+
+    ``upper`` (optional, (M,)): an upper bound on each row's k-th nearest distance (e.g. the
+    distance to its previous assignment, for k = 1). Rows are bucketed by bound and each bucket
+    is queried with its largest bound; neighbours beyond a row's bound may come back missing
+    (distance inf, index ``index.n``). Rows whose nearest neighbour is missing (impossible for
+    a true bound, possible for round-off) are re-queried without a bound.
+    """
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if upper is None or index.name in ("sklearn", "brute"):
+        return index.query(x, k=k)
+    m = x.shape[0]
+    d = np.empty((m, k)) if k > 1 else np.empty(m)
+    i = np.empty(d.shape, dtype=np.int64)
+    order = np.argsort(upper, kind="stable")
+    for chunk in np.array_split(order, min(_BOUND_BUCKETS, max(m, 1))):
+        if chunk.size == 0:
+            continue
+        b = float(upper[chunk[-1]]) * (1.0 + 1e-9) + 1e-300
+        d[chunk], i[chunk] = index.query(x[chunk], k=k, bound=b)
+    miss = (i if k == 1 else i[:, 0]) >= index.n
+    if miss.any():
+        d[miss], i[miss] = index.query(x[miss], k=k)
+    return d, i

@@ -1,0 +1,72 @@
+"""Shared set-ups of the test suite: tagged box meshes and triaxial boundary conditions."""
+
+from __future__ import annotations
+
+import ddfenics.fem_utils  # noqa: F401  (dolfinx_solver before dolfinx)
+import numpy as np
+from dolfinx import fem, mesh
+from mpi4py import MPI
+
+from ddfenics.bcs import Dirichlet, Pressure
+from ddfenics.metric import isotropic_stiffness
+
+BOTTOM, TOP, LATERAL = 1, 2, 3
+
+
+def tagged_box(n=(3, 3, 6), size=(1.0, 1.0, 2.3), cell=mesh.CellType.hexahedron, comm=MPI.COMM_WORLD):
+    """Box [0,a]x[0,b]x[0,c] with facets tagged bottom (z=0), top (z=c), lateral (the rest)."""
+    a, b, c = size
+    msh = mesh.create_box(comm, [[0, 0, 0], [a, b, c]], list(n), cell)
+    fdim = msh.topology.dim - 1
+    msh.topology.create_connectivity(fdim, msh.topology.dim)
+    sets = [(BOTTOM, lambda x: np.isclose(x[2], 0.0)), (TOP, lambda x: np.isclose(x[2], c)),
+            (LATERAL, lambda x: np.isclose(x[0], 0) | np.isclose(x[0], a) | np.isclose(x[1], 0) | np.isclose(x[1], b))]
+    idx, val = [], []
+    for tag, where in sets:
+        f = mesh.locate_entities_boundary(msh, fdim, where)
+        idx.append(f)
+        val.append(np.full(len(f), tag, dtype=np.int32))
+    idx, val = np.concatenate(idx), np.concatenate(val)
+    idx, first = np.unique(idx, return_index=True)
+    return msh, mesh.meshtags(msh, fdim, idx, val[first])
+
+
+def tagged_rectangle(n=(4, 8), size=(1.0, 2.0), comm=MPI.COMM_WORLD):
+    """Rectangle with edges tagged bottom (y=0), top (y=h), lateral (x=0, x=w)."""
+    w, h = size
+    msh = mesh.create_rectangle(comm, [[0, 0], [w, h]], list(n), mesh.CellType.quadrilateral)
+    msh.topology.create_connectivity(1, 2)
+    idx, val = [], []
+    for tag, where in [(BOTTOM, lambda x: np.isclose(x[1], 0)), (TOP, lambda x: np.isclose(x[1], h)),
+                       (LATERAL, lambda x: np.isclose(x[0], 0) | np.isclose(x[0], w))]:
+        f = mesh.locate_entities_boundary(msh, 1, where)
+        idx.append(f)
+        val.append(np.full(len(f), tag, dtype=np.int32))
+    idx, val = np.concatenate(idx), np.concatenate(val)
+    idx, first = np.unique(idx, return_index=True)
+    return msh, mesh.meshtags(msh, 1, idx, val[first])
+
+
+def triaxial_bcs(height: float, axial_strain, pressure: float):
+    """Triaxial test on a box standing on z=0: uz=0 at the bottom, uz=-eps_a(t) H at the top,
+    rigid-body modes pinned at the bottom corner lines, lateral pressure."""
+    dirichlet = [
+        Dirichlet(BOTTOM, 0.0, component=2),
+        Dirichlet(TOP, lambda t: -axial_strain(t) * height, component=2),
+        Dirichlet(lambda x: np.isclose(x[0], 0.0) & np.isclose(x[2], 0.0), 0.0, component=0),
+        Dirichlet(lambda x: np.isclose(x[1], 0.0) & np.isclose(x[2], 0.0), 0.0, component=1),
+    ]
+    return dirichlet, [Pressure(LATERAL, pressure)]
+
+
+def triaxial_exact(E: float, nu: float, pressure: float, eps_zz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Homogeneous linear elastic triaxial state (Mandel): lateral stress -p, axial strain eps_zz."""
+    C = isotropic_stiffness(E, nu)
+    lam, mu = C[0, 1], (C[0, 0] - C[0, 1]) / 2
+    e = (-pressure - lam * eps_zz) / (2 * lam + 2 * mu)
+    eps = np.array([e, e, eps_zz, 0, 0, 0])
+    return eps, C @ eps
+
+
+def vector_space(msh, degree: int = 1):
+    return fem.functionspace(msh, ("Lagrange", degree, (msh.geometry.dim,)))

@@ -1,0 +1,75 @@
+"""Metric (eq. 8), whitening, and exact nearest-neighbour search backends."""
+
+import numpy as np
+import pytest
+
+from ddfenics.metric import Metric, isotropic_stiffness
+from ddfenics.search import BACKENDS, build_index, nearest
+
+
+def test_isotropic_stiffness_uniaxial_stress():
+    E, nu = 100.0, 0.3
+    C = isotropic_stiffness(E, nu)
+    eps = np.linalg.solve(C, np.array([1.0, 0, 0, 0, 0, 0]))  # uniaxial stress
+    assert eps[0] == pytest.approx(1 / E, rel=1e-14)
+    assert eps[1] == pytest.approx(-nu / E, rel=1e-14)
+    # Mandel shear: sig_xy = 2 mu eps_xy holds for the sqrt2-scaled components too
+    assert C[5, 5] == pytest.approx(E / (1 + nu), rel=1e-14)
+    C2 = isotropic_stiffness(E, nu, gdim=2)
+    assert C2.shape == (3, 3) and np.allclose(C2, C[np.ix_([0, 1, 5], [0, 1, 5])])
+
+
+def test_eq8_equals_whitened_euclidean():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(6, 6))
+    m = Metric(A @ A.T + 6 * np.eye(6))  # a general SPD metric
+    e, s, e2, s2 = (rng.normal(size=(50, 6)) for _ in range(4))
+    de, ds = e - e2, s - s2
+    direct = 0.5 * (np.einsum("ni,ij,nj->n", de, m.C, de) + np.einsum("ni,ij,nj->n", ds, np.linalg.inv(m.C), ds))
+    assert np.allclose(m.local_distance_sq(e, s, e2, s2), direct, rtol=1e-12)
+    z = m.whiten(e, s) - m.whiten(e2, s2)
+    assert np.allclose((z**2).sum(axis=1), direct, rtol=1e-12)
+    ee, ss = m.unwhiten(m.whiten(e, s))
+    assert np.allclose(ee, e, atol=1e-13) and np.allclose(ss, s, atol=1e-12)
+
+
+@pytest.mark.parametrize("C, msg", [
+    (np.diag([1, 1, 1, 1, 1, -1.0]), "positive definite"),
+    (np.triu(np.ones((6, 6))) + np.eye(6), "symmetric"),
+    (np.eye(4), "6x6"),
+    (np.full((6, 6), np.nan), "NaN"),
+])
+def test_bad_metric_is_rejected_clearly(C, msg):
+    with pytest.raises(ValueError, match=msg):
+        Metric(C)
+
+
+@pytest.mark.parametrize("E, nu", [(-1.0, 0.3), (100.0, 0.5), (100.0, -1.2)])
+def test_bad_elastic_constants(E, nu):
+    with pytest.raises(ValueError):
+        isotropic_stiffness(E, nu)
+
+
+@pytest.mark.parametrize("backend", sorted(BACKENDS))
+def test_backends_agree_with_brute_force(backend):
+    rng = np.random.default_rng(2)
+    data = rng.normal(size=(5000, 12))
+    queries = np.concatenate([rng.normal(size=(400, 12)), 5 + rng.normal(size=(100, 12))])  # near and far
+    d_ref = np.sqrt(((queries[:, None, :] - data[None]) ** 2).sum(axis=2))
+    i_ref = d_ref.argmin(axis=1)
+    index = build_index(data, backend)
+    d, i = index.query(queries)
+    assert np.array_equal(i, i_ref)
+    assert np.allclose(d, d_ref[np.arange(len(queries)), i_ref], rtol=1e-12)
+    # warm start with true upper bounds (distance to some other data point) stays exact
+    prev = rng.integers(0, len(data), size=len(queries))
+    upper = d_ref[np.arange(len(queries)), prev]
+    d2, i2 = nearest(index, queries, upper)
+    assert np.array_equal(i2, i_ref)
+
+
+def test_search_errors():
+    with pytest.raises(ValueError, match="unknown search backend"):
+        build_index(np.zeros((3, 2)), "faiss-magic")
+    with pytest.raises(ValueError, match="shape"):
+        build_index(np.zeros((0, 12)))
