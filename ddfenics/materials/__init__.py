@@ -1,0 +1,16 @@
+"""Constitutive models with exact thermodynamics, used as lower-scale oracles (paper §2.2).
+
+* :mod:`.drucker_prager`: non-associated Drucker-Prager plasticity with linear kinematic
+  hardening, vectorised return mapping, consistent tangent, free energy and dissipation;
+* :mod:`.driver`: mixed strain/stress control along a :class:`~ddfenics.loading_path.LoadingPath`;
+* :mod:`.oracle`: :class:`DruckerPragerOracle`, an :class:`~ddfenics.oracle.Oracle`.
+"""
+
+from __future__ import annotations
+
+from .driver import DriverConvergenceError, drive, isotropic_stress
+from .drucker_prager import DruckerPrager, DruckerPragerState
+from .oracle import DruckerPragerOracle
+
+__all__ = ["DriverConvergenceError", "DruckerPrager", "DruckerPragerOracle", "DruckerPragerState",
+           "drive", "isotropic_stress"]

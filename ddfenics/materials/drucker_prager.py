@@ -1,0 +1,321 @@
+r"""Non-associated Drucker-Prager plasticity with linear kinematic hardening, exact energetics.
+
+A small-strain, pressure-dependent elastoplastic model for sand-like materials, integrated by
+backward-Euler return mapping (smooth cone return and apex return), vectorised over arrays of
+material points. It is the constitutive "oracle" used to validate the history-dependent
+data-driven machinery (paper §2.2) without DEM: it reports stress, the free energy A and the
+dissipation D, and its discrete energy balance eq. (16) holds to round-off.
+
+Conventions (docs/formats.md): Mandel vectors ``[xx, yy, zz, √2 yz, √2 xz, √2 xy]``, tension
+positive, ``p = -tr(σ)/3`` (positive in compression), ``s = dev σ``, ``q = sqrt(3/2)|s|``,
+``I = [1, 1, 1, 0, 0, 0]``.
+
+Model
+-----
+Elasticity ``σ = C:(ε - εᵖ)``, ``C = 3K P_vol + 2G P_dev``. The hardening variable is the
+deviatoric plastic strain ``β = dev εᵖ``; its conjugate is the back stress ``X = H_k β`` with
+``H_k = 2H/3``. With the relative stress ``ξ = s - X`` and ``q_ξ = sqrt(3/2)|ξ|``::
+
+    yield function     f = q_ξ - M p - k            (cone, apex at p = -k/M, s = X)
+    plastic potential  g = q_ξ - M_ψ p
+    flow rule          ε̇ᵖ = λ̇ ∂g/∂σ = λ̇ (sqrt(3/2) N + (M_ψ/3) I),   N = ξ/|ξ|
+    hardening          β̇ = -λ̇ ∂g/∂X = dev ε̇ᵖ
+
+    M = 6 sinφ/(3 - sinφ),  M_ψ = 6 sinψ/(3 - sinψ),  k = 6 c cosφ/(3 - sinφ)
+
+(the cone passes through the Mohr-Coulomb compression meridian: under triaxial compression the
+limit is ``σ1 = σ3 (1+sinφ)/(1-sinφ) + 2c cosφ/(1-sinφ)``, compression-positive principal
+stresses). The plastic volumetric strain rate is ``tr ε̇ᵖ = M_ψ λ̇ > 0`` (dilatancy, ψ > 0), the
+plastic shear strain rate ``ε̇ᵖ_s = sqrt(2/3)|dev ε̇ᵖ| = λ̇``, and on a proportional path (e.g.
+triaxial compression) ``q = M p + k + H εᵖ_s``: ``H`` is the plastic hardening modulus dq/dεᵖ_s.
+
+Thermodynamics (paper eq. 15-16)
+--------------------------------
+Free energy, quadratic in the state::
+
+    A = ½ εᵉ:C:εᵉ + ½ H_k β:β,      σ = ∂A/∂εᵉ,   X = ∂A/∂β.
+
+Continuous dissipation, eq. (15): ``Ḋ = σ:ε̇ - Ȧ = (σ - X):ε̇ᵖ = λ̇ (q_ξ - M_ψ p)``, which on the
+cone (``q_ξ = M p + k``) is ``λ̇ [(M - M_ψ) p + k]``. Since ``q_ξ >= 0`` forces
+``p >= -k/M`` on the yield surface, ``Ḋ >= λ̇ k M_ψ/M >= 0`` everywhere, apex included
+(there ``Ḋ = -p M_ψ λ̇ = λ̇ k M_ψ/M``), given ``0 < ψ < φ`` and ``c >= 0``.
+Kinematic rather than isotropic cohesion hardening is deliberate: with ``k(α) = k0 + Hα`` the
+apex moves into mean tension, ``p = -(k0 + Hα)/M``, where ``Ḋ = λ̇[(M - M_ψ)p + k0] < 0`` once
+``Hα > k0 M_ψ/(M - M_ψ)``: the non-associated model would violate the second law.
+
+Discrete balance, eq. (16). Because A is quadratic and C symmetric, for ANY two states a, b::
+
+    ½(σ_a + σ_b):(ε_b - ε_a) - (A_b - A_a) = ½(σ_a + σ_b - X_a - X_b):(εᵖ_b - εᵖ_a)     (*)
+
+is an algebraic identity (the mid-point rule is exact for the elastic and the stored parts).
+:meth:`DruckerPrager.dissipation_increment` evaluates the right-hand side of (*): it is
+exactly zero when no plastic flow occurs (elastic unloading/reloading) and equals the eq. (16)
+increment to round-off (~1e-16 relative to the energies) otherwise.
+
+Sign of the discrete increment. For a backward-Euler cone step from a to b, (*) is::
+
+    ΔD = ½ Δλ [ (M - M_ψ) p_b + k + q_ξa cosθ - M_ψ p_a ],   θ = angle(ξ_a, ξ_b),
+
+the mid-point (trapezoid) value of the positive rate. It is >= 0 in continuous loading
+(θ -> 0, p_a -> p_b: the bracket tends to 2[(M - M_ψ)p + k]) and in a first-yield step from an
+isotropic state whenever ``(M - M_ψ) p_b + k >= M_ψ p_a`` (defaults: M = 1.42, M_ψ = 0.37). It
+can become negative only for a single plastic step that turns the deviatoric direction by
+more than ~90° or changes p by a large factor (a coarse load reversal): such steps must be
+refined. :func:`ddfenics.materials.driver.drive` checks every increment and reports one.
+
+Return mapping (trial ``σ_tr = C:(ε_new - εᵖ_old)``, ``f_tr``; ``a = 3G + H``, ``b = K M M_ψ``)
+-----------------------------------------------------------------------------------------
+* elastic if ``f_tr <= tol * (q_ξ,tr + M|p_tr| + k)``;
+* cone: ``Δλ = f_tr/(a + b)``, ``ξ`` keeps the trial direction, ``q_ξ = q_ξ,tr - aΔλ``,
+  ``p = p_tr + K M_ψ Δλ``; valid while ``q_ξ,tr - aΔλ >= 0``;
+* apex otherwise: ``ξ = 0``, ``p = -k/M``, ``dev Δεᵖ = ξ_tr/(2G + H_k)``,
+  ``tr Δεᵖ = (-k/M - p_tr)/K`` (``Δλ = tr Δεᵖ/M_ψ >= q_ξ,tr/a``, so the flow lies in the
+  sub-differential of g at the apex).
+
+Consistent tangents dσ/dε (Mandel, 6×6; non-symmetric when ψ ≠ φ)::
+
+    cone:  C - (√6 G N + K M_ψ I) ⊗ (√6 G N + K M I)/(a + b) - (6 G² Δλ/q_ξ,tr)(P_dev - N ⊗ N)
+    apex:  2 G H_k/(2G + H_k) P_dev      (singular; zero when H = 0)
+
+Plane strain: strains of shape (M, 3) (``xx, yy, √2 xy``) are embedded in 3D with the
+out-of-plane strain components held at their values in the old state; stress and tangent are
+returned for the in-plane components, the state stays 3D (σ_zz is in ``state.stress``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from ..metric import isotropic_stiffness
+
+#: Mandel identity.
+IDENTITY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+#: Deviatoric projector in Mandel notation.
+P_DEV = np.eye(6) - np.outer(IDENTITY, IDENTITY) / 3.0
+#: In-plane components of a 3D Mandel vector (plane strain: xx, yy, xy).
+PLANE = np.array([0, 1, 5])
+
+ELASTIC, CONE, APEX = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class DruckerPragerState:
+    """State of M material points (arrays, 3D Mandel), after the last converged update.
+
+    ``plastic_strain`` carries the history: the hardening variable is its deviatoric part.
+    ``regime`` records how the last update ended: 0 elastic, 1 cone return, 2 apex return.
+    """
+
+    strain: np.ndarray          # (M, 6) total strain
+    stress: np.ndarray          # (M, 6)
+    plastic_strain: np.ndarray  # (M, 6)
+    free_energy: np.ndarray     # (M,)   A
+    dissipation: np.ndarray     # (M,)   D, cumulative
+    regime: np.ndarray          # (M,)   int8
+
+    @property
+    def n_points(self) -> int:
+        return self.strain.shape[0]
+
+
+def _dev(a: np.ndarray) -> np.ndarray:
+    return a - (a[..., :3].sum(axis=-1, keepdims=True) / 3.0) * IDENTITY
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("...i,...i->...", a, b)
+
+
+class DruckerPrager:
+    """Non-associated Drucker-Prager model with linear kinematic hardening (see module doc).
+
+    Parameters (units: the user's, kPa by default; angles in degrees)
+    ----------
+    E, nu : Young's modulus (> 0) and Poisson's ratio (-1 < nu < 0.5).
+    friction_angle : φ in (0, 90).
+    dilatancy_angle : ψ with 0 < ψ < φ (ψ > 0 makes the apex return possible, ψ < φ makes the
+        dissipation positive).
+    cohesion : c >= 0.
+    hardening : H >= 0, plastic hardening modulus dq/dεᵖ_s.
+    yield_tol : relative tolerance of the elastic check (f_tr <= tol · stress scale).
+
+    Defaults (kPa): E = 60 MPa, nu = 0.3, φ = 35°, ψ = 10°, c = 0, H = 500 kPa, a sand at
+    ~100 kPa confinement: drained triaxial compression from p0 = 100 kPa yields at q ≈ 269 kPa
+    (q/p = M = 1.42) and reaches q ≈ 424 kPa (q/p ≈ 1.76) at 15 % axial strain, dilating.
+    """
+
+    def __init__(self, E: float = 6.0e4, nu: float = 0.3, friction_angle: float = 35.0,
+                 dilatancy_angle: float = 10.0, cohesion: float = 0.0, hardening: float = 5.0e2,
+                 yield_tol: float = 1e-12) -> None:
+        values = dict(E=E, nu=nu, friction_angle=friction_angle, dilatancy_angle=dilatancy_angle,
+                      cohesion=cohesion, hardening=hardening, yield_tol=yield_tol)
+        for name, v in values.items():
+            if not np.isfinite(v):
+                raise ValueError(f"Drucker-Prager parameter {name} must be finite, got {v}")
+        if not E > 0:
+            raise ValueError(f"Young's modulus must be positive, got E={E}")
+        if not -1.0 < nu < 0.5:
+            raise ValueError(f"Poisson's ratio must lie in (-1, 0.5), got nu={nu}")
+        if not 0.0 < friction_angle < 90.0:
+            raise ValueError(f"friction angle must lie in (0, 90) degrees, got {friction_angle}")
+        if not 0.0 < dilatancy_angle < friction_angle:
+            raise ValueError(f"dilatancy angle must lie in (0, friction_angle={friction_angle}) "
+                             f"degrees, got {dilatancy_angle}: psi < phi keeps the dissipation "
+                             "positive, psi > 0 makes the apex return possible")
+        if not cohesion >= 0:
+            raise ValueError(f"cohesion must be >= 0, got {cohesion}")
+        if not hardening >= 0:
+            raise ValueError(f"hardening modulus must be >= 0, got {hardening}")
+        if not 0 < yield_tol < 1e-3:
+            raise ValueError(f"yield_tol must lie in (0, 1e-3), got {yield_tol}")
+        self.parameters = {k: float(v) for k, v in values.items()}
+        self.E, self.nu = float(E), float(nu)
+        self.K = E / (3.0 * (1.0 - 2.0 * nu))
+        self.G = E / (2.0 * (1.0 + nu))
+        sphi = np.sin(np.radians(friction_angle))
+        spsi = np.sin(np.radians(dilatancy_angle))
+        self.M = 6.0 * sphi / (3.0 - sphi)
+        self.M_psi = 6.0 * spsi / (3.0 - spsi)
+        self.k = 6.0 * cohesion * np.cos(np.radians(friction_angle)) / (3.0 - sphi)
+        self.H = float(hardening)
+        self.H_k = 2.0 * self.H / 3.0
+        self.yield_tol = float(yield_tol)
+        self.C = isotropic_stiffness(E, nu, 3)
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v:g}" for k, v in self.parameters.items())
+        return f"DruckerPrager({args})"
+
+    # ------------------------------------------------------------------ helpers
+    def elastic_stiffness(self, ncomp: int = 6) -> np.ndarray:
+        """Elastic Mandel stiffness, 3D (6×6) or plane strain (3×3)."""
+        return self.C if ncomp == 6 else self.C[np.ix_(PLANE, PLANE)]
+
+    def back_stress(self, state: DruckerPragerState) -> np.ndarray:
+        """X = H_k dev εᵖ, (M, 6)."""
+        return self.H_k * _dev(state.plastic_strain)
+
+    def yield_function(self, stress: npt.ArrayLike, plastic_strain: npt.ArrayLike) -> np.ndarray:
+        """f = sqrt(3/2)|dev σ - X| - M p - k for 3D Mandel stresses and plastic strains."""
+        sig = np.asarray(stress, dtype=float)
+        xi = _dev(sig) - self.H_k * _dev(np.asarray(plastic_strain, dtype=float))
+        p = -sig[..., :3].sum(axis=-1) / 3.0
+        return np.sqrt(1.5 * _dot(xi, xi)) - self.M * p - self.k
+
+    def free_energy(self, strain: np.ndarray, plastic_strain: np.ndarray) -> np.ndarray:
+        """A = ½ εᵉ:C:εᵉ + ½ H_k |dev εᵖ|², row-wise (3D Mandel)."""
+        ee = strain - plastic_strain
+        tr = ee[..., :3].sum(axis=-1)
+        de, dp = _dev(ee), _dev(plastic_strain)
+        return 0.5 * self.K * tr**2 + self.G * _dot(de, de) + 0.5 * self.H_k * _dot(dp, dp)
+
+    def dissipation_increment(self, old: DruckerPragerState, new: DruckerPragerState) -> np.ndarray:
+        """Right-hand side of identity (*): ½(σ_a+σ_b-X_a-X_b):(εᵖ_b-εᵖ_a) = eq. (16) increment."""
+        return self._mid_point_dissipation(old.stress, new.stress, old.plastic_strain,
+                                           new.plastic_strain)
+
+    def _mid_point_dissipation(self, sig_a: np.ndarray, sig_b: np.ndarray, epsp_a: np.ndarray,
+                               epsp_b: np.ndarray) -> np.ndarray:
+        drive = sig_a + sig_b - self.H_k * (_dev(epsp_a) + _dev(epsp_b))
+        return 0.5 * _dot(drive, epsp_b - epsp_a)
+
+    # ------------------------------------------------------------------ states
+    def initial_state(self, n_points: int,
+                      stress: npt.ArrayLike | None = None) -> DruckerPragerState:
+        """Virgin state of ``n_points`` points: no plastic strain, D = 0.
+
+        ``stress`` (3D Mandel, (6,) or (n_points, 6)), e.g. an isotropic compression
+        ``[-p0, -p0, -p0, 0, 0, 0]``: the points start at the elastic strain C⁻¹σ that gives it,
+        with A = ½ σ:C⁻¹:σ. It must lie in the elastic domain.
+        """
+        if int(n_points) != n_points or n_points < 1:
+            raise ValueError(f"n_points must be a positive integer, got {n_points}")
+        sig = np.zeros((n_points, 6))
+        if stress is not None:
+            s = np.asarray(stress, dtype=float)
+            if s.shape not in ((6,), (n_points, 6)) or not np.all(np.isfinite(s)):
+                raise ValueError(f"initial stress must be a finite 3D Mandel vector (6,) or "
+                                 f"({n_points}, 6), got shape {s.shape}")
+            sig[:] = s
+        epsp = np.zeros((n_points, 6))
+        f = self.yield_function(sig, epsp)
+        scale = np.abs(sig).max(axis=-1) + self.k
+        bad = f > self.yield_tol * scale
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"initial stress of point {i} lies outside the elastic domain "
+                             f"(f = {f[i]:.6g} > 0): {sig[i].tolist()}")
+        tr = sig[:, :3].sum(axis=1)
+        eps = _dev(sig) / (2.0 * self.G) + (tr / (9.0 * self.K))[:, None] * IDENTITY
+        return DruckerPragerState(eps, sig, epsp, self.free_energy(eps, epsp), np.zeros(n_points),
+                                  np.zeros(n_points, dtype=np.int8))
+
+    # ------------------------------------------------------------------ return mapping
+    def update(self, strain: npt.ArrayLike, state: DruckerPragerState
+               ) -> tuple[np.ndarray, np.ndarray, DruckerPragerState]:
+        """Backward-Euler step of all points from ``state`` to total strain ``strain``.
+
+        ``strain``: (M, 6) 3D or (M, 3) plane strain, Mandel. Returns the stress (M, ncomp),
+        the consistent tangent dσ/dε (M, ncomp, ncomp) and the new state. ``state`` is not
+        modified, so the update can be repeated within a Newton loop and the state committed
+        only at convergence: in a FE Newton solver, call it at every iteration with the
+        committed state of the last converged load step, and commit the returned state once the
+        step has converged. The apex tangent is singular (deviatoric only; zero when H = 0).
+        """
+        eps_in = np.asarray(strain, dtype=float)
+        if eps_in.ndim != 2 or eps_in.shape[1] not in (3, 6) or eps_in.shape[0] != state.n_points:
+            raise ValueError(f"strain must have shape ({state.n_points}, 6) or "
+                             f"({state.n_points}, 3), got {eps_in.shape}")
+        if not np.all(np.isfinite(eps_in)):
+            raise ValueError("strain contains NaN or inf")
+        plane = eps_in.shape[1] == 3
+        if plane:
+            eps = state.strain.copy()
+            eps[:, PLANE] = eps_in
+        else:
+            eps = eps_in.copy()
+        K, G, M, Mpsi, k, H, Hk = self.K, self.G, self.M, self.M_psi, self.k, self.H, self.H_k
+
+        ee_tr = eps - state.plastic_strain
+        p_tr = -K * ee_tr[:, :3].sum(axis=1)
+        xi_tr = 2.0 * G * _dev(ee_tr) - Hk * _dev(state.plastic_strain)
+        nxi = np.sqrt(_dot(xi_tr, xi_tr))
+        q_tr = np.sqrt(1.5) * nxi
+        f_tr = q_tr - M * p_tr - k
+        plastic = f_tr > self.yield_tol * (q_tr + M * np.abs(p_tr) + k)
+        a, b = 3.0 * G + H, K * M * Mpsi
+        cone = plastic & (q_tr * b >= -a * (M * p_tr + k))
+        apex = plastic & ~cone
+
+        depsp = np.zeros_like(eps)
+        dlam = np.where(cone, f_tr / (a + b), 0.0)
+        N = np.zeros_like(eps)
+        N[cone] = xi_tr[cone] / nxi[cone, None]
+        depsp[cone] = dlam[cone, None] * (np.sqrt(1.5) * N[cone] + (Mpsi / 3.0) * IDENTITY)
+        dvol_apex = (-k / M - p_tr[apex]) / K
+        depsp[apex] = xi_tr[apex] / (2.0 * G + Hk) + (dvol_apex / 3.0)[:, None] * IDENTITY
+
+        epsp = state.plastic_strain + depsp
+        ee = eps - epsp
+        sig = 2.0 * G * _dev(ee) + (K * ee[:, :3].sum(axis=1))[:, None] * IDENTITY
+
+        tangent = np.broadcast_to(self.C, (eps.shape[0], 6, 6)).copy()
+        if cone.any():
+            Nc, dl = N[cone], dlam[cone]
+            u = np.sqrt(6.0) * G * Nc + K * Mpsi * IDENTITY
+            v = np.sqrt(6.0) * G * Nc + K * M * IDENTITY
+            c2 = (6.0 * G**2 * dl / q_tr[cone])[:, None, None]
+            tangent[cone] -= (np.einsum("mi,mj->mij", u, v) / (a + b)
+                              + c2 * (P_DEV - np.einsum("mi,mj->mij", Nc, Nc)))
+        tangent[apex] = (2.0 * G * Hk / (2.0 * G + Hk)) * P_DEV
+
+        regime = np.where(cone, CONE, np.where(apex, APEX, ELASTIC)).astype(np.int8)
+        dD = self._mid_point_dissipation(state.stress, sig, state.plastic_strain, epsp)
+        new = DruckerPragerState(eps, sig, epsp, self.free_energy(eps, epsp),
+                                 state.dissipation + dD, regime)
+        if plane:
+            return sig[:, PLANE], tangent[:, PLANE][:, :, PLANE], new
+        return sig, tangent, new

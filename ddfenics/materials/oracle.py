@@ -1,0 +1,60 @@
+"""The Drucker-Prager constitutive oracle: the :class:`~ddfenics.oracle.Oracle` protocol.
+
+A lower-scale "experiment" with exact thermodynamics (paper §2.2, eq. 15-17) for validating the
+history-dependent data-driven machinery without DEM: every loading path is run from the same
+reference state (virgin material under ``initial_stress``, e.g. the isotropically consolidated
+state of the §4.2 triaxial test), as a unit cell would be, by
+:func:`ddfenics.materials.driver.drive`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from ..loading_path import LoadingPath
+from ..response import ResponsePath
+from .driver import drive
+from .drucker_prager import DruckerPrager
+
+
+class DruckerPragerOracle:
+    """Drive a :class:`DruckerPrager` material point along loading paths.
+
+    Parameters
+    ----------
+    model : the material (default parameters: sand-like, kPa).
+    initial_stress : full 3D Mandel stress of the reference state (e.g.
+        ``isotropic_stress(100.0)``); ``None``: stress free. It must be elastic.
+    substeps : sub-increments per path increment; further options of
+        :func:`~ddfenics.materials.driver.drive` are passed through ``drive_options``.
+    """
+
+    def __init__(self, model: DruckerPrager | None = None,
+                 initial_stress: npt.ArrayLike | None = None, substeps: int = 1,
+                 **drive_options: float) -> None:
+        self.model = DruckerPrager() if model is None else model
+        self.initial_stress = None if initial_stress is None else np.array(initial_stress, float)
+        if self.initial_stress is not None:
+            if self.initial_stress.shape != (6,):
+                raise ValueError("initial_stress must be the full 3D Mandel stress (6 components), "
+                                 f"got shape {self.initial_stress.shape}")
+            self.model.initial_state(1, self.initial_stress)    # rejects non-elastic states
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {substeps}")
+        self.substeps = int(substeps)
+        self.drive_options = drive_options
+        self.name = "drucker_prager"
+        self.parameters = {**self.model.parameters, "substeps": self.substeps,
+                           "initial_stress": None if self.initial_stress is None
+                           else self.initial_stress.tolist(), **drive_options}
+
+    def run(self, path: LoadingPath) -> ResponsePath:
+        response = drive(self.model, path, self.initial_stress, self.substeps, **self.drive_options)
+        response.metadata = {**path.metadata, "model": self.name, "parameters": self.parameters}
+        return response
+
+    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath]:
+        return [self.run(p) for p in paths]
