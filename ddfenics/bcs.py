@@ -44,6 +44,34 @@ class Dirichlet:
     component: int | None = None
 
 
+PLATEN_MODES = ("force", "displacement")
+
+
+@dataclass(frozen=True)
+class Platen:
+    """A rigid platen (the top platen of a triaxial cell, §4.1/§4.2.1): displacement component
+    ``component`` of every node on the facets tagged ``where`` is a single unknown delta.
+
+    Per load step the platen is controlled either by its resultant force (``mode(t) ==
+    "force"``: ``value(t)`` is the force, e.g. ``-p * area`` for an isotropic compression) or
+    by its displacement (``"displacement"``: ``value(t)`` is the displacement since the platen
+    last switched to displacement control, or since t = 0). Both controls keep the platen dofs
+    in the Dirichlet set of K, so switching never refactorises K: the platen mode is carried
+    by one precomputed unit field (see :class:`ddfenics.constraint.ConstraintSet`).
+    """
+
+    where: int
+    component: int
+    value: Value
+    mode: str | Callable[[float], str] = "displacement"
+
+    def mode_at(self, t: float) -> str:
+        m = self.mode(t) if callable(self.mode) else self.mode
+        if m not in PLATEN_MODES:
+            raise ValueError(f"platen mode must be one of {PLATEN_MODES}, got {m!r} at t={t}")
+        return m
+
+
 @dataclass(frozen=True)
 class Traction:
     """Surface traction vector ``value(t)`` on facets tagged ``where``: f += ∫ t·v ds."""

@@ -3,7 +3,9 @@
 :class:`BoundaryData` builds, once, the Dirichlet conditions of the displacement (with
 ``fem.Constant`` values), their homogeneous twins for the Lagrange multiplier of eq. (11),
 and one compiled linear form for all loads; :meth:`BoundaryData.set_time` updates the
-constants and assembles the load vector f_{k+1} once per load step.
+constants and assembles the load vector f_{k+1} once per load step. Rigid platens
+(:class:`ddfenics.bcs.Platen`) are Dirichlet conditions whose value is the platen
+displacement; in force control that value is found by the constraint set.
 """
 
 from __future__ import annotations
@@ -17,7 +19,22 @@ from dolfinx import fem, mesh as dmesh
 import dolfinx.fem.petsc as fpetsc
 from petsc4py import PETSc
 
-from .bcs import BodyForce, Dirichlet, Pressure, Traction, evaluate
+from .bcs import BodyForce, Dirichlet, Platen, Pressure, Traction, evaluate
+
+
+class PlatenState:
+    """Run-time state of one platen: its Dirichlet condition, mode and displacements."""
+
+    def __init__(self, spec: Platen, value: fem.Constant, index: int) -> None:
+        self.spec = spec
+        self.value = value          # the Dirichlet value of the platen dofs in K u = b
+        self.index = index          # position among the Dirichlet conditions
+        self.mode = "displacement"
+        self.target = 0.0           # force (force mode) or displacement (displacement mode)
+        self.delta = 0.0            # current displacement (last projection)
+        self.delta_committed = 0.0  # displacement at the last converged step
+        self.delta_switch = 0.0     # displacement when displacement control last began
+        self.committed_mode: str | None = None
 
 
 class BoundaryData:
@@ -26,7 +43,8 @@ class BoundaryData:
     Parameters
     ----------
     V : vector Lagrange space.
-    dirichlet, loads : specifications from :mod:`ddfenics.bcs`.
+    dirichlet, loads : specifications from :mod:`ddfenics.bcs` (``dirichlet`` may hold
+        :class:`~ddfenics.bcs.Platen` conditions too).
     facet_tags, cell_tags : tags that integer ``where`` values refer to.
     dx : the volume measure (its quadrature metadata is used for body forces).
     """
@@ -46,6 +64,7 @@ class BoundaryData:
         self.bcs_u: list[fem.DirichletBC] = []
         self.bcs_homogeneous: list[fem.DirichletBC] = []
         self._bc_values: list[tuple[fem.Constant, object, tuple[int, ...]]] = []
+        self.platens: list[PlatenState] = []
         self._build_dirichlet()
         self._load_values: list[tuple[fem.Constant, object, tuple[int, ...]]] = []
         self.load_form = self._build_loads(ufl.TestFunction(V))
@@ -66,8 +85,10 @@ class BoundaryData:
         fdim = msh.topology.dim - 1
         for i, bc in enumerate(self.dirichlet):
             who = f"dirichlet[{i}]"
-            if not isinstance(bc, Dirichlet):
-                raise TypeError(f"{who} must be a ddfenics.bcs.Dirichlet, got {type(bc).__name__}")
+            if not isinstance(bc, (Dirichlet, Platen)):
+                raise TypeError(f"{who} must be a ddfenics.bcs.Dirichlet or Platen, got {type(bc).__name__}")
+            if isinstance(bc, Platen) and (bc.component is None or callable(bc.where)):
+                raise ValueError(f"{who}: a platen needs a facet tag and a component")
             if bc.component is not None and not (0 <= bc.component < self.gdim):
                 raise ValueError(f"{who}: component {bc.component} out of range for a {self.gdim}D mesh")
             sub = V if bc.component is None else V.sub(bc.component)
@@ -83,8 +104,12 @@ class BoundaryData:
             value = fem.Constant(msh, np.zeros(shape))
             self.bcs_u.append(fem.dirichletbc(value, dofs, sub))
             self.bcs_homogeneous.append(fem.dirichletbc(fem.Constant(msh, np.zeros(shape)), dofs, sub))
-            self._bc_values.append((value, bc.value, shape))
             evaluate(bc.value, 0.0, shape)  # a wrong shape fails here, not in the first step
+            if isinstance(bc, Platen):
+                bc.mode_at(0.0)
+                self.platens.append(PlatenState(bc, value, i))
+            else:
+                self._bc_values.append((value, bc.value, shape))
 
     def _build_loads(self, v) -> fem.Form | None:
         msh = self.mesh
@@ -117,6 +142,13 @@ class BoundaryData:
         """Boundary values and loads at time ``t``; returns the assembled load vector f."""
         for c, value, shape in self._bc_values + self._load_values:
             c.value[...] = evaluate(value, t, shape)
+        for p in self.platens:
+            p.mode = p.spec.mode_at(t)
+            v = float(evaluate(p.spec.value, t, ()))
+            if p.mode == "displacement" and p.committed_mode != "displacement":
+                p.delta_switch = p.delta_committed
+            p.target = v if p.mode == "force" else p.delta_switch + v
+            p.value.value[...] = p.target if p.mode == "displacement" else 0.0
         with self.f.localForm() as f_local:
             f_local.set(0.0)
         if self.load_form is not None:
@@ -124,6 +156,12 @@ class BoundaryData:
             self.f.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         self.t = float(t)
         return self.f
+
+    def advance(self) -> None:
+        """Commit the platen displacements of a converged load step."""
+        for p in self.platens:
+            p.delta_committed = p.delta
+            p.committed_mode = p.mode
 
     def reactions(self, residual: PETSc.Vec) -> np.ndarray:
         """Sum of an assembled residual over the dofs of each Dirichlet condition (all ranks).

@@ -9,6 +9,16 @@ equilibrated state z = (eps, sig) solves, with one matrix K = sum_e w_e B_e^T C_
 
 K depends neither on the data nor on the load step: it is assembled and factored once per
 simulation and reused for both solves of every iteration of every step.
+
+Rigid platens (:class:`ddfenics.bcs.Platen`) stay in the Dirichlet set of K. In force control
+their displacement delta is a free unknown of the projection: with u_1 the (precomputed)
+response to a unit platen displacement, u = u_0 + delta u_1 minimises the strain part of the
+distance, and eta = eta_0 + gamma u_1 makes the platen resultant equal its prescribed force:
+
+    G delta = sum_e w_e eps_1 . C (eps* - B u_0),
+    G gamma = F + f . u_1 - sum_e w_e eps_1 . (sig* + C B eta_0),   G = sum_e w_e eps_1 . C eps_1
+
+(a small matrix over the force-controlled platens), so switching control never touches K.
 """
 
 from __future__ import annotations
@@ -102,6 +112,7 @@ class ConstraintSet:
         #: accumulated wall time of the projection phases (s): rhs, solve, evaluate
         self.timings = {"rhs": 0.0, "solve": 0.0, "evaluate": 0.0}
         self.n_solves = 0
+        self._platen_unit_fields()
 
     def _make_solver(self, kind: str, rtol: float) -> PETSc.KSP:
         ksp = PETSc.KSP().create(self.mesh.comm)
@@ -122,6 +133,39 @@ class ConstraintSet:
         ksp.setUp()  # the factorisation happens here, once
         return ksp
 
+    def _platen_unit_fields(self) -> None:
+        """u_1 of every platen: the response to its unit displacement, all other Dirichlet
+        data zero (one solve each, once); its strain at the material points and G."""
+        bd, pts = self.boundary, self.points
+        self._unit: list[tuple[fem.Function, np.ndarray, np.ndarray]] = []
+        for bc in bd.bcs_u:
+            bc.g.value[...] = 0.0
+        for p in bd.platens:
+            p.value.value[...] = 1.0
+            with self._b.localForm() as b_local:
+                b_local.set(0.0)
+            fpetsc.apply_lifting(self._b, [self._a], bcs=[bd.bcs_u])
+            self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            fpetsc.set_bc(self._b, bd.bcs_u)
+            u1 = fem.Function(self.V)
+            self._solve(u1)
+            eps1 = pts.evaluate(pts.strain_expression(u1))
+            self._unit.append((u1, eps1, self.apply_metric(eps1)))
+            p.value.value[...] = 0.0
+        n = len(self._unit)
+        G = np.array([[float(pts.weights @ np.einsum("ij,ij->i", a[1], b[2])) for b in self._unit] for a in self._unit])
+        self._G = self.mesh.comm.allreduce(G) if n else np.zeros((0, 0))
+        self.n_solves = 0
+
+    def _force_platens(self) -> list[int]:
+        return [i for i, p in enumerate(self.boundary.platens) if p.mode == "force"]
+
+    def _platen_correction(self, force: list[int], local: np.ndarray, common: np.ndarray | float = 0.0
+                           ) -> np.ndarray:
+        """Solve G_FF x = (sum over ranks of ``local``) + ``common`` (a rank-independent part)."""
+        rhs = self.mesh.comm.allreduce(local) + common
+        return np.linalg.solve(self._G[np.ix_(force, force)], rhs)
+
     def _rigid_body_modes(self) -> PETSc.NullSpace:
         V = self.V
         x = V.tabulate_dof_coordinates()[: V.dofmap.index_map.size_local, : self.gdim]
@@ -131,7 +175,12 @@ class ConstraintSet:
     # ------------------------------------------------------------------ per load step
     def set_time(self, t: float) -> None:
         """Boundary values and loads at time ``t``; assembles f_{k+1} (once per step)."""
-        self.boundary.set_time(t)
+        f = self.boundary.set_time(t)
+        self._f_dot_u1 = np.array([f.dot(u1.x.petsc_vec) for u1, _, _ in self._unit])
+
+    def advance(self) -> None:
+        """Commit a converged load step (platen positions)."""
+        self.boundary.advance()
 
     @property
     def t(self) -> float | None:
@@ -168,11 +217,34 @@ class ConstraintSet:
         t4 = perf_counter()
         eps = pts.evaluate(self._eps_u)                                   # eq. (12)
         sig = sig_star + self.apply_metric(pts.evaluate(self._eps_eta))  # eq. (13)
+        if bd.platens:
+            self._platens_in_projection(eps_star, eps, sig)
         t5 = perf_counter()
         tm["rhs"] += (t1 - t0) + (t3 - t2)
         tm["solve"] += (t2 - t1) + (t4 - t3)
         tm["evaluate"] += t5 - t4
         return eps, sig
+
+    def _platens_in_projection(self, eps_star: np.ndarray, eps: np.ndarray, sig: np.ndarray) -> None:
+        """Add the force-controlled platen modes to (u, eps) and (eta, sig), in place."""
+        bd, w = self.boundary, self.points.weights
+        force = self._force_platens()
+        for p in bd.platens:
+            p.delta = p.target
+        if not force:
+            return
+        delta = self._platen_correction(force, np.array(
+            [w @ np.einsum("ij,ij->i", eps_star - eps, self._unit[i][2]) for i in force]))
+        external = np.array([bd.platens[i].target + self._f_dot_u1[i] for i in force])
+        gamma = self._platen_correction(force, np.array(
+            [-(w @ np.einsum("ij,ij->i", sig, self._unit[i][1])) for i in force]), external)
+        for k, i in enumerate(force):
+            u1, eps1, Ceps1 = self._unit[i]
+            eps += delta[k] * eps1
+            sig += gamma[k] * Ceps1
+            self.u.x.array[:] += delta[k] * u1.x.array
+            self.eta.x.array[:] += gamma[k] * u1.x.array
+            bd.platens[i].delta = float(delta[k])
 
     def elastic_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The linear elastic solution with the metric as stiffness: K u = f, u = g on the
@@ -188,6 +260,16 @@ class ConstraintSet:
         fpetsc.set_bc(self._b, bd.bcs_u)
         self._solve(self.u)
         eps = self.points.evaluate(self._eps_u)
+        force = self._force_platens()
+        if force:
+            # platen equilibrium of the elastic state: G delta = F + f.u1 - sum w eps1.C eps0
+            w = self.points.weights
+            delta = self._platen_correction(
+                force, np.array([-(w @ np.einsum("ij,ij->i", eps, self._unit[i][2])) for i in force]),
+                np.array([bd.platens[i].target + self._f_dot_u1[i] for i in force]))
+            for k, i in enumerate(force):
+                eps += delta[k] * self._unit[i][1]
+                self.u.x.array[:] += delta[k] * self._unit[i][0].x.array
         return eps, self.apply_metric(eps)
 
     def apply_metric(self, values: np.ndarray) -> np.ndarray:

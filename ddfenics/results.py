@@ -113,6 +113,8 @@ class ResultsWriter:
                              ("global_distance", np.float64)):
                 st.create_dataset(name, (0,), maxshape=(None,), dtype=dt)
             st.create_dataset("reactions", (0, nbc), maxshape=(None, nbc), dtype=np.float64)
+            npl = len(problem.constraint.boundary.platens)
+            st.create_dataset("platens", (0, npl), maxshape=(None, npl), dtype=np.float64)
             f.flush()
             self._f = f
 
@@ -132,7 +134,8 @@ class ResultsWriter:
             ds.resize(k + 1, axis=0)
             ds[k] = v
         for name, v in (("t", info.t), ("iterations", info.iterations), ("converged", info.converged),
-                        ("global_distance", info.global_distance), ("reactions", info.reactions)):
+                        ("global_distance", info.global_distance), ("reactions", info.reactions),
+                        ("platens", info.platens)):
             ds = f["steps"][name]
             ds.resize(k + 1, axis=0)
             ds[k] = v
@@ -155,7 +158,7 @@ class ResultsWriter:
 class DDResults:
     """Read access to a results file written by :class:`ResultsWriter` (arrays in global order).
 
-    Attributes: ``t, iterations, converged, global_distance, reactions`` (per step);
+    Attributes: ``t, iterations, converged, global_distance, reactions, platens`` (per step);
     ``weight, region, cell, x`` (per material point); ``cell_volume, cell_region``; and the
     fields via :meth:`field` (``eps, sig, eps_star, sig_star, index, distance,
     cell_distance, u``), shape (steps, ...).
@@ -175,7 +178,7 @@ class DDResults:
             self.nq = int(f.attrs["nq"])
             self.regions = json.loads(f.attrs["regions"])
             self.metadata = json.loads(f.attrs["metadata"])
-            for name in ("t", "iterations", "converged", "global_distance", "reactions"):
+            for name in ("t", "iterations", "converged", "global_distance", "reactions", "platens"):
                 setattr(self, name, f["steps"][name][()])
             self.weight = f["points/weight"][()]
             self.region = f["points/region"][()]

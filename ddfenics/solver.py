@@ -39,6 +39,7 @@ class StepInfo:
     global_distance: float
     changed: list[int] = field(default_factory=list)
     reactions: list[float] = field(default_factory=list)
+    platens: list[float] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -137,11 +138,12 @@ class DDSolver:
                           f"{self.max_iterations} iterations; the step is not converged", ConvergenceWarning,
                           stacklevel=2)
         self.index = idx
+        cs.advance()
         self.eps, self.sig, self.eps_star, self.sig_star, self.distance = eps, sig, eps_star, sig_star, dist
         gd = float(np.sqrt(pts.integral(dist**2)))
         timings = {k: cs.timings[k] - tm0[k] for k in cs.timings} | {"search": t_search}
         info = StepInfo(len(self.history), float(t), it, converged, gd, changed,
-                        cs.reactions(sig).tolist(), timings)
+                        cs.reactions(sig).tolist(), [p.delta for p in cs.boundary.platens], timings)
         self.history.append(info)
         return info
 

@@ -267,3 +267,36 @@ def test_linear_solver_options_give_the_same_solution(solver):
     alt.solve_step(1.0)
     assert np.array_equal(ref.index, alt.index)
     assert np.allclose(ref.sig, alt.sig, atol=1e-8)
+
+
+def test_cylinder_triaxial_with_platen_is_exact():
+    """The paper's test on the O-grid cylinder: isotropic compression (top platen force-
+    controlled at -p A), then axial compression (platen displacement-controlled from where
+    the isotropic stage left it); the data holds the exact states among 300 others."""
+    import ufl
+    from dolfinx import fem
+    from mpi4py import MPI
+
+    from meshes import COARSE, create_cylinder
+    from ddfenics.triaxial import TriaxialTest
+
+    msh, _, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z)
+    area = msh.comm.allreduce(fem.assemble_scalar(fem.form(1.0 * ufl.Measure("ds", msh, subdomain_data=ft)(2))))
+    test = TriaxialTest(H, area, P0, eps_a_max=0.15, n_isotropic=2, n_axial=3)
+    exact = [test.exact_elastic(E, NU, t) for t in test.times()]
+    rng = np.random.default_rng(1)
+    noise = rng.uniform(-0.2, 0.2, size=(300, 6))
+    data = MaterialDataSet(np.vstack([e for e, _ in exact] + [noise]), np.vstack([s for _, s in exact] + [noise @ METRIC.C.T]))
+    bcs, loads = test.conditions()
+    pb = DDProblem(vector_space(msh), [Region(data, METRIC)], bcs, loads, facet_tags=ft)
+    solver = DDSolver(pb, seed=2)
+    for t, (eps_x, sig_x) in zip(test.times(), exact):
+        info = solver.solve_step(t)
+        assert info.converged and info.global_distance < 1e-10
+        assert np.abs(solver.sig - sig_x).max() < 1e-10 * P0
+        assert np.abs(solver.eps - eps_x).max() < 1e-12
+        # platen: its reaction is its force (isotropic) or sig_zz A (axial); its position eps_zz H
+        assert info.reactions[test.platen_index] == pytest.approx(sig_x[2] * area, rel=1e-10)
+        assert info.platens[0] == pytest.approx(eps_x[2] * H, rel=1e-10)
+        if t <= 1.0:
+            assert info.reactions[test.platen_index] == pytest.approx(-test.pressure(t) * area, rel=1e-10)

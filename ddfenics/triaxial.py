@@ -1,0 +1,96 @@
+"""The triaxial compression test of paper §4.1/§4.2: load schedule and boundary conditions.
+
+A specimen stands on its bottom face (z = 0) with height H and top area A. Time t runs over
+two stages: ``0 < t <= 1`` isotropic compression, the cell pressure growing as ``p0 t`` on
+the lateral face and the top platen force-controlled at ``-p A``; ``1 < t <= 2`` axial
+compression at constant cell pressure, the top platen displacement-controlled, moving down
+by ``eps_a(t) H`` from where the isotropic stage left it, with ``eps_a = eps_a_max (t - 1)``.
+The bottom is a frictionless platen (u_z = 0); rigid-body modes are removed by u_x = 0 on the
+bottom nodes of the plane x = 0 and u_y = 0 on those of y = 0, which the homogeneous
+solution satisfies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bcs import Dirichlet, Platen, Pressure
+from .metric import isotropic_stiffness
+
+#: facet tags of the meshes in ``meshes/``
+BOTTOM, TOP, LATERAL = 1, 2, 3
+
+
+@dataclass(frozen=True)
+class TriaxialTest:
+    """Schedule and boundary conditions of a triaxial test.
+
+    Parameters
+    ----------
+    height, top_area : specimen height H and area A of the top face (mesh units).
+    p0 : cell pressure of the isotropic stage (stress units; compression positive).
+    eps_a_max : final axial strain of the axial stage (compression positive, e.g. 0.15).
+    n_isotropic, n_axial : load steps of the two stages.
+    bottom, top, lateral : facet tags.
+    axis_tolerance : distance from the planes x = 0, y = 0 of the nodes pinned at the bottom.
+    """
+
+    height: float
+    top_area: float
+    p0: float
+    eps_a_max: float = 0.15
+    n_isotropic: int = 1
+    n_axial: int = 15
+    bottom: int = BOTTOM
+    top: int = TOP
+    lateral: int = LATERAL
+    axis_tolerance: float = 1e-8
+
+    def __post_init__(self) -> None:
+        if not (self.height > 0 and self.top_area > 0):
+            raise ValueError("height and top_area must be positive")
+        if self.n_isotropic < 1 or self.n_axial < 0:
+            raise ValueError("need n_isotropic >= 1 and n_axial >= 0 steps")
+
+    def times(self) -> np.ndarray:
+        """Load-step times: isotropic stage in (0, 1], axial stage in (1, 2]."""
+        iso = np.arange(1, self.n_isotropic + 1) / self.n_isotropic
+        ax = 1.0 + np.arange(1, self.n_axial + 1) / max(self.n_axial, 1)
+        return np.concatenate([iso, ax[: self.n_axial]])
+
+    def pressure(self, t: float) -> float:
+        """Cell pressure p(t)."""
+        return self.p0 * min(t, 1.0)
+
+    def axial_strain(self, t: float) -> float:
+        """Axial strain of the axial stage eps_a(t) (0 in the isotropic stage)."""
+        return self.eps_a_max * max(t - 1.0, 0.0)
+
+    def conditions(self) -> tuple[list, list]:
+        """(dirichlet, loads) for :class:`~ddfenics.problem.DDProblem`."""
+        tol = self.axis_tolerance
+        dirichlet = [
+            Dirichlet(self.bottom, 0.0, component=2),
+            Platen(self.top, 2,
+                   value=lambda t: -self.pressure(t) * self.top_area if t <= 1.0 else -self.axial_strain(t) * self.height,
+                   mode=lambda t: "force" if t <= 1.0 else "displacement"),
+            Dirichlet(lambda x: (np.abs(x[0]) < tol) & (np.abs(x[2]) < tol), 0.0, component=0),
+            Dirichlet(lambda x: (np.abs(x[1]) < tol) & (np.abs(x[2]) < tol), 0.0, component=1),
+        ]
+        return dirichlet, [Pressure(self.lateral, self.pressure)]
+
+    #: index of the top platen among the Dirichlet conditions (for its reaction and position)
+    platen_index = 1
+
+    def exact_elastic(self, E: float, nu: float, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Homogeneous linear elastic state at time t (Mandel strain, stress)."""
+        C = isotropic_stiffness(E, nu)
+        lam, mu = C[0, 1], 0.5 * (C[0, 0] - C[0, 1])
+        p = self.pressure(t)
+        e_iso = -p / (3 * lam + 2 * mu)
+        ezz = e_iso - self.axial_strain(t)
+        exx = (-p - lam * ezz) / (2 * lam + 2 * mu)
+        eps = np.array([exx, exx, ezz, 0.0, 0.0, 0.0])
+        return eps, C @ eps
