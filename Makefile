@@ -11,7 +11,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	$(PY) workflows/demo.py --out $(OUT)
+	$(PY) workflows/quickstart.py --out $(OUT)
 
 test: setup
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)

@@ -29,6 +29,15 @@ def quadrature_space(mesh, degree: int, shape: tuple[int, ...] = ()) -> fem.Func
     return fem.functionspace(mesh, qe)
 
 
+def tagged_area(mesh, facet_tags, tag: int) -> float:
+    """Area (length in 2D) of the facets carrying ``tag``, summed over all ranks."""
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=facet_tags)(int(tag))
+    area = mesh.comm.allreduce(fem.assemble_scalar(fem.form(1.0 * ds)), op=MPI.SUM)
+    if area <= 0:
+        raise ValueError(f"no facet carries tag {tag}")
+    return float(area)
+
+
 def gather_rows(comm: MPI.Comm, values: np.ndarray, order: np.ndarray | None) -> np.ndarray | None:
     """Gather row blocks on rank 0 and permute them with ``order`` (rank 0 only; None elsewhere)."""
     parts = comm.gather(np.ascontiguousarray(values), root=0)

@@ -114,6 +114,12 @@ class MaterialPoints:
         """Global sum_e w_e v_e over all ranks."""
         return self.comm.allreduce(float(self.weights @ values), op=MPI.SUM)
 
+    def average(self, values: np.ndarray, select: np.ndarray | None = None) -> np.ndarray:
+        """Volume average of point values over all ranks (optionally over ``select``ed points)."""
+        w = self.weights if select is None else np.where(select, self.weights, 0.0)
+        num = self.comm.allreduce(np.tensordot(w, values, axes=1), op=MPI.SUM)
+        return num / self.comm.allreduce(float(w.sum()), op=MPI.SUM)
+
     def gather_points(self, values: np.ndarray) -> np.ndarray | None:
         """Point values of all ranks in global order, on rank 0 (None elsewhere)."""
         return gather_rows(self.comm, values, self._point_order)

@@ -12,7 +12,11 @@ and splits a homogeneous state into a mixed local fixed point. Ties within a rel
 ``tie_tolerance`` are therefore broken the same way everywhere: away from the current
 assignment (to a distinct state), so the iteration does not stop at a tie. Such moves never
 increase the global distance; the solver stops when only tie moves remain and the global
-distance no longer falls (two data points tied for good would otherwise alternate).
+distance no longer falls (two data points tied for good would otherwise alternate). Ties
+need the second neighbour (a k = 2 query, about 1.5x the cost of k = 1); they arise not only
+when the loads change but inside the iterations too (a random start passes through nearly
+homogeneous states), so every search checks them; ``tie_tolerance = 0`` turns this off.
+Duplicate data points (equal states, different indices) are never a change of assignment.
 """
 
 from __future__ import annotations
@@ -85,6 +89,16 @@ class DataProjection:
             sig[sel] = r.dataset.stress[index[sel]]
         return eps, sig
 
+    def changed(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Points whose assigned material state differs between assignments ``a`` and ``b``
+        (a different index holding the same state is no change)."""
+        out = a != b
+        for r, sel in enumerate(self._members):
+            s = sel[out[sel]]
+            if s.size:
+                out[s] = np.any(self._z[r][a[s]] != self._z[r][b[s]], axis=1)
+        return out
+
     def random_assignment(self, global_index: np.ndarray, n_global: int, seed: int) -> np.ndarray:
         """Seeded random data indices (paper §2.1, first step), independent of the partition:
         the draw of a point depends only on its global number."""
@@ -99,8 +113,9 @@ class DataProjection:
         """Eq. (14): per-point nearest data index and local distance d_e (eq. 8).
 
         ``previous`` (optional): the current assignment; it bounds the search (if
-        ``warm_start``) and loses ties (see the module docstring). Returns (index, d_e,
-        tie_move) where ``tie_move`` marks points that left a tied current assignment.
+        ``warm_start``) and loses ties (see the module docstring).
+        Returns (index, d_e, tie_move), ``tie_move`` marking points that left a tied
+        current assignment.
         """
         M = eps.shape[0]
         idx = np.empty(M, dtype=np.int64)
@@ -116,7 +131,7 @@ class DataProjection:
             prev = previous[sel]
             d_prev = np.sqrt(((z - self._z[r][prev]) ** 2).sum(axis=1))
             upper = d_prev * (1.0 + 2.0 * self.tie_tolerance) if warm_start else None
-            k = min(2, len(reg.dataset))
+            k = min(2 if self.tie_tolerance > 0 else 1, len(reg.dataset))
             d, i = nearest(self._index[r], z, upper, k=k)
             if k == 1:
                 dist[sel], idx[sel] = d, i

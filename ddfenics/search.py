@@ -9,6 +9,7 @@ queries far from the data otherwise cost 10-50x more.
 
 from __future__ import annotations
 
+import os
 from typing import Protocol
 
 import numpy as np
@@ -49,19 +50,24 @@ class CKDTreeIndex:
 
 
 class PyKDTreeIndex:
-    """pykdtree (OpenMP-parallel C k-d tree; threads follow OMP_NUM_THREADS)."""
+    """pykdtree (OpenMP-parallel C k-d tree); ``workers`` OpenMP threads per query
+    (-1: all cores), enforced with threadpoolctl."""
 
     name = "pykdtree"
 
     def __init__(self, points: np.ndarray, workers: int = 1, leafsize: int = 16) -> None:
         from pykdtree.kdtree import KDTree
+        from threadpoolctl import ThreadpoolController
 
         self.n = points.shape[0]
+        self.workers = (os.cpu_count() or 1) if workers == -1 else max(1, int(workers))
         self._tree = KDTree(np.ascontiguousarray(points), leafsize=leafsize)
+        self._threads = ThreadpoolController()
 
     def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
-        d, i = self._tree.query(np.ascontiguousarray(x), k=k,
-                                distance_upper_bound=None if not np.isfinite(bound) else float(bound))
+        with self._threads.limit(limits=self.workers, user_api="openmp"):
+            d, i = self._tree.query(np.ascontiguousarray(x), k=k,
+                                    distance_upper_bound=None if not np.isfinite(bound) else float(bound))
         i = i.astype(np.int64, copy=False)
         i[~np.isfinite(d)] = self.n
         return d, i
@@ -119,17 +125,53 @@ BACKENDS: dict[str, type] = {
     "brute": BruteForceIndex,
 }
 
-#: Default backend, chosen from bench/search.py (see docs/benchmarks.md).
-DEFAULT_BACKEND = "ckdtree"
+#: Default backend, chosen from bench/search.py (docs/benchmarks.md): pykdtree built and
+#: queried 10-35 % faster than cKDTree at N = 1e3..1e6, M = 5e3..5e4, one thread each.
+DEFAULT_BACKEND = "pykdtree"
 
 
-def build_index(points: npt.ArrayLike, backend: str = DEFAULT_BACKEND, workers: int = 1) -> NeighbourIndex:
-    """Build an exact neighbour index of ``points`` (N, dim) with the named backend."""
+class PrincipalAxes:
+    """Rigid rotation of a point set onto its principal axes: x -> (x - mean) V^T.
+
+    Distances are unchanged, so the search stays exact; but data lying near a low-dimensional
+    subspace (elastic-like data in the 12-D whitened phase space lie near the 6-D subspace
+    sig = C eps) become axis-aligned, which the k-d tree's axis-parallel cells prune far better
+    (about 2x fewer work per query measured on DD states, bench/search.py).
+    """
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.mean = points.mean(axis=0)
+        _, _, vt = np.linalg.svd(points - self.mean, full_matrices=False)
+        self._rot = np.ascontiguousarray(vt.T)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return (np.asarray(x, dtype=np.float64) - self.mean) @ self._rot
+
+
+class RotatedIndex:
+    """A neighbour index built in, and queried through, a distance-preserving rotation."""
+
+    def __init__(self, points: np.ndarray, backend: str, workers: int) -> None:
+        self.rotation = PrincipalAxes(points)
+        self._index = BACKENDS[backend](np.ascontiguousarray(self.rotation(points)), workers=workers)
+        self.name = self._index.name
+        self.n = self._index.n
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        return self._index.query(np.ascontiguousarray(self.rotation(x)), k=k, bound=bound)
+
+
+def build_index(points: npt.ArrayLike, backend: str = DEFAULT_BACKEND, workers: int = 1,
+                rotate: bool = True) -> NeighbourIndex:
+    """Build an exact neighbour index of ``points`` (N, dim) with the named backend,
+    by default on the principal axes of the points (:class:`PrincipalAxes`)."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown search backend {backend!r}; available: {sorted(BACKENDS)}")
     p = np.ascontiguousarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[0] == 0:
         raise ValueError(f"cannot build a search index over an array of shape {p.shape}: need (N>0, dim)")
+    if rotate and p.shape[0] > p.shape[1] and backend != "brute":
+        return RotatedIndex(p, backend, workers)
     return BACKENDS[backend](p, workers=workers)
 
 

@@ -116,7 +116,7 @@ class DDSolver:
             ts = perf_counter()
             new_idx, dist, tie_move = proj.project(eps, sig, idx, self.warm_start)
             t_search += perf_counter() - ts
-            moved = new_idx != idx
+            moved = proj.changed(new_idx, idx)
             n_changed, n_strict = self.comm.allreduce(
                 np.array([np.count_nonzero(moved), np.count_nonzero(moved & ~tie_move)]), op=MPI.SUM).tolist()
             changed.append(n_changed)

@@ -1,0 +1,76 @@
+"""Benchmark of the exact search backends in the 12-D whitened phase space (paper eq. 14).
+
+For data sets of N random linear elastic states and M query states (mechanical states near
+the data, as in a DD iteration), prints build time, cold query time and warm query time
+(bounded by the distance to a previous assignment: the nearest point of a slightly
+perturbed query), per backend, all in one process so that ratios hold on a noisy machine.
+
+    .venv/bin/python bench/search.py [--json] [--quick] [--backends ckdtree pykdtree sklearn]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from ddfenics.metric import Metric
+from ddfenics.search import build_index, nearest
+
+
+def _states(n: int, metric: Metric, rng: np.random.Generator, scale: float = 0.05) -> np.ndarray:
+    eps = rng.uniform(-scale, scale, size=(n, 6))
+    return metric.whiten(eps, eps @ metric.C.T)
+
+
+def run(sizes_N, sizes_M, backends, repeat: int = 3) -> list[dict]:
+    metric = Metric.isotropic(100.0, 0.3)
+    rng = np.random.default_rng(0)
+    rows = []
+    for N in sizes_N:
+        data = _states(N, metric, rng)
+        for M in sizes_M:
+            # queries: mechanical states = data-like states plus an off-data perturbation
+            q = _states(M, metric, rng) + rng.normal(scale=0.02, size=(M, 12))
+            q_prev = q + rng.normal(scale=0.002, size=q.shape)
+            for b in backends:
+                t0 = time.perf_counter()
+                index = build_index(data, b)
+                t_build = time.perf_counter() - t0
+                t_cold, t_warm = np.inf, np.inf
+                _, i_prev = index.query(q_prev)
+                upper = np.sqrt(((q - data[i_prev]) ** 2).sum(axis=1))
+                for _ in range(repeat):
+                    t0 = time.perf_counter()
+                    d, i = index.query(q)
+                    t_cold = min(t_cold, time.perf_counter() - t0)
+                    t0 = time.perf_counter()
+                    d2, i2 = nearest(index, q, upper)
+                    t_warm = min(t_warm, time.perf_counter() - t0)
+                assert np.array_equal(i, i2)
+                rows.append({"backend": b, "N": N, "M": M, "build_s": t_build, "query_cold_s": t_cold,
+                             "query_warm_s": t_warm})
+                print(f"{b:9s} N={N:8d} M={M:6d} build {t_build:8.4f} s  cold {t_cold:8.4f} s  "
+                      f"warm {t_warm:8.4f} s", flush=True)
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true", help="print the results as JSON at the end")
+    ap.add_argument("--quick", action="store_true", help="N up to 1e5, M = 5e3 only")
+    ap.add_argument("--backends", nargs="+", default=["ckdtree", "pykdtree", "sklearn"])
+    args = ap.parse_args()
+    N = [10**3, 10**4, 10**5] if args.quick else [10**3, 10**4, 10**5, 10**6]
+    M = [5000] if args.quick else [5000, 50000]
+    rows = run(N, M, args.backends)
+    if args.json:
+        print(json.dumps({"benchmark": "search", "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+                          "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
