@@ -11,7 +11,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	$(PY) workflows/quickstart.py --out $(OUT)
+	$(PY) workflows/elastic_cylinder.py --quick --out $(OUT)
 
 test: setup
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)

@@ -248,7 +248,9 @@ class ConstraintSet:
 
     def elastic_state(self) -> tuple[np.ndarray, np.ndarray]:
         """The linear elastic solution with the metric as stiffness: K u = f, u = g on the
-        Dirichlet boundary; returns (B u, C B u). Used to inform a first assignment."""
+        Dirichlet boundary, platens in equilibrium with their forces; returns (B u, C B u)
+        and leaves the platen displacements in the platens. Used to inform a first
+        assignment, and as the linear elastic FE reference."""
         if self.t is None:
             raise RuntimeError("set_time(t) must be called before elastic_state()")
         bd = self.boundary
@@ -261,6 +263,8 @@ class ConstraintSet:
         self._solve(self.u)
         eps = self.points.evaluate(self._eps_u)
         force = self._force_platens()
+        for p in bd.platens:
+            p.delta = p.target
         if force:
             # platen equilibrium of the elastic state: G delta = F + f.u1 - sum w eps1.C eps0
             w = self.points.weights
@@ -270,6 +274,7 @@ class ConstraintSet:
             for k, i in enumerate(force):
                 eps += delta[k] * self._unit[i][1]
                 self.u.x.array[:] += delta[k] * self._unit[i][0].x.array
+                bd.platens[i].delta = float(delta[k])
         return eps, self.apply_metric(eps)
 
     def apply_metric(self, values: np.ndarray) -> np.ndarray:

@@ -93,6 +93,7 @@ class ResultsWriter:
             g = f.create_group("points")
             g["global_index"], g["cell"] = info["point_global_index"], info["point_cell"]
             g["region"], g["weight"], g["x"] = info["point_region"], info["point_weight"], info["point_x"]
+            f.create_dataset("regions/metric", data=np.array([r.metric.C for r in problem.regions]))
             c = f.create_group("cells")
             c["volume"], c["region"] = info["cell_volume"], info["cell_region"]
             f.create_group("nodes")["x"] = self._nodes.coordinates
@@ -159,7 +160,8 @@ class DDResults:
     """Read access to a results file written by :class:`ResultsWriter` (arrays in global order).
 
     Attributes: ``t, iterations, converged, global_distance, reactions, platens`` (per step);
-    ``weight, region, cell, x`` (per material point); ``cell_volume, cell_region``; and the
+    ``weight, region, cell, x`` (per material point); ``cell_volume, cell_region``; ``metrics``
+    (the metric C of each region); and the
     fields via :meth:`field` (``eps, sig, eps_star, sig_star, index, distance,
     cell_distance, u``), shape (steps, ...).
     """
@@ -187,10 +189,29 @@ class DDResults:
             self.cell_volume = f["cells/volume"][()]
             self.cell_region = f["cells/region"][()]
             self.node_x = f["nodes/x"][()]
+            self.metrics = f["regions/metric"][()]
 
     @property
     def n_steps(self) -> int:
         return len(self.t)
+
+    @property
+    def n_cells(self) -> int:
+        return len(self.cell_volume)
+
+    def cell_mean(self, name: str, steps: slice | int | np.ndarray = slice(None)) -> np.ndarray:
+        """Volume-weighted element averages of a point field: (steps, cells, ...), or
+        (cells, ...) for a single step."""
+        v = self.field(name, steps)
+        one = not isinstance(steps, slice) and np.ndim(steps) == 0
+        if one:
+            v = v[None]
+        trailing = v.shape[2:]
+        v = v.reshape(v.shape[0], self.n_cells, self.nq, -1)
+        w = self.weight.reshape(self.n_cells, self.nq)
+        out = np.einsum("scqk,cq->sck", v, w) / self.cell_volume[None, :, None]
+        out = out.reshape(out.shape[:2] + trailing)
+        return out[0] if one else out
 
     def field(self, name: str, steps: slice | int | np.ndarray = slice(None)) -> np.ndarray:
         """A stored field for the selected steps."""

@@ -300,3 +300,20 @@ def test_cylinder_triaxial_with_platen_is_exact():
         assert info.platens[0] == pytest.approx(eps_x[2] * H, rel=1e-10)
         if t <= 1.0:
             assert info.reactions[test.platen_index] == pytest.approx(-test.pressure(t) * area, rel=1e-10)
+
+
+def test_linear_elastic_reference_with_platen_matches_the_analytic_triaxial_state():
+    """The FE reference itself: isotropic stage with a force-controlled platen, then axial
+    displacement from where it stopped; homogeneous exact answer at every step."""
+    msh, ft = tagged_box((3, 3, 5), (1.0, 1.0, H))
+    from ddfenics.triaxial import TriaxialTest
+
+    test = TriaxialTest(H, 1.0, P0, n_isotropic=2, n_axial=3)
+    bcs, loads = test.conditions()
+    pb = DDProblem(vector_space(msh), [Region(MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6))), METRIC)],
+                   bcs, loads, facet_tags=ft)
+    fe = LinearElasticFE(pb, METRIC.C)
+    for t in test.times():
+        eps, sig = fe.solve(t)
+        eps_x, sig_x = test.exact_elastic(E, NU, t)
+        assert np.abs(eps - eps_x).max() < 1e-13 and np.abs(sig - sig_x).max() < 1e-11

@@ -1,0 +1,43 @@
+"""Run a DD simulation to files: the results time series, ParaView output and progress lines."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+
+from .problem import DDProblem
+from .results import ParaViewWriter, ResultsWriter
+from .solver import DDSolver, StepInfo
+
+
+def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLike, *, seed: int = 0,
+           initial: str | np.ndarray = "random", max_iterations: int = 200, paraview: bool = True,
+           log: Callable[[str], None] | None = print, label: str = "", metadata: dict | None = None,
+           writers: Iterable = ()) -> Path:
+    """Solve ``problem`` over ``times``; write ``results.h5`` (and ``paraview.xdmf``) in ``out_dir``.
+
+    ``writers``: more objects with ``write(solver, info)``, called after every step.
+    Prints one line per load step (rank 0): step, time, DD iterations, global distance.
+    Returns the path of the results file. The file is marked complete only if every step ran.
+    """
+    out = Path(out_dir)
+    solver = DDSolver(problem, max_iterations=max_iterations, seed=seed, initial=initial)
+    rank0 = problem.points.comm.rank == 0
+    times = list(times)
+
+    def progress(info: StepInfo) -> None:
+        if log is not None and rank0:
+            log(f"  {label}step {info.step + 1}/{len(times)} t={info.t:.3f}: {info.iterations} DD iterations, "
+                f"global distance {info.global_distance:.4e}{'' if info.converged else ' (NOT converged)'}")
+
+    path = out / "results.h5"
+    with contextlib.ExitStack() as stack:
+        files = [stack.enter_context(ResultsWriter(path, problem, metadata))]
+        if paraview:
+            files.append(stack.enter_context(ParaViewWriter(out / "paraview.xdmf", problem)))
+        solver.run(times, files + list(writers), progress)
+    return path

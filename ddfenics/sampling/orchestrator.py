@@ -1,0 +1,252 @@
+"""The adaptive goal-oriented sampling loop (paper §3, Fig. 3), on disk and resumable.
+
+Each iteration: a DD simulation with the current data sets -> coverage analysis ->
+clustering of the poorly covered states or paths, per region -> one lower-scale experiment
+per cluster -> expansion of the region's data set. It stops after ``max_iterations`` DD
+simulations, when the global distance at the final step falls below ``global_distance_tol``,
+or when there is nothing left to sample (no poorly covered sample, or no cluster).
+
+Everything an iteration produces is kept under ``workdir/iterations/NNN/``:
+``datasets.h5`` (the data sets the DD simulation used), the DD results and ParaView files,
+``analysis.npz`` (coverage, labels, representatives), ``responses/`` (the lower-scale
+results) and, written last and atomically, ``record.json``. An interrupted run resumes after
+its last iteration with a record and ends with the same result as an uninterrupted one
+(the DD solver, the clustering and the oracles are deterministic for given seeds).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..dataset import MaterialDataSet, load_datasets, save_datasets
+from ..metric import Metric
+from ..oracle import Oracle
+from ..results import DDResults
+from .clustering import Clustering
+from .coverage import Coverage
+from .experiments import mechanical_path, state_path
+from .expansion import expand
+
+#: simulate(datasets, iteration, out_dir) -> path of the results file it wrote
+Simulation = Callable[[dict[str, MaterialDataSet], int, Path], Path]
+#: evaluate(iteration, results, datasets) -> extra fields of the iteration record
+Evaluation = Callable[[int, DDResults, dict[str, MaterialDataSet]], dict[str, Any]]
+
+
+@dataclass
+class RegionSampling:
+    """How the data set of one region grows.
+
+    oracle : its lower-scale model.
+    metric : the metric of the region (whitening for the clustering, duplicates).
+    control : the stress-control mask of the experiments (ncomp bools, True = stress
+        controlled), or a callable ``(iteration, step) -> mask``: the control type may change
+        per iteration (§4.2.6) and along the loading (e.g. stress control in an isotropic
+        stage, then eps_zz and the other stresses in the axial stage). ``step`` is the stored
+        DD step a state comes from, or that an increment of a path ends at.
+    """
+
+    oracle: Oracle
+    metric: Metric
+    control: np.ndarray | Callable[[int, int], np.ndarray] = field(default_factory=lambda: np.zeros(6, dtype=bool))
+
+    def mask(self, iteration: int, step: int) -> np.ndarray:
+        m = self.control(iteration, step) if callable(self.control) else self.control
+        m = np.asarray(m, dtype=bool)
+        if m.shape != (self.metric.ncomp,):
+            raise ValueError(f"control mask must have {self.metric.ncomp} entries, got shape {m.shape}")
+        return m
+
+
+@dataclass
+class SamplingOptions:
+    """Options of the loop (defaults from the paper)."""
+
+    mode: str = "state"                        # "state" (§4.1) or "path" (§4.2)
+    max_iterations: int = 12
+    global_distance_tol: float = 0.0
+    threshold: float | str = "median"
+    clustering: Clustering = field(default_factory=Clustering)
+    volume_weight: str = "relative"            # path mode: see Coverage.analyse
+    duplicate_tolerance: float = 1e-9
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("state", "path"):
+            raise ValueError(f"mode must be 'state' or 'path', got {self.mode!r}")
+        if self.max_iterations < 1:
+            raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
+
+
+class AdaptiveSampling:
+    """The sampling loop of §3.
+
+    Parameters
+    ----------
+    workdir : where every iteration is kept (created; an existing run there is resumed).
+    simulate : runs the DD simulation of the problem with given data sets (see ``Simulation``).
+    regions : one :class:`RegionSampling` per data set name.
+    initial : the initial data sets (used only when the run starts afresh).
+    options : :class:`SamplingOptions`.
+    evaluate : optional extra per-iteration metrics (errors against a reference, ...).
+    log : progress printer (default ``print``).
+    """
+
+    def __init__(self, workdir: str | os.PathLike, simulate: Simulation, regions: Mapping[str, RegionSampling],
+                 initial: Mapping[str, MaterialDataSet], options: SamplingOptions | None = None,
+                 evaluate: Evaluation | None = None, log: Callable[[str], None] = print) -> None:
+        self.workdir = Path(workdir)
+        self.simulate = simulate
+        self.regions = dict(regions)
+        missing = set(initial) ^ set(self.regions)
+        if missing:
+            raise ValueError(f"initial data sets and regions must name the same regions; mismatch: {sorted(missing)}")
+        self.initial = dict(initial)
+        self.options = options or SamplingOptions()
+        self.evaluate = evaluate
+        self.log = log
+
+    # ------------------------------------------------------------------ paths
+    def iteration_dir(self, k: int) -> Path:
+        return self.workdir / "iterations" / f"{k:03d}"
+
+    def records(self) -> list[dict[str, Any]]:
+        """Records of the completed iterations, in order."""
+        out = []
+        k = 0
+        while (self.iteration_dir(k) / "record.json").exists():
+            out.append(json.loads((self.iteration_dir(k) / "record.json").read_text()))
+            k += 1
+        return out
+
+    # ------------------------------------------------------------------ the loop
+    def run(self) -> list[dict[str, Any]]:
+        """Run (or resume) the loop; returns the records of all iterations."""
+        records = self.records()
+        if records and records[-1].get("stop"):
+            self.log(f"sampling: run in {self.workdir} already finished ({records[-1]['stop']})")
+            return records
+        k = len(records)
+        if k == 0:
+            self.iteration_dir(0).mkdir(parents=True, exist_ok=True)
+            save_datasets(self.iteration_dir(0) / "datasets.h5", self.initial)
+        else:
+            self.log(f"sampling: resuming after iteration {k - 1}")
+        while True:
+            rec = self._iteration(k)
+            records.append(rec)
+            self._write_summary(records)
+            if rec.get("stop"):
+                self.log(f"sampling: stop after iteration {k}: {rec['stop']}")
+                return records
+            k += 1
+
+    def _iteration(self, k: int) -> dict[str, Any]:
+        t0 = time.perf_counter()
+        opt = self.options
+        d = self.iteration_dir(k)
+        datasets = load_datasets(d / "datasets.h5")
+        size = sum(len(ds) for ds in datasets.values())
+        self.log(f"sampling: iteration {k}: DD simulation with {size} data points "
+                 f"({', '.join(f'{n}: {len(ds)}' for n, ds in datasets.items())})")
+        results = DDResults(self.simulate(datasets, k, d))
+        if not results.complete:
+            raise RuntimeError(f"iteration {k}: the DD results file {results.path} is incomplete")
+        cov = Coverage.analyse(results, opt.mode, opt.threshold, volume_weight=opt.volume_weight)
+        rec: dict[str, Any] = {
+            "iteration": k, "database_size": size, "dataset_sizes": {n: len(ds) for n, ds in datasets.items()},
+            "global_distance": float(results.global_distance[-1]),
+            "global_distance_per_step": results.global_distance.tolist(),
+            "median_local_distance": cov.median, "threshold": cov.threshold,
+            "n_poorly_covered": cov.n_poorly_covered, "converged_steps": int(results.converged.sum()),
+            "n_steps": results.n_steps,
+        }
+        if self.evaluate is not None:
+            rec.update(self.evaluate(k, results, datasets))
+        last = k + 1 >= opt.max_iterations
+        stop = None
+        if rec["global_distance"] <= opt.global_distance_tol:
+            stop = f"global distance {rec['global_distance']:.3e} <= tolerance {opt.global_distance_tol:.3e}"
+        elif cov.n_poorly_covered == 0:
+            stop = "no poorly covered element"
+        new_sets, n_clusters, n_exp, n_added, analysis = datasets, 0, 0, 0, {}
+        if stop is None and not last:
+            new_sets, n_clusters, n_exp, n_added, analysis = self._expand(k, results, cov, datasets)
+            if n_exp == 0:
+                stop = "no cluster: nothing to sample"
+        elif stop is None:
+            stop = f"iteration budget ({opt.max_iterations} DD simulations) reached"
+        np.savez(d / "analysis.npz", coverage_distance=cov.distance, coverage_cell=cov.cell, coverage_step=cov.step,
+                 coverage_region=cov.region, poorly_covered=cov.poorly_covered, **analysis)
+        rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, stop=stop,
+                   wall_time_s=time.perf_counter() - t0)
+        self.log(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
+                 f"{cov.n_poorly_covered} poorly covered, {n_clusters} cluster(s), {n_added} point(s) added, "
+                 f"{rec['wall_time_s']:.1f} s")
+        if stop is None:
+            nd = self.iteration_dir(k + 1)
+            nd.mkdir(parents=True, exist_ok=True)
+            save_datasets(nd / "datasets.h5", new_sets)
+        tmp = d / "record.json.tmp"
+        tmp.write_text(json.dumps(rec, indent=1))
+        os.replace(tmp, d / "record.json")
+        return rec
+
+    def _expand(self, k: int, results: DDResults, cov: Coverage, datasets: dict[str, MaterialDataSet]):
+        opt = self.options
+        eps = results.cell_mean("eps")   # (steps, cells, ncomp)
+        sig = results.cell_mean("sig")
+        new_sets = dict(datasets)
+        n_clusters = n_exp = n_added = 0
+        analysis: dict[str, np.ndarray] = {}
+        (self.iteration_dir(k) / "responses").mkdir(exist_ok=True)
+        for r, name in enumerate(results.regions):
+            if name not in self.regions:
+                raise ValueError(f"the DD results have a region {name!r} without a RegionSampling")
+            rs = self.regions[name]
+            sel = np.flatnonzero(cov.poorly_covered & (cov.region == r))
+            if sel.size == 0:
+                continue
+            cells, steps = cov.cell[sel], cov.step[sel]
+            if opt.mode == "state":
+                e, s = eps[steps, cells], sig[steps, cells]
+                samples = rs.metric.whiten(e, s)
+            else:
+                e, s = eps[:, cells].transpose(1, 0, 2), sig[:, cells].transpose(1, 0, 2)
+                samples = rs.metric.whiten(e, s)
+            clusters = opt.clustering.fit(samples, cov.distance[sel])
+            path_masks = np.stack([rs.mask(k, j) for j in range(1, results.n_steps)]) if opt.mode == "path" else None
+            paths = []
+            for rep, label in zip(clusters.representatives, clusters.representative_label):
+                meta = {"iteration": k, "region": name, "cluster": int(label), "cell": int(cells[rep]),
+                        "step": int(steps[rep])}
+                paths.append(state_path(e[rep], s[rep], rs.mask(k, int(steps[rep])), meta) if opt.mode == "state"
+                             else mechanical_path(e[rep], s[rep], path_masks, meta))
+            responses = rs.oracle.run_many(paths) if paths else []
+            for i, resp in enumerate(responses):
+                resp.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}.npz")
+            new_sets[name], report = expand(datasets[name], responses, rs.metric,
+                                            which="last" if opt.mode == "state" else "all",
+                                            duplicate_tolerance=opt.duplicate_tolerance, iteration=k,
+                                            source=f"oracle:{rs.oracle.name}", produced_by="AdaptiveSampling",
+                                            clusters=[int(c) for c in clusters.representative_label])
+            n_clusters += clusters.n_clusters
+            n_exp += len(paths)
+            n_added += report.n_added
+            analysis |= {f"{name}_samples": sel, f"{name}_labels": clusters.labels,
+                         f"{name}_representatives": sel[clusters.representatives] if len(clusters.representatives)
+                         else np.zeros(0, np.int64),
+                         f"{name}_radius": np.array(clusters.radius), f"{name}_min_samples": np.array(clusters.min_samples)}
+        return new_sets, n_clusters, n_exp, n_added, analysis
+
+    def _write_summary(self, records: list[dict[str, Any]]) -> None:
+        tmp = self.workdir / "summary.json.tmp"
+        tmp.write_text(json.dumps({"iterations": records}, indent=1))
+        os.replace(tmp, self.workdir / "summary.json")

@@ -1,0 +1,185 @@
+"""Adaptive goal-oriented sampling (paper §3, §4.1): coverage, DBSCAN, expansion, the loop."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from sklearn.cluster import DBSCAN
+
+from support import tagged_box, vector_space
+
+from ddfenics.dataset import MaterialDataSet, load_datasets
+from ddfenics.metric import Metric
+from ddfenics.oracle import LinearElasticOracle
+from ddfenics.problem import DDProblem
+from ddfenics.projection import Region
+from ddfenics.reference import ErrorHistory, LinearElasticFE
+from ddfenics.response import ResponsePath
+from ddfenics.results import DDResults
+from ddfenics.run import run_dd
+from ddfenics.sampling.clustering import Clustering, path_distance_matrix
+from ddfenics.sampling.coverage import Coverage
+from ddfenics.sampling.experiments import control_mask, state_path
+from ddfenics.sampling.expansion import expand
+from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
+from ddfenics.triaxial import TriaxialTest
+
+E, NU, P0, H = 100.0, 0.3, 10.0, 2.3
+METRIC = Metric.isotropic(E, NU)
+
+
+def test_dbscan_defaults_follow_the_paper():
+    rng = np.random.default_rng(0)
+    d = rng.random(137)
+    r, s = Clustering().parameters(d)
+    assert r == pytest.approx(0.1 * d.mean()) and s == math.ceil(137 / 10)
+    # labels are sklearn's DBSCAN with those parameters; representative = member nearest the mean
+    X = np.concatenate([rng.normal(0, 0.005, (60, 12)), rng.normal(1, 0.005, (50, 12)), rng.uniform(-3, 3, (27, 12))])
+    c = Clustering().fit(X, np.full(len(X), 0.3))
+    ref = DBSCAN(eps=0.03, min_samples=14).fit(X).labels_
+    assert np.array_equal(c.labels, ref) and c.n_clusters == 2
+    for rep, lab in zip(c.representatives, c.representative_label):
+        members = np.flatnonzero(c.labels == lab)
+        assert rep == members[np.argmin(((X[members] - X[members].mean(0)) ** 2).sum(1))]
+    # noise policy "sample": the most poorly covered noise samples become representatives too
+    dist = np.linspace(1, 2, len(X))
+    c2 = Clustering(radius=0.03, min_samples=14, noise="sample", max_noise_samples=4).fit(X, dist)
+    noise = np.flatnonzero(c2.labels < 0)
+    assert list(c2.representatives[2:]) == list(noise[np.argsort(-dist[noise])][:4])
+    with pytest.raises(ValueError, match="noise must be one of"):
+        Clustering(noise="drop")
+
+
+def test_path_metric_is_eq25():
+    rng = np.random.default_rng(1)
+    eps, sig = rng.normal(size=(5, 7, 6)), rng.normal(size=(5, 7, 6))
+    D = path_distance_matrix(METRIC.whiten(eps, sig))
+    for i in range(5):
+        for j in range(5):
+            d2 = METRIC.local_distance_sq(eps[i], sig[i], eps[j], sig[j]).sum()
+            assert D[i, j] == pytest.approx(np.sqrt(d2), rel=1e-12)
+
+
+def test_expansion_records_provenance_and_skips_duplicates():
+    ds = MaterialDataSet(np.eye(6)[:3] * 0.01, np.eye(6)[:3] @ METRIC.C.T * 0.01)
+    eps = np.array([[0, 0, 0, 0, 0, 0], ds.strain[1]])
+    r1 = ResponsePath(eps, eps @ METRIC.C.T)                       # its end state exists already
+    e2 = np.array([[0, 0, 0, 0, 0, 0], [0.02, 0, 0, 0, 0, 0]])
+    r2, r3 = ResponsePath(e2, e2 @ METRIC.C.T), ResponsePath(e2, e2 @ METRIC.C.T)  # twins
+    new, rep = expand(ds, [r1, r2, r3], METRIC, which="last", iteration=4, source="oracle:test")
+    assert (rep.n_added, rep.n_duplicates) == (1, 2) and len(new) == 4
+    assert new.provenance[-1]["iteration"] == 4 and new.provenance[-1]["source"] == "oracle:test"
+    assert np.allclose(new.strain[-1], e2[1])
+
+
+def test_coverage_threshold_and_path_distance(tmp_path):
+    res = _small_run(tmp_path, MaterialDataSet(*_elastic(np.random.default_rng(3).uniform(-0.2, 0.05, (300, 6)))))
+    r = DDResults(res)
+    cov = Coverage.analyse(r, "state")
+    d = r.field("cell_distance")
+    assert cov.threshold == pytest.approx(np.median(d)) and cov.n_poorly_covered == int((d > np.median(d)).sum())
+    covp = Coverage.analyse(r, "path", volume_weight="absolute")
+    assert np.allclose(covp.distance, (r.cell_volume[None] * d).sum(axis=0))
+    assert Coverage.analyse(r, "state", threshold="q0.9").n_poorly_covered < cov.n_poorly_covered
+    with pytest.raises(ValueError, match="threshold"):
+        Coverage.analyse(r, threshold="mean")
+
+
+def _elastic(eps):
+    return eps, eps @ METRIC.C.T
+
+
+def _small_case():
+    msh, ft = tagged_box((2, 2, 4), (1.0, 1.0, H))
+    V = vector_space(msh)
+    test = TriaxialTest(H, 1.0, P0, 0.15, n_isotropic=1, n_axial=4)
+    bcs, loads = test.conditions()
+    return V, ft, test, bcs, loads
+
+
+def _small_run(tmp_path, data):
+    V, ft, test, bcs, loads = _small_case()
+    pb = DDProblem(V, [Region(data, METRIC, name="m")], bcs, loads, facet_tags=ft)
+    return run_dd(pb, test.times(), tmp_path / "run", paraview=False, log=None)
+
+
+def _loop(workdir, crash_at=None, iterations=6):
+    V, ft, test, bcs, loads = _small_case()
+    times = test.times()
+
+    def problem(d):
+        return DDProblem(V, [Region(d, METRIC, name="m")], bcs, loads, facet_tags=ft)
+
+    fe = LinearElasticFE(problem(MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)))), METRIC.C)
+    ref = []
+    for t in times:
+        sig = fe.solve(t)[1]
+        ref.append((fe.u.x.array.copy(), sig))
+
+    def simulate(datasets, k, out):
+        if crash_at is not None and k == crash_at:
+            raise KeyboardInterrupt("simulated crash")
+        pb = problem(datasets["m"])
+        err = ErrorHistory(pb, ref.__getitem__)
+        path = run_dd(pb, times, out, paraview=False, log=None, writers=[err])
+        (out / "errors.json").write_text(json.dumps(err.summary()))
+        return path
+
+    def evaluate(k, results, datasets):
+        return json.loads((results.path.parent / "errors.json").read_text())
+
+    rng = np.random.default_rng(0)
+    centres = [test.exact_elastic(E, NU, t)[0] for t in (1.0, 1.6)]
+    init = MaterialDataSet(*_elastic(np.concatenate([c + rng.normal(scale=0.015, size=(25, 6)) for c in centres])))
+    mask = control_mask("zz")
+    regions = {"m": RegionSampling(LinearElasticOracle(E, NU), METRIC,
+                                   lambda it, step: np.ones(6, bool) if times[step] <= 1 else mask)}
+    opts = SamplingOptions(max_iterations=iterations, clustering=Clustering(radius_factor=0.3, min_samples_fraction=0.05))
+    return AdaptiveSampling(workdir, simulate, regions, {"m": init}, opts, evaluate, log=lambda s: None)
+
+
+def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
+    loop = _loop(tmp_path / "a")
+    rec = loop.run()
+    gd = [r["global_distance"] for r in rec]
+    eu = [r["displacement_error"] for r in rec]
+    es = [r["stress_error"] for r in rec]
+    print(f"\nglobal distance {gd}\nu-error {eu}\nsig-error {es}\nsizes {[r['database_size'] for r in rec]}")
+    # observed on this problem over 6 iterations: distance /400, u-error /5.1, sig-error /2.5
+    assert gd[-1] < gd[0] / 50
+    assert eu[-1] < eu[0] / 3 and es[-1] < es[0] / 1.8
+    assert rec[-1]["database_size"] > rec[0]["database_size"]
+    # representatives come from poorly covered samples and are cluster members nearest the mean
+    a = np.load(loop.iteration_dir(0) / "analysis.npz")
+    reps, samples = a["m_representatives"], a["m_samples"]
+    assert len(reps) == rec[0]["n_experiments"] > 0
+    assert np.all(a["poorly_covered"][reps]) and np.all(np.isin(reps, samples))
+    # the experiments' responses were appended with provenance of iteration 0
+    ds1 = load_datasets(loop.iteration_dir(1) / "datasets.h5")["m"]
+    assert ds1.provenance[-1]["iteration"] == 0 and ds1.provenance[-1]["source"] == "oracle:linear_elastic"
+
+
+def test_interrupted_run_resumes_to_the_same_result(tmp_path):
+    full = _loop(tmp_path / "full", iterations=4).run()
+    with pytest.raises(KeyboardInterrupt):
+        _loop(tmp_path / "cut", crash_at=2, iterations=4).run()
+    assert len(_loop(tmp_path / "cut", iterations=4).records()) == 2
+    resumed = _loop(tmp_path / "cut", iterations=4).run()
+    strip = lambda recs: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in recs]
+    assert strip(resumed) == strip(full)
+    a = load_datasets(tmp_path / "full/iterations/003/datasets.h5")["m"]
+    b = load_datasets(tmp_path / "cut/iterations/003/datasets.h5")["m"]
+    assert np.array_equal(a.strain, b.strain) and np.array_equal(a.stress, b.stress)
+
+
+def test_elastic_oracle_follows_mixed_control():
+    o = LinearElasticOracle(E, NU)
+    target_eps = np.array([0.0, 0.0, -0.1, 0, 0, 0])
+    target_sig = np.array([-10.0, -10.0, 0, 0, 0, 0])
+    r = o.run(state_path(target_eps, target_sig, control_mask("zz")))
+    assert r.strain[-1, 2] == pytest.approx(-0.1)
+    assert np.allclose(r.stress[-1, [0, 1, 3, 4, 5]], [-10, -10, 0, 0, 0], atol=1e-12)
+    assert np.allclose(r.stress[-1], METRIC.C @ r.strain[-1])
+    with pytest.raises(ValueError, match="unknown component"):
+        control_mask("zw")

@@ -1,0 +1,40 @@
+"""The case scripts run end to end and write what they promise (small settings)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(script: str, *args: str, timeout: int = 600) -> None:
+    p = subprocess.run([sys.executable, str(ROOT / "workflows" / script), *args], cwd=ROOT,
+                       capture_output=True, text=True, timeout=timeout)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+
+
+def test_elastic_cylinder_workflow(tmp_path):
+    out = tmp_path / "el"
+    _run("elastic_cylinder.py", "--quick", "--iterations", "3", "--out", str(out))
+    summary = json.loads((out / "summary.json").read_text())
+    its = summary["iterations"]
+    assert len(its) == 3
+    keys = {"iteration", "database_size", "global_distance", "median_local_distance", "n_poorly_covered",
+            "n_clusters", "displacement_error", "stress_error", "wall_time_s", "baselines"}
+    assert keys <= set(its[0])
+    assert {"random", "grid"} == set(its[0]["baselines"])
+    assert its[-1]["database_size"] > its[0]["database_size"]
+    assert summary["data_efficiency"]["target_displacement_error"] == its[-1]["displacement_error"]
+    for fig in ("fig5_initial_data", "fig6_datasets", "fig7a_distances", "fig7b_global_distance",
+                "response_stress", "response_volumetric", "error_vs_size"):
+        assert (out / f"{fig}.png").stat().st_size > 10_000
+    assert (out / "iterations/002/paraview.xdmf").exists()
+    # resuming a finished run does not redo it
+    _run("elastic_cylinder.py", "--quick", "--iterations", "3", "--out", str(out))
+    assert json.loads((out / "summary.json").read_text())["iterations"] == its
+
+
+def test_quickstart(tmp_path):
+    _run("quickstart.py", "--out", str(tmp_path / "qs"), "--points", "2000")
+    assert (tmp_path / "qs/results.h5").exists() and (tmp_path / "qs/paraview.xdmf").exists()
