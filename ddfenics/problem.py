@@ -13,6 +13,7 @@ from .material_points import MaterialPoints  # noqa: I001  (dolfinx_solver first
 import numpy as np
 from dolfinx import fem, mesh as dmesh
 
+from .admissible import Admissibility, AdmissibleProjection
 from .bcs import BodyForce, Dirichlet, Pressure, Traction
 from .constraint import ConstraintSet
 from .projection import DataProjection, Region
@@ -41,6 +42,11 @@ class DDProblem:
     search_workers : threads per search query (keep 1 under MPI).
     tie_tolerance : relative distance within which data points tie (see
         :mod:`ddfenics.projection`); 0 leaves ties to round-off.
+    history : an :class:`~ddfenics.admissible.Admissibility` rule makes the problem history
+        dependent (paper §2.2): the search admits only states reachable from each point's
+        current material state, committed at converged steps.
+    initial_state : history only: the initial material state, as one data index per region
+        (e.g. the consolidated state) or an (M,) array of region-local indices.
     """
 
     def __init__(self, V: fem.FunctionSpace, regions: Sequence[Region],
@@ -48,7 +54,8 @@ class DDProblem:
                  facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
                  quadrature_degree: int | None = None, linear_solver: str = "mumps-lu",
                  search_backend: str = DEFAULT_BACKEND, search_workers: int = 1,
-                 tie_tolerance: float = 1e-8) -> None:
+                 tie_tolerance: float = 1e-8, history: Admissibility | None = None,
+                 initial_state: Sequence[int] | np.ndarray | None = None) -> None:
         msh = V.mesh
         gdim = msh.geometry.dim
         if V.ufl_element().reference_value_shape != (gdim,) or V.ufl_element().family_name not in ("P", "Q", "Lagrange"):
@@ -71,8 +78,21 @@ class DDProblem:
         self.points = MaterialPoints(V, self.quadrature_degree, cell_region)
         self.constraint = ConstraintSet(V, self.points, [r.metric for r in regions], dirichlet, loads,
                                         facet_tags, cell_tags, [r.tag for r in regions], linear_solver)
-        self.projection = DataProjection(regions, self.points.region, search_backend, search_workers,
-                                         tie_tolerance)
+        if history is None:
+            if initial_state is not None:
+                raise ValueError("initial_state is only meaningful with history=Admissibility(...)")
+            self.projection = DataProjection(regions, self.points.region, search_backend, search_workers,
+                                             tie_tolerance)
+        else:
+            if initial_state is None:
+                raise ValueError("a history-dependent problem needs initial_state: the data index of the "
+                                 "initial material state of each region (or of each material point)")
+            state = np.asarray(initial_state, dtype=np.int64)
+            if state.shape == (len(regions),):
+                state = state[self.points.region]
+            self.projection = AdmissibleProjection(regions, self.points.region, state, history, search_backend,
+                                                   search_workers, tie_tolerance)
+        self.history = history
 
     def _cell_regions(self, regions: Sequence[Region], cell_tags: dmesh.MeshTags | None) -> np.ndarray:
         msh = self.mesh

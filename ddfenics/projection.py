@@ -16,7 +16,8 @@ distance no longer falls (two data points tied for good would otherwise alternat
 need the second neighbour (a k = 2 query, about 1.5x the cost of k = 1); they arise not only
 when the loads change but inside the iterations too (a random start passes through nearly
 homogeneous states), so every search checks them; ``tie_tolerance = 0`` turns this off.
-Duplicate data points (equal states, different indices) are never a change of assignment.
+Duplicate data points (states within 1e-9 of the data set's RMS norm in the whitened space,
+different indices) are never a change of assignment, and never a tie to move to.
 """
 
 from __future__ import annotations
@@ -55,6 +56,16 @@ class Region:
                              f"the metric {self.metric.ncomp}")
 
 
+def _distinct_rows(key: np.ndarray, tol: float) -> np.ndarray:
+    """Indices of the first occurrence of every distinct row (rows equal after rounding to
+    ``tol``), in increasing order."""
+    if tol <= 0 or key.shape[0] < 2:
+        return np.arange(key.shape[0])
+    q = np.round(key / tol)
+    _, first = np.unique(q, axis=0, return_index=True)
+    return np.sort(first)
+
+
 class DataProjection:
     """Nearest-neighbour projection of the mechanical states onto the regions' data sets.
 
@@ -77,7 +88,27 @@ class DataProjection:
         self.ncomp = self.regions[0].metric.ncomp
         self._members = [np.flatnonzero(self.point_region == r) for r in range(len(self.regions))]
         self._z = [r.metric.whiten(r.dataset.strain, r.dataset.stress) for r in self.regions]
-        self._index = [build_index(z, backend, workers) for z in self._z]
+        self._same = [1e-9 * float(np.sqrt((z**2).sum(axis=1).mean())) for z in self._z]
+        #: per region: the data indices of distinct states (duplicates are searched once)
+        self._rep = [_distinct_rows(self._key(r), self._same[r]) for r in range(len(self.regions))]
+        self._index = [build_index(z[rep], backend, workers) for z, rep in zip(self._z, self._rep)]
+
+    def _key(self, r: int) -> np.ndarray:
+        """What makes two data points the same state: (eps, sig) in the whitened space."""
+        return self._z[r]
+
+    def _nearest(self, r: int, z: np.ndarray, upper: np.ndarray | None = None, k: int = 1
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """k nearest distinct data points (data indices; ``len(dataset)`` where missing)."""
+        rep = self._rep[r]
+        d, i = nearest(self._index[r], z, upper, k=min(k, rep.size))
+        n = len(self.regions[r].dataset)
+        out = np.where(i < rep.size, rep[np.minimum(i, rep.size - 1)], n)
+        if k > rep.size:  # fewer distinct states than asked: pad as missing
+            pad = k - rep.size
+            d = np.concatenate([d.reshape(len(z), -1), np.full((len(z), pad), np.inf)], axis=1)
+            out = np.concatenate([out.reshape(len(z), -1), np.full((len(z), pad), n)], axis=1)
+        return d, out
 
     def states(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Material states (eps*, sig*) of per-point data indices."""
@@ -89,6 +120,10 @@ class DataProjection:
             sig[sel] = r.dataset.stress[index[sel]]
         return eps, sig
 
+    def distinct(self, r: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Whether data points ``a`` and ``b`` of region ``r`` hold different states."""
+        return ((self._z[r][a] - self._z[r][b]) ** 2).sum(axis=-1) > self._same[r] ** 2
+
     def changed(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Points whose assigned material state differs between assignments ``a`` and ``b``
         (a different index holding the same state is no change)."""
@@ -96,7 +131,7 @@ class DataProjection:
         for r, sel in enumerate(self._members):
             s = sel[out[sel]]
             if s.size:
-                out[s] = np.any(self._z[r][a[s]] != self._z[r][b[s]], axis=1)
+                out[s] = self.distinct(r, a[s], b[s])
         return out
 
     def random_assignment(self, global_index: np.ndarray, n_global: int, seed: int) -> np.ndarray:
@@ -126,20 +161,20 @@ class DataProjection:
                 continue
             z = reg.metric.whiten(eps[sel], sig[sel])
             if previous is None:
-                dist[sel], idx[sel] = nearest(self._index[r], z)
+                dist[sel], idx[sel] = self._nearest(r, z)
                 continue
             prev = previous[sel]
             d_prev = np.sqrt(((z - self._z[r][prev]) ** 2).sum(axis=1))
             upper = d_prev * (1.0 + 2.0 * self.tie_tolerance) if warm_start else None
-            k = min(2 if self.tie_tolerance > 0 else 1, len(reg.dataset))
-            d, i = nearest(self._index[r], z, upper, k=k)
+            k = 2 if self.tie_tolerance > 0 and self._rep[r].size > 1 else 1
+            d, i = self._nearest(r, z, upper, k=k)
             if k == 1:
                 dist[sel], idx[sel] = d, i
                 continue
-            second = np.minimum(i[:, 1], len(reg.dataset) - 1)
-            pick_second = (i[:, 0] == prev) & (i[:, 1] < len(reg.dataset)) & \
-                (d[:, 1] <= d[:, 0] * (1.0 + self.tie_tolerance) + 1e-300) & \
-                np.any(self._z[r][second] != self._z[r][prev], axis=1)
+            n = len(reg.dataset)
+            first, second = np.minimum(i[:, 0], n - 1), np.minimum(i[:, 1], n - 1)
+            pick_second = ~self.distinct(r, first, prev) & (i[:, 1] < n) & \
+                (d[:, 1] <= d[:, 0] * (1.0 + self.tie_tolerance) + 1e-300)
             col = pick_second.astype(np.int64)
             rows = np.arange(sel.size)
             dist[sel], idx[sel] = d[rows, col], i[rows, col]

@@ -103,6 +103,9 @@ class ResultsWriter:
             for name in _POINT_FIELDS:
                 fs.create_dataset(name, (0, M, nc), maxshape=(None, M, nc), chunks=(1, M, nc), dtype=np.float64)
             fs.create_dataset("index", (0, M), maxshape=(None, M), chunks=(1, M), dtype=np.int64)
+            if problem.history is not None:
+                for name in ("free_energy", "dissipation"):
+                    fs.create_dataset(name, (0, M), maxshape=(None, M), chunks=(1, M), dtype=np.float64)
             fs.create_dataset("distance", (0, M), maxshape=(None, M), chunks=(1, M), dtype=np.float64)
             fs.create_dataset("cell_distance", (0, n_cells), maxshape=(None, n_cells), chunks=(1, n_cells),
                               dtype=np.float64)
@@ -123,6 +126,9 @@ class ResultsWriter:
         pts = self.problem.points
         data = {name: pts.gather_points(getattr(solver, name)) for name in _POINT_FIELDS}
         data["index"] = pts.gather_points(solver.index)
+        if self.problem.history is not None:
+            A, D = self.problem.projection.energies(solver.index)
+            data["free_energy"], data["dissipation"] = pts.gather_points(A), pts.gather_points(D)
         data["distance"] = pts.gather_points(solver.distance)
         data["cell_distance"] = pts.gather_cells(pts.cell_rms(solver.distance))
         data["u"] = self._nodes.values()
@@ -163,7 +169,8 @@ class DDResults:
     ``weight, region, cell, x`` (per material point); ``cell_volume, cell_region``; ``metrics``
     (the metric C of each region); and the
     fields via :meth:`field` (``eps, sig, eps_star, sig_star, index, distance,
-    cell_distance, u``), shape (steps, ...).
+    cell_distance, u``, and for history-dependent problems ``free_energy, dissipation`` of
+    the material states), shape (steps, ...).
     """
 
     def __init__(self, path: str | os.PathLike) -> None:

@@ -21,7 +21,7 @@ from .problem import DDProblem
 
 log = logging.getLogger("ddfenics")
 
-INITIAL_ASSIGNMENTS = ("random", "elastic")
+INITIAL_ASSIGNMENTS = ("random", "elastic", "current")
 
 
 class ConvergenceWarning(UserWarning):
@@ -53,12 +53,14 @@ class DDSolver:
     seed : seed of the random first assignment.
     warm_start : bound each search by the distance to the current assignment.
     initial : first assignment: "random" (seeded, paper §2.1), "elastic" (the data points
-        nearest to the linear elastic solution whose stiffness is the metric C), or an (M,)
-        array of region-local data indices (an informed assignment, §4.2.5-4.2.6).
+        nearest to the linear elastic solution whose stiffness is the metric C), "current"
+        (history-dependent problems: the initial material states), or an (M,) array of
+        region-local data indices (an informed assignment, §4.2.5-4.2.6). Default: "current"
+        for history-dependent problems, "random" otherwise.
     """
 
     def __init__(self, problem: DDProblem, max_iterations: int = 200, seed: int = 0,
-                 warm_start: bool = True, initial: str | np.ndarray = "random") -> None:
+                 warm_start: bool = True, initial: str | np.ndarray | None = None) -> None:
         if max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
         self.problem = problem
@@ -68,6 +70,11 @@ class DDSolver:
         pts = problem.points
         self.comm: MPI.Comm = pts.comm
         self.index: np.ndarray | None = None
+        history = problem.history is not None
+        if initial is None:
+            initial = "current" if history else "random"
+        if isinstance(initial, str) and initial == "current" and not history:
+            raise ValueError("initial='current' needs a history-dependent problem")
         if isinstance(initial, str):
             if initial not in INITIAL_ASSIGNMENTS:
                 raise ValueError(f"unknown initial assignment {initial!r}; choose one of {INITIAL_ASSIGNMENTS} "
@@ -102,6 +109,8 @@ class DDSolver:
         if self.index is None:
             if self.initial == "random":
                 self.index = proj.random_assignment(pts.global_index, pts.n_global, self.seed)
+            elif self.initial == "current":
+                self.index = proj.current.copy()
             else:
                 self.index = proj.project(*cs.elastic_state())[0]
         idx = self.index
@@ -139,6 +148,8 @@ class DDSolver:
                           stacklevel=2)
         self.index = idx
         cs.advance()
+        if pb.history is not None:
+            proj.advance(idx)   # history advances only here, at the end of a load step
         self.eps, self.sig, self.eps_star, self.sig_star, self.distance = eps, sig, eps_star, sig_star, dist
         gd = float(np.sqrt(pts.integral(dist**2)))
         timings = {k: cs.timings[k] - tm0[k] for k in cs.timings} | {"search": t_search}

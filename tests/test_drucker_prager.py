@@ -308,3 +308,14 @@ def test_oracle_protocol(tmp_path):
     back = ResponsePath.load(out[1].save(tmp_path / "r.npz"))
     assert np.array_equal(back.dissipation, out[1].dissipation)
     assert set(back.diagnostics) == {"external_work", "frictional_dissipation"}
+
+
+def test_oracle_strain_origin():
+    path = LoadingPath(triaxial(5, -1e-3).increments, TRIAXIAL)
+    ref = DruckerPragerOracle(initial_stress=SIG0).run(path)
+    free = DruckerPragerOracle(initial_stress=SIG0, strain_origin="stress_free").run(path)
+    assert np.array_equal(ref.strain[0], np.zeros(6))
+    assert np.allclose(free.strain - free.strain[0], ref.strain, atol=1e-15)
+    assert np.allclose(free.strain[0], DruckerPrager().initial_state(1, SIG0).strain[0])
+    with pytest.raises(ValueError, match="strain_origin"):
+        DruckerPragerOracle(strain_origin="zero")

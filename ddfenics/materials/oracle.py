@@ -30,11 +30,17 @@ class DruckerPragerOracle:
         ``isotropic_stress(100.0)``); ``None``: stress free. It must be elastic.
     substeps : sub-increments per path increment; further options of
         :func:`~ddfenics.materials.driver.drive` are passed through ``drive_options``.
+    strain_origin : "reference" (default): strains are measured from the reference state, as a
+        unit cell measures them from its consolidated state (row 0 of every response is zero
+        strain at ``initial_stress``); "stress_free": from the unstressed material.
     """
 
     def __init__(self, model: DruckerPrager | None = None,
                  initial_stress: npt.ArrayLike | None = None, substeps: int = 1,
-                 **drive_options: float) -> None:
+                 strain_origin: str = "reference", **drive_options: float) -> None:
+        if strain_origin not in ("reference", "stress_free"):
+            raise ValueError(f"strain_origin must be 'reference' or 'stress_free', got {strain_origin!r}")
+        self.strain_origin = strain_origin
         self.model = DruckerPrager() if model is None else model
         self.initial_stress = None if initial_stress is None else np.array(initial_stress, float)
         if self.initial_stress is not None:
@@ -49,10 +55,12 @@ class DruckerPragerOracle:
         self.name = "drucker_prager"
         self.parameters = {**self.model.parameters, "substeps": self.substeps,
                            "initial_stress": None if self.initial_stress is None
-                           else self.initial_stress.tolist(), **drive_options}
+                           else self.initial_stress.tolist(), "strain_origin": strain_origin, **drive_options}
 
     def run(self, path: LoadingPath) -> ResponsePath:
         response = drive(self.model, path, self.initial_stress, self.substeps, **self.drive_options)
+        if self.strain_origin == "reference":
+            response.strain = response.strain - response.strain[0]
         response.metadata = {**path.metadata, "model": self.name, "parameters": self.parameters}
         return response
 

@@ -1,0 +1,460 @@
+r"""Conventional FE reference: Newton-Raphson with return mapping at the quadrature points.
+
+:class:`ConstitutiveFE` solves the small-strain boundary value problem of a DD problem with a
+constitutive model (e.g. :class:`~ddfenics.materials.drucker_prager.DruckerPrager`) in place
+of the data: the answer a history-dependent DD solution must approach (issue 4, "Validation
+2"), and the conventional solve it is timed against (issue 7).
+
+Discretisation. Displacement u in a vector Lagrange space (P1 on hexahedra or tetrahedra),
+material points e with volume weights w_e at the Gauss points of the DD problem
+(:class:`~ddfenics.material_points.MaterialPoints`, same quadrature), Mandel strain
+``ε_e = ε⁰_e + B_e u`` where ``ε⁰`` is the strain of the initial material state (zero, or
+``C⁻¹σ⁰`` under an initial stress σ⁰: the body starts at σ⁰ with u = 0). Each region r has
+its own model; at load step k+1 (time t) the model maps ``ε_e`` and the state committed at
+step k to ``σ_e`` and the consistent tangent ``C_e = ∂σ_e/∂ε_e`` (backward-Euler return
+mapping). Newton's method on
+
+    R(u) = Σ_e w_e B_eᵀ σ_e(ε_e) - f(t) = 0   at the free dofs,    u = g(t) on Γ_D,
+
+    K_i Δu = -R(u_i),   K_i = Σ_e w_e B_eᵀ C_e B_e,   u_{i+1} = u_i + Δu,
+
+with K re-assembled and re-factorised (MUMPS LU: K is non-symmetric for non-associated flow)
+at every iteration; the first iteration of a step uses the tangent and stress of the last
+converged state and imposes the new Dirichlet values (lifting), later ones have homogeneous
+Dirichlet increments. Convergence: ``|R_free| <= rtol · max(|F_int|, |f|)`` (Euclidean norms;
+``F_int = Σ_e w_e B_eᵀ σ_e`` over all dofs, so the scale includes the reactions), checked after
+every solve (at least one per step). A failing step is halved up to ``max_halvings`` times,
+then :class:`NewtonConvergenceError` names it. The material history is committed only at
+converged (sub)steps.
+
+Outputs per step: material strain, stress, free energy A and dissipation D at the points
+((M, 6) / (M,)), the displacement, the reaction of every Dirichlet condition (the residual
+summed over its dofs, :meth:`ddfenics.boundary.BoundaryData.reactions`), Newton iterations,
+residual history and timings; and the external work, cumulated by the trapezoidal rule
+
+    W_{k+1} = W_k + ½ (P_k + P_{k+1}) · (u_{k+1} - u_k),   P = f at free dofs, F_int on Γ_D
+
+(loads plus support reactions). For a model with the exact mid-point energy identity (the
+Drucker-Prager model, identity (*) of :mod:`ddfenics.materials.drucker_prager`) the balance
+``W = Σ_e w_e (A_e + D_e) - Σ_e w_e A_e(0)`` holds to the Newton tolerance.
+
+Boundary conditions and loads come from :mod:`ddfenics.bcs` through
+:class:`~ddfenics.boundary.BoundaryData`: Dirichlet, Pressure, Traction, BodyForce; a rigid
+:class:`~ddfenics.bcs.Platen` in displacement mode is a plain Dirichlet condition. A
+force-controlled platen is not supported (it would add the platen force as an equation of the
+Newton system): :class:`NotImplementedError` at the step that asks for one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from time import perf_counter
+from typing import TYPE_CHECKING, Any
+
+from ..material_points import MaterialPoints  # noqa: I001  (dolfinx_solver first)
+import numpy as np
+import ufl
+from dolfinx import fem, mesh as dmesh
+import dolfinx.fem.petsc as fpetsc
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from ..bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
+from ..boundary import BoundaryData
+from ..fem_utils import mandel_strain, quadrature_space
+from .driver import MaterialModel
+
+if TYPE_CHECKING:
+    from ..problem import DDProblem
+
+TIMERS = ("evaluate", "constitutive", "assemble", "factorise", "solve")
+
+
+class NewtonConvergenceError(RuntimeError):
+    """Newton's method failed on the load step from ``t_start`` to ``t``."""
+
+    def __init__(self, t_start: float, t: float, detail: str, residuals: Sequence[float]) -> None:
+        self.t_start, self.t, self.residuals = t_start, t, list(residuals)
+        seq = ", ".join(f"{r:.2e}" for r in self.residuals[-6:])
+        super().__init__(f"load step t = {t_start:g} -> {t:g}: Newton iteration failed ({detail}); "
+                         f"last relative residuals [{seq}]")
+
+
+@dataclass
+class NewtonStep:
+    """Summary of one converged call of :meth:`ConstitutiveFE.solve`.
+
+    ``residuals`` holds, per converged sub-step (one without halving), the relative residual
+    after each Newton iteration; ``iterations`` counts all iterations (linear solves) of the
+    step, failed attempts included; ``timings`` are the wall times (s) of the step.
+    """
+
+    t: float
+    iterations: int
+    residuals: list[list[float]]
+    reactions: np.ndarray
+    timings: dict[str, float]
+    substeps: int = 1
+    halvings: int = 0
+
+
+def cell_regions(msh: dmesh.Mesh, region_tags: Sequence[int | None],
+                 cell_tags: dmesh.MeshTags | None) -> np.ndarray:
+    """Region index of every owned cell from the cell tag of each region (as in DDProblem)."""
+    n = msh.topology.index_map(msh.topology.dim).size_local
+    tags = list(region_tags)
+    if len(tags) == 1 and tags[0] is None:
+        return np.zeros(n, dtype=np.int64)
+    if cell_tags is None:
+        raise ValueError("several regions (or a region with a tag) need cell_tags")
+    if any(t is None for t in tags):
+        raise ValueError("with several regions, every region needs a cell tag")
+    out = np.full(n, -1, dtype=np.int64)
+    for i, tag in enumerate(tags):
+        cells = cell_tags.find(int(tag))
+        cells = cells[cells < n]
+        if msh.comm.allreduce(len(cells)) == 0:
+            raise ValueError(f"region {i}: no cell carries tag {tag}")
+        if np.any(out[cells] >= 0):
+            raise ValueError(f"region {i} (tag {tag}) overlaps another region")
+        out[cells] = i
+    missing = msh.comm.allreduce(int(np.count_nonzero(out < 0)))
+    if missing:
+        raise ValueError(f"{missing} cell(s) belong to no region (region tags {tags})")
+    return out
+
+
+def _region_stresses(initial_stress: Any, n: int) -> list[np.ndarray | None]:
+    """None, one (6,) stress for all regions, or one (6,)/None per region."""
+    if initial_stress is None:
+        return [None] * n
+    if isinstance(initial_stress, Sequence) and any(s is None for s in initial_stress):
+        if len(initial_stress) != n:
+            raise ValueError(f"{len(initial_stress)} initial stresses for {n} regions")
+        return [None if s is None else _region_stresses(s, 1)[0] for s in initial_stress]
+    a = np.asarray(initial_stress, dtype=float)
+    if a.shape == (6,):
+        return [a] * n
+    if a.shape == (n, 6):
+        return list(a)
+    raise ValueError(f"initial_stress must be a 3D Mandel stress (6,) or one per region ({n}, 6), "
+                     f"got shape {a.shape}")
+
+
+class ConstitutiveFE:
+    """Newton-Raphson FE solution with a constitutive model per region (see module doc).
+
+    Parameters
+    ----------
+    V : vector Lagrange displacement space of a 3D mesh.
+    models : one model for all cells, or one per region (``update(eps, state) -> (sigma,
+        tangent, new_state)`` and ``initial_state(n, stress)``, the driver's protocol).
+    dirichlet, loads : :mod:`ddfenics.bcs` specifications (platens in displacement mode only).
+    facet_tags, cell_tags : mesh tags that integer ``where`` / region tags refer to.
+    region_tags : cell tag of each region (``(None,)``: one region, all cells). Ignored with
+        ``points``, whose regions index ``models``.
+    initial_stress : None, a 3D Mandel stress (6,) for all regions, or one per region (an
+        (n_regions, 6) array or a list of (6,)/None): the stress at u = 0, which the loads and
+        supports of the first step must equilibrate (e.g. ``-p0 I`` with a lateral pressure p0).
+    points : material points to use (e.g. a DD problem's); default: built on ``V`` with
+        ``quadrature_degree`` (default :func:`ddfenics.problem.default_quadrature_degree`).
+    rtol : relative residual tolerance; max_iterations : Newton iterations per attempt;
+    max_halvings : how often a failing step may be halved (0: fail at once).
+    """
+
+    def __init__(self, V: fem.FunctionSpace, models: MaterialModel | Sequence[MaterialModel],
+                 dirichlet: Sequence[Dirichlet | Platen] = (),
+                 loads: Sequence[Traction | Pressure | BodyForce] = (),
+                 facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
+                 region_tags: Sequence[int | None] = (None,), initial_stress: Any = None,
+                 points: MaterialPoints | None = None, quadrature_degree: int | None = None,
+                 rtol: float = 1e-10, max_iterations: int = 25, max_halvings: int = 0) -> None:
+        msh = V.mesh
+        if msh.geometry.dim != 3 or V.ufl_element().reference_value_shape != (3,):
+            raise ValueError("ConstitutiveFE needs a vector displacement space on a 3D mesh")
+        self.models = list(models) if isinstance(models, Sequence) else [models]
+        n_regions = len(self.models)
+        if not 0 < rtol < 1e-3:
+            raise ValueError(f"rtol must lie in (0, 1e-3), got {rtol}")
+        if int(max_iterations) != max_iterations or max_iterations < 1:
+            raise ValueError(f"max_iterations must be a positive integer, got {max_iterations}")
+        if int(max_halvings) != max_halvings or max_halvings < 0:
+            raise ValueError(f"max_halvings must be a non-negative integer, got {max_halvings}")
+        if points is None:
+            from ..problem import default_quadrature_degree
+            if len(region_tags) != n_regions:
+                raise ValueError(f"{n_regions} models but {len(region_tags)} region tags")
+            degree = default_quadrature_degree(V) if quadrature_degree is None else int(quadrature_degree)
+            points = MaterialPoints(V, degree, cell_regions(msh, region_tags, cell_tags))
+        else:
+            if points.mesh is not msh:
+                raise ValueError("points live on another mesh than V")
+            if quadrature_degree is not None and quadrature_degree != points.degree:
+                raise ValueError(f"quadrature_degree {quadrature_degree} differs from the points' "
+                                 f"degree {points.degree}")
+            used = msh.comm.allreduce(int(points.region.max(initial=-1)), op=MPI.MAX)
+            if used >= n_regions:
+                raise ValueError(f"the points have {used + 1} regions but {n_regions} models were given")
+        self.V, self.mesh, self.points = V, msh, points
+        self.rtol, self.max_iterations, self.max_halvings = float(rtol), int(max_iterations), int(max_halvings)
+        self.boundary = BoundaryData(V, dirichlet, loads, facet_tags, cell_tags, points.dx)
+
+        # material states of the regions present on this rank (None where a region has no point)
+        self._index = [np.flatnonzero(points.region == r) for r in range(n_regions)]
+        self.states: list[Any] = []
+        stresses = _region_stresses(initial_stress, n_regions)
+        for r, (model, idx) in enumerate(zip(self.models, self._index)):
+            try:
+                self.states.append(model.initial_state(len(idx), stresses[r]) if len(idx) else None)
+            except ValueError as exc:
+                raise ValueError(f"region {r}: {exc}") from None
+        M = points.M
+        self.initial_strain = self._gather("strain", (M, 6))
+        self._sig_n = self._gather("stress", (M, 6))
+        self._C_n = np.zeros((M, 6, 6))
+        for model, idx, st in self._present():
+            self._C_n[idx] = model.update(st.strain, st)[1]
+        self._A0 = points.integral(self._gather("free_energy", (M,)))
+
+        # compiled once: strain expression, residual and tangent forms
+        self.u = fem.Function(V, name="displacement")
+        self._du = fem.Function(V)
+        self._sig_q = points.function()
+        self._C_q = fem.Function(quadrature_space(msh, points.degree, (6, 6)))
+        self._eps_expr = points.strain_expression(self.u)
+        v, w = ufl.TestFunction(V), ufl.TrialFunction(V)
+        self._L = fem.form(ufl.inner(self._sig_q, mandel_strain(v)) * points.dx)
+        self._a = fem.form(ufl.inner(ufl.dot(self._C_q, mandel_strain(w)), mandel_strain(v)) * points.dx)
+        self.K = fpetsc.create_matrix(self._a)
+        self._F, self._R, self._Rfree, self._b = (fpetsc.create_vector(V) for _ in range(4))
+        self._ksp = PETSc.KSP().create(msh.comm)
+        self._ksp.setType("preonly")
+        self._ksp.getPC().setType("lu")
+        self._ksp.getPC().setFactorSolverType("mumps")
+        # committed step: F_int, power vector P, displacement
+        self._assign_quadrature(self._sig_n, self._C_n)
+        self._assemble_internal()
+        self._F_n = self._F.copy()
+        self._P_n = self._F.copy()         # P_0 = F_int of the initial state (= f(0) when equilibrated)
+        self._u_n = self.u.x.petsc_vec.copy()
+        self.t = 0.0
+        self.external_work = 0.0
+        self.reactions = np.zeros(len(self.boundary.bcs_u))
+        self.timings = dict.fromkeys(TIMERS, 0.0)
+        self.n_steps = 0
+        self.total_iterations = 0
+
+    @classmethod
+    def from_problem(cls, problem: "DDProblem", models: MaterialModel | Sequence[MaterialModel],
+                     initial_stress: Any = None, **options: Any) -> "ConstitutiveFE":
+        """The boundary value problem of a DD problem (space, points, boundary conditions,
+        loads, regions), solved with ``models`` (one per region, in the problem's order)."""
+        bd = problem.constraint.boundary
+        return cls(problem.V, models, bd.dirichlet, bd.loads, problem.facet_tags, problem.cell_tags,
+                   initial_stress=initial_stress, points=problem.points, **options)
+
+    # ------------------------------------------------------------------ committed state
+    @property
+    def strain(self) -> np.ndarray:
+        """Material strain ε⁰ + B u at the points, (M, 6)."""
+        return self._gather("strain", (self.points.M, 6))
+
+    @property
+    def stress(self) -> np.ndarray:
+        return self._gather("stress", (self.points.M, 6))
+
+    @property
+    def free_energy(self) -> np.ndarray:
+        return self._gather("free_energy", (self.points.M,))
+
+    @property
+    def dissipation(self) -> np.ndarray:
+        """Cumulative dissipation D at the points, (M,)."""
+        return self._gather("dissipation", (self.points.M,))
+
+    @property
+    def energy_balance(self) -> tuple[float, float]:
+        """(W_ext, Σ_e w_e (A_e + D_e) - Σ_e w_e A_e(0)): equal for an exact model."""
+        stored = self.points.integral(self.free_energy + self.dissipation) - self._A0
+        return self.external_work, stored
+
+    def _present(self):
+        return [(m, idx, st) for m, idx, st in zip(self.models, self._index, self.states) if st is not None]
+
+    def _gather(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        out = np.zeros(shape)
+        for idx, st in zip(self._index, self.states):
+            if st is not None:
+                out[idx] = getattr(st, name)
+        return out
+
+    # ------------------------------------------------------------------ load stepping
+    def solve(self, t: float) -> NewtonStep:
+        """Advance from the committed time to ``t``: Newton, halving failing (sub)steps up to
+        ``max_halvings`` times; the history is committed at every converged (sub)step."""
+        t = float(t)
+        if not t > self.t:
+            raise ValueError(f"load steps must go forward in time: t = {t:g} <= {self.t:g}")
+        step = NewtonStep(t, 0, [], np.zeros(0), dict.fromkeys(TIMERS, 0.0))
+        self._advance(self.t, t, 0, step)
+        step.reactions = self.reactions.copy()
+        step.substeps = len(step.residuals)
+        for k, v in step.timings.items():
+            self.timings[k] += v
+        self.n_steps += 1
+        self.total_iterations += step.iterations
+        return step
+
+    def _advance(self, t0: float, t1: float, depth: int, step: NewtonStep) -> None:
+        ok, history, detail = self._newton(t1, step)
+        if ok:
+            self._commit(t1)
+            step.residuals.append(history)
+            return
+        self._restore()
+        if depth == self.max_halvings:
+            halved = f" after {depth} halving(s)" if depth else ""
+            raise NewtonConvergenceError(t0, t1, detail + halved, history)
+        step.halvings += 1
+        tm = 0.5 * (t0 + t1)
+        self._advance(t0, tm, depth + 1, step)
+        self._advance(tm, t1, depth + 1, step)
+
+    def _set_time(self, t: float) -> PETSc.Vec:
+        f = self.boundary.set_time(t)
+        for p in self.boundary.platens:
+            if p.mode == "force":
+                raise NotImplementedError(
+                    f"dirichlet[{p.index}] is a force-controlled platen at t = {t:g}: ConstitutiveFE "
+                    "supports platens in displacement mode only; prescribe the top displacement "
+                    "(Platen in 'displacement' mode or Dirichlet) or apply the force as a Traction/"
+                    "Pressure on the face")
+        return f
+
+    def _newton(self, t: float, step: NewtonStep) -> tuple[bool, list[float], str]:
+        """Newton iterations from the committed state to time ``t`` (u and trial states in
+        place). Returns (converged, relative residuals, reason of a failure)."""
+        f = self._set_time(t)
+        tm = step.timings
+        history: list[float] = []
+        # start from the committed stress, tangent and internal force
+        self._assign_quadrature(self._sig_n, self._C_n)
+        self._F_n.copy(self._F)
+        trial: list[Any] = list(self.states)
+        for _ in range(self.max_iterations):
+            step.iterations += 1
+            t0 = perf_counter()
+            self.K.zeroEntries()
+            fpetsc.assemble_matrix(self.K, self._a, bcs=self.boundary.bcs_u)
+            self.K.assemble()
+            with self._b.localForm() as b_local:
+                b_local.set(0.0)
+            fpetsc.apply_lifting(self._b, [self._a], bcs=[self.boundary.bcs_u], x0=[self.u.x.petsc_vec],
+                                 alpha=-1.0)
+            self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            self._b.axpy(1.0, self._F)                                    # b = R(u) = F_int - f, lifted
+            self._b.axpy(-1.0, f)
+            fpetsc.set_bc(self._b, self.boundary.bcs_u, x0=self.u.x.petsc_vec, alpha=-1.0)
+            t1 = perf_counter()
+            try:
+                self._ksp.setOperators(self.K)
+                self._ksp.setUp()                                         # MUMPS LU factorisation
+                t2 = perf_counter()
+                self._ksp.solve(self._b, self._du.x.petsc_vec)
+            except PETSc.Error as exc:
+                return False, history, f"linear solver error {exc}"
+            t3 = perf_counter()
+            tm["assemble"] += t1 - t0
+            tm["factorise"] += t2 - t1
+            tm["solve"] += t3 - t2
+            if self._ksp.getConvergedReason() < 0:
+                return False, history, f"linear solve failed (KSP reason {self._ksp.getConvergedReason()})"
+            self.u.x.petsc_vec.axpy(-1.0, self._du.x.petsc_vec)           # u <- u + Δu, Δu = -du
+            self.u.x.scatter_forward()
+            t4 = perf_counter()
+            eps = self.initial_strain + self.points.evaluate(self._eps_expr)
+            t5 = perf_counter()
+            if not np.all(np.isfinite(eps)):
+                return False, history, "non-finite displacement"
+            sig, C = self._sig_n.copy(), self._C_n.copy()
+            for r, (model, idx, st) in enumerate(zip(self.models, self._index, self.states)):
+                if st is not None:
+                    sig[idx], C[idx], trial[r] = model.update(eps[idx], st)
+            t6 = perf_counter()
+            self._assign_quadrature(sig, C)
+            self._assemble_internal()
+            self._R.waxpy(-1.0, f, self._F)
+            self._R.copy(self._Rfree)
+            fpetsc.set_bc(self._Rfree, self.boundary.bcs_homogeneous)
+            scale = max(self._F.norm(), f.norm())
+            r = self._Rfree.norm() / scale if scale > 0 else self._Rfree.norm()
+            t7 = perf_counter()
+            tm["evaluate"] += t5 - t4
+            tm["constitutive"] += t6 - t5
+            tm["assemble"] += t7 - t6
+            history.append(float(r))
+            if not np.isfinite(r):
+                return False, history, "non-finite residual"
+            if r <= self.rtol:
+                self._trial = (trial, sig, C)
+                return True, history, ""
+        return False, history, f"no convergence in {self.max_iterations} iterations"
+
+    def _commit(self, t: float) -> None:
+        """Commit the converged (sub)step: states, external work, reactions, platens."""
+        trial, sig, C = self._trial
+        self.states = list(trial)
+        self._sig_n, self._C_n = sig, C
+        P = self._F.copy()
+        P.axpy(-1.0, self._Rfree)                                         # f at free dofs, F_int on Γ_D
+        du = self.u.x.petsc_vec.copy()
+        du.axpy(-1.0, self._u_n)
+        P_sum = P.copy()
+        P_sum.axpy(1.0, self._P_n)
+        self.external_work += 0.5 * P_sum.dot(du)
+        for vec in (P_sum, du, self._P_n):
+            vec.destroy()
+        self._P_n = P
+        self._F.copy(self._F_n)
+        self.u.x.petsc_vec.copy(self._u_n)
+        self.reactions = self.boundary.reactions(self._R)
+        for p in self.boundary.platens:
+            p.delta = p.target
+        self.boundary.advance()
+        self.t = t
+
+    def _restore(self) -> None:
+        """Back to the committed displacement after a failed attempt."""
+        self._u_n.copy(self.u.x.petsc_vec)
+        self.u.x.scatter_forward()
+
+    # ------------------------------------------------------------------ helpers
+    def _assign_quadrature(self, sig: np.ndarray, C: np.ndarray) -> None:
+        self.points.assign(self._sig_q, sig)
+        self.points.assign(self._C_q, C.reshape(-1, 36))
+
+    def _assemble_internal(self) -> None:
+        """F_int = Σ_e w_e B_eᵀ σ_e from the stress quadrature function (all dofs)."""
+        with self._F.localForm() as F_local:
+            F_local.set(0.0)
+        fpetsc.assemble_vector(self._F, self._L)
+        self._F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+    def residual(self) -> np.ndarray:
+        """Equilibrium residual F_int - f of the last converged step at this rank's owned dofs,
+        Dirichlet rows zeroed (there it is the reaction)."""
+        R = self._F_n.copy()
+        R.axpy(-1.0, self.boundary.f)
+        fpetsc.set_bc(R, self.boundary.bcs_homogeneous)
+        out = R.array.copy()
+        R.destroy()
+        return out
+
+    def destroy(self) -> None:
+        self._ksp.destroy()
+        self.K.destroy()
+        for vec in (self._F, self._R, self._Rfree, self._b, self._F_n, self._P_n, self._u_n):
+            vec.destroy()
+        self.boundary.destroy()
+

@@ -1,0 +1,109 @@
+"""History-dependent DD (paper §2.2): the admissible set of eq. (16)-(17), load-unload-reload."""
+
+import numpy as np
+import pytest
+
+from support import BOTTOM, LATERAL, TOP, tagged_box, vector_space
+
+from ddfenics.admissible import Admissibility
+from ddfenics.bcs import Dirichlet, Pressure
+from ddfenics.dataset import MaterialDataSet
+from ddfenics.loading_path import LoadingPath
+from ddfenics.materials import DruckerPrager, DruckerPragerOracle
+from ddfenics.materials.driver import isotropic_stress
+from ddfenics.metric import Metric
+from ddfenics.problem import DDProblem
+from ddfenics.projection import Region
+from ddfenics.sampling.experiments import control_mask
+from ddfenics.solver import DDSolver
+
+P0, H = 100.0, 2.3
+MODEL = DruckerPrager()
+METRIC = Metric(MODEL.elastic_stiffness(6))
+ORACLE = DruckerPragerOracle(MODEL, initial_stress=isotropic_stress(P0))
+TRIAXIAL = control_mask("zz")
+DE = 5e-4  # data resolution in eps_zz
+
+
+def _path(deps_zz):
+    inc = np.zeros((len(deps_zz), 6))
+    inc[:, 2] = deps_zz
+    return LoadingPath(inc, TRIAXIAL)
+
+
+def _data():
+    """Drained triaxial responses: monotonic to 4 %, and three load-unload-reload cycles."""
+    paths = [np.full(80, -DE)]
+    for j in (1, 2, 3):
+        paths.append(np.concatenate([np.full(20 * j, -DE), np.full(10, DE), np.full(20, -DE)]))
+    responses = [ORACLE.run(_path(p)) for p in paths]
+    ds = MaterialDataSet(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0), np.zeros(0))
+    for k, r in enumerate(responses):
+        ds = ds.appended(r.strain, r.stress, r.free_energy, r.dissipation, np.zeros(r.n_states), np.arange(r.n_states),
+                         source="drucker_prager", path=k)
+    return ds
+
+
+def test_admissibility_rules():
+    rule = Admissibility()
+    e0, s0 = np.zeros(6), isotropic_stress(P0)
+    # elastic step (no dissipation, balance exact), unloading onto a less dissipated state, jump
+    de = np.array([0, 0, -1e-3, 0, 0, 0])
+    C = METRIC.C
+    s1 = s0 + C @ de
+    A0 = 0.5 * s0 @ np.linalg.solve(C, s0)
+    A1 = A0 + 0.5 * (s0 + s1) @ de
+    ok = lambda e, s, A, D, mode="balance", An=A0, Dn=0.0: bool(Admissibility(mode).admissible(
+        e0, s0, np.array(An), np.array(Dn), e, s, np.array(A), np.array(D), 1e-12))
+    assert ok(de, s1, A1, 0.0)                                # elastic: balance exact
+    assert ok(e0, s0, A0, 0.0)                                # staying is admissible
+    assert not ok(de, s1, A1, 0.0, Dn=1.0)                    # dissipation would decrease
+    assert not ok(de, s1, A1 - 0.5, 0.0)                      # creates 0.5 of dissipation it does not record
+    assert ok(de, s1, A1 - 0.5, 0.5)                          # ... unless it records it
+    assert ok(de, s1, A1 - 0.5, 0.0, mode="second_law")       # relaxed: any non-negative dissipation
+    assert not ok(de, s1, A1 + 0.5, 0.0, mode="second_law")   # ... but no energy creation
+    with pytest.raises(ValueError, match="mode"):
+        Admissibility("strict")
+    assert rule.energy_tolerance > 0
+
+
+def _run(history):
+    msh, ft = tagged_box((2, 2, 2), (1.0, 1.0, H))
+    ds = _data()
+    # axial strain schedule: load to 2 %, unload to 1.5 %, reload to 3 % (steps of 0.1 %)
+    ea = np.concatenate([np.arange(1, 21), 20 - np.arange(1, 6), 15 + np.arange(1, 16)]) * 1e-3
+    bcs = [Dirichlet(BOTTOM, 0.0, 2), Dirichlet(TOP, lambda t: -ea[int(round(t)) - 1] * H, 2),
+           Dirichlet(lambda x: np.isclose(x[0], 0) & np.isclose(x[2], 0), 0.0, 0),
+           Dirichlet(lambda x: np.isclose(x[1], 0) & np.isclose(x[2], 0), 0.0, 1)]
+    kw = dict(history=Admissibility(), initial_state=[0]) if history else {}
+    pb = DDProblem(vector_space(msh), [Region(ds, METRIC)], bcs, [Pressure(LATERAL, P0)], facet_tags=ft, **kw)
+    s = DDSolver(pb, initial="current" if history else np.zeros(pb.points.M, dtype=int))
+    out = {"sig": [], "D": [], "eps": []}
+    for t in range(1, len(ea) + 1):
+        info = s.solve_step(float(t))
+        assert info.converged
+        out["sig"].append(s.sig_star.mean(axis=0))
+        out["eps"].append(s.eps_star.mean(axis=0))
+        out["D"].append(ds.dissipation[s.index].mean())
+    # the oracle along the same history, at the data's resolution (0.1 % steps in two)
+    fine = DruckerPragerOracle(MODEL, initial_stress=isotropic_stress(P0), substeps=2)
+    ref = fine.run(_path(np.diff(np.concatenate([[0.0], -ea]))))
+    return {k: np.array(v) for k, v in out.items()}, ref, ea
+
+
+def test_load_unload_reload_is_told_apart():
+    """With the admissible set, unloading follows the elastic branch at constant dissipation
+    and reloading picks up the loading path again; the DD material response equals the
+    oracle's own response along the same strain history. Without it, unloading slides back
+    down the loading path (dissipation decreases)."""
+    dd, ref, ea = _run(history=True)
+    D = dd["D"]
+    assert np.all(np.diff(D) >= -1e-12)                      # second law along the DD history
+    unload = slice(20, 25)
+    assert np.ptp(D[19:25]) < 1e-12 and D[19] > 0             # constant during unloading
+    assert D[-1] > D[19] * 1.2                               # dissipating again after reloading past 2 %
+    err = np.abs(dd["sig"] - ref.stress[1:]).max() / np.abs(ref.stress).max()
+    assert err < 1e-10, err                                  # the data hold these exact states
+    plain, _, _ = _run(history=False)
+    assert plain["D"][unload].min() < D[19] - 0.1 * D[19]     # the plain search unloads along the loading path
+    assert np.abs(plain["sig"] - ref.stress[1:]).max() / np.abs(ref.stress).max() > 1e-2
