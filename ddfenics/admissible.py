@@ -24,10 +24,14 @@ s_0 = 1e-12 x the energy scale of the data set keeps the test meaningful for tra
 that do not move. Staying at the current state (d_eps = dA = dD = 0) is always admissible,
 so the search never comes back empty.
 
-The search (:class:`AdmissibleProjection`) stays exact and fast: the k nearest candidates
-within the distance of the current state (farther ones cannot beat staying) come from the
-k-d tree, are filtered by admissibility in one vectorised pass, and k is widened (x4) only
-for the points where no candidate qualified while closer candidates may remain.
+The search (:class:`AdmissibleProjection`) is fast: the k nearest candidates within the
+distance of the current state (farther ones cannot beat staying) come from the k-d tree, are
+filtered by admissibility in one vectorised pass, and k is widened (x4) only for the points
+where no candidate qualified while closer candidates may remain. It is exact up to
+``k_max`` candidates: a point whose ``k_max`` nearest candidates are all inadmissible (its
+mechanical state lies among states it cannot reach, far from all it can) keeps its current
+state; ``stats["capped"]`` counts such points (bench/admissible_search.py measures both
+regimes).
 """
 
 from __future__ import annotations
@@ -88,11 +92,12 @@ class AdmissibleProjection(DataProjection):
         point (e.g. the consolidated state every response path starts from).
     rule : the :class:`Admissibility` rule.
     k0 : candidates of the first round.
+    k_max : the widest candidate list (see the module docstring).
     """
 
     def __init__(self, regions: Sequence[Region], point_region: np.ndarray, initial_state: np.ndarray,
                  rule: Admissibility | None = None, backend: str = DEFAULT_BACKEND, workers: int = 1,
-                 tie_tolerance: float = 1e-8, k0: int = 16) -> None:
+                 tie_tolerance: float = 1e-8, k0: int = 16, k_max: int = 1024) -> None:
         for r in regions:
             if not r.dataset.has_history:
                 raise ValueError(f"region {r.name!r}: history-dependent DD needs data with free energy and "
@@ -100,14 +105,14 @@ class AdmissibleProjection(DataProjection):
         super().__init__(regions, point_region, backend, workers, tie_tolerance)
         self._key_cache = [self._key(r) for r in range(len(self.regions))]
         self.rule = rule or Admissibility()
-        if k0 < 2:
-            raise ValueError(f"k0 must be >= 2, got {k0}")
-        self.k0 = int(k0)
+        if not 2 <= k0 <= k_max:
+            raise ValueError(f"need 2 <= k0 <= k_max, got k0={k0}, k_max={k_max}")
+        self.k0, self.k_max = int(k0), int(k_max)
         self.current = self._checked_index(initial_state)
         self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), np.abs(r.dataset.dissipation).max(), 1e-300)
                     for r in self.regions]
-        #: counters of the last projection: candidate rounds and widened points
-        self.stats = {"rounds": 0, "widened": 0}
+        #: counters of the last projection: candidate rounds, widened and capped points
+        self.stats = {"rounds": 0, "widened": 0, "capped": 0}
 
     def _key(self, r: int) -> np.ndarray:
         """Two data points are the same material state if (eps, sig, A, D) agree."""
@@ -148,7 +153,7 @@ class AdmissibleProjection(DataProjection):
         idx = self.current.copy()
         dist = np.empty(M)
         tie_move = np.zeros(M, dtype=bool)
-        rounds = widened = 0
+        rounds = widened = capped = 0
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
@@ -189,8 +194,11 @@ class AdmissibleProjection(DataProjection):
                 idx[sel[todo[rows]]] = i[rows, pick]
                 dist[sel[todo[rows]]] = d[rows, pick]
                 more = ~has & valid[:, -1] & (k < n_distinct)   # closer candidates may remain unseen
+                if k >= self.k_max:
+                    capped += int(more.sum())
+                    break
                 todo = todo[more]
                 widened += todo.size
-                k = min(4 * k, n_distinct)
-        self.stats = {"rounds": rounds, "widened": widened}
+                k = min(4 * k, n_distinct, self.k_max)
+        self.stats = {"rounds": rounds, "widened": widened, "capped": capped}
         return idx, dist, tie_move

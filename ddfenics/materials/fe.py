@@ -34,9 +34,11 @@ residual history and timings; and the external work, cumulated by the trapezoida
 
     W_{k+1} = W_k + ½ (P_k + P_{k+1}) · (u_{k+1} - u_k),   P = f at free dofs, F_int on Γ_D
 
-(loads plus support reactions). For a model with the exact mid-point energy identity (the
-Drucker-Prager model, identity (*) of :mod:`ddfenics.materials.drucker_prager`) the balance
-``W = Σ_e w_e (A_e + D_e) - Σ_e w_e A_e(0)`` holds to the Newton tolerance.
+(loads plus support reactions; ``P_0 = F_int`` of the initial state, which is f(0) at the free
+dofs when the initial stress is equilibrated and 0 without one). For a model with the exact
+mid-point energy identity (the Drucker-Prager model, identity (*) of
+:mod:`ddfenics.materials.drucker_prager`) the balance ``W = Σ_e w_e (A_e + D_e) - Σ_e w_e A_e(0)``
+holds to the Newton tolerance.
 
 Boundary conditions and loads come from :mod:`ddfenics.bcs` through
 :class:`~ddfenics.boundary.BoundaryData`: Dirichlet, Pressure, Traction, BodyForce; a rigid
@@ -50,7 +52,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from time import perf_counter
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from ..material_points import MaterialPoints  # noqa: I001  (dolfinx_solver first)
 import numpy as np
@@ -63,10 +65,8 @@ from petsc4py import PETSc
 from ..bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
 from ..boundary import BoundaryData
 from ..fem_utils import mandel_strain, quadrature_space
+from ..problem import DDProblem, default_quadrature_degree
 from .driver import MaterialModel
-
-if TYPE_CHECKING:
-    from ..problem import DDProblem
 
 TIMERS = ("evaluate", "constitutive", "assemble", "factorise", "solve")
 
@@ -85,18 +85,23 @@ class NewtonConvergenceError(RuntimeError):
 class NewtonStep:
     """Summary of one converged call of :meth:`ConstitutiveFE.solve`.
 
-    ``residuals`` holds, per converged sub-step (one without halving), the relative residual
-    after each Newton iteration; ``iterations`` counts all iterations (linear solves) of the
-    step, failed attempts included; ``timings`` are the wall times (s) of the step.
+    ``times`` are the end times of the converged sub-steps (``[t]`` without halving) and
+    ``residuals`` the relative residual after each Newton iteration of each of them;
+    ``iterations`` counts all iterations (linear solves) of the step, failed attempts
+    included; ``halvings`` the failed attempts; ``timings`` the wall times (s) of the step.
     """
 
     t: float
     iterations: int
+    times: list[float]
     residuals: list[list[float]]
     reactions: np.ndarray
     timings: dict[str, float]
-    substeps: int = 1
     halvings: int = 0
+
+    @property
+    def substeps(self) -> int:
+        return len(self.times)
 
 
 def cell_regions(msh: dmesh.Mesh, region_tags: Sequence[int | None],
@@ -152,7 +157,7 @@ class ConstitutiveFE:
         tangent, new_state)`` and ``initial_state(n, stress)``, the driver's protocol).
     dirichlet, loads : :mod:`ddfenics.bcs` specifications (platens in displacement mode only).
     facet_tags, cell_tags : mesh tags that integer ``where`` / region tags refer to.
-    region_tags : cell tag of each region (``(None,)``: one region, all cells). Ignored with
+    region_tags : cell tag of each region (``(None,)``: one region, all cells). Not with
         ``points``, whose regions index ``models``.
     initial_stress : None, a 3D Mandel stress (6,) for all regions, or one per region (an
         (n_regions, 6) array or a list of (6,)/None): the stress at u = 0, which the loads and
@@ -182,12 +187,13 @@ class ConstitutiveFE:
         if int(max_halvings) != max_halvings or max_halvings < 0:
             raise ValueError(f"max_halvings must be a non-negative integer, got {max_halvings}")
         if points is None:
-            from ..problem import default_quadrature_degree
             if len(region_tags) != n_regions:
                 raise ValueError(f"{n_regions} models but {len(region_tags)} region tags")
             degree = default_quadrature_degree(V) if quadrature_degree is None else int(quadrature_degree)
             points = MaterialPoints(V, degree, cell_regions(msh, region_tags, cell_tags))
         else:
+            if tuple(region_tags) != (None,):
+                raise ValueError("give region_tags or points, not both: the points carry the regions")
             if points.mesh is not msh:
                 raise ValueError("points live on another mesh than V")
             if quadrature_degree is not None and quadrature_degree != points.degree:
@@ -213,8 +219,9 @@ class ConstitutiveFE:
         self.initial_strain = self._gather("strain", (M, 6))
         self._sig_n = self._gather("stress", (M, 6))
         self._C_n = np.zeros((M, 6, 6))
-        for model, idx, st in self._present():
-            self._C_n[idx] = model.update(st.strain, st)[1]
+        for model, idx, st in zip(self.models, self._index, self.states):
+            if st is not None:
+                self._C_n[idx] = model.update(st.strain, st)[1]
         self._A0 = points.integral(self._gather("free_energy", (M,)))
 
         # compiled once: strain expression, residual and tangent forms
@@ -232,21 +239,24 @@ class ConstitutiveFE:
         self._ksp.setType("preonly")
         self._ksp.getPC().setType("lu")
         self._ksp.getPC().setFactorSolverType("mumps")
-        # committed step: F_int, power vector P, displacement
+        # committed state at t = 0: F_int, power vector P_0 = F_int (= f(0) at the free dofs
+        # when the initial stress is equilibrated), displacement, reactions
+        f0 = self.boundary.set_time(0.0)
         self._assign_quadrature(self._sig_n, self._C_n)
         self._assemble_internal()
         self._F_n = self._F.copy()
-        self._P_n = self._F.copy()         # P_0 = F_int of the initial state (= f(0) when equilibrated)
+        self._P_n = self._F.copy()
         self._u_n = self.u.x.petsc_vec.copy()
+        self._R.waxpy(-1.0, f0, self._F)
+        self.reactions = self.boundary.reactions(self._R)
         self.t = 0.0
         self.external_work = 0.0
-        self.reactions = np.zeros(len(self.boundary.bcs_u))
         self.timings = dict.fromkeys(TIMERS, 0.0)
         self.n_steps = 0
         self.total_iterations = 0
 
     @classmethod
-    def from_problem(cls, problem: "DDProblem", models: MaterialModel | Sequence[MaterialModel],
+    def from_problem(cls, problem: DDProblem, models: MaterialModel | Sequence[MaterialModel],
                      initial_stress: Any = None, **options: Any) -> "ConstitutiveFE":
         """The boundary value problem of a DD problem (space, points, boundary conditions,
         loads, regions), solved with ``models`` (one per region, in the problem's order)."""
@@ -279,9 +289,6 @@ class ConstitutiveFE:
         stored = self.points.integral(self.free_energy + self.dissipation) - self._A0
         return self.external_work, stored
 
-    def _present(self):
-        return [(m, idx, st) for m, idx, st in zip(self.models, self._index, self.states) if st is not None]
-
     def _gather(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
         out = np.zeros(shape)
         for idx, st in zip(self._index, self.states):
@@ -296,10 +303,9 @@ class ConstitutiveFE:
         t = float(t)
         if not t > self.t:
             raise ValueError(f"load steps must go forward in time: t = {t:g} <= {self.t:g}")
-        step = NewtonStep(t, 0, [], np.zeros(0), dict.fromkeys(TIMERS, 0.0))
+        step = NewtonStep(t, 0, [], [], np.zeros(0), dict.fromkeys(TIMERS, 0.0))
         self._advance(self.t, t, 0, step)
         step.reactions = self.reactions.copy()
-        step.substeps = len(step.residuals)
         for k, v in step.timings.items():
             self.timings[k] += v
         self.n_steps += 1
@@ -307,9 +313,10 @@ class ConstitutiveFE:
         return step
 
     def _advance(self, t0: float, t1: float, depth: int, step: NewtonStep) -> None:
-        ok, history, detail = self._newton(t1, step)
-        if ok:
-            self._commit(t1)
+        history, detail, accepted = self._newton(t1, step)
+        if accepted is not None:
+            self._commit(t1, *accepted)
+            step.times.append(t1)
             step.residuals.append(history)
             return
         self._restore()
@@ -332,9 +339,11 @@ class ConstitutiveFE:
                     "Pressure on the face")
         return f
 
-    def _newton(self, t: float, step: NewtonStep) -> tuple[bool, list[float], str]:
-        """Newton iterations from the committed state to time ``t`` (u and trial states in
-        place). Returns (converged, relative residuals, reason of a failure)."""
+    def _newton(self, t: float, step: NewtonStep
+                ) -> tuple[list[float], str, tuple[list[Any], np.ndarray, np.ndarray] | None]:
+        """Newton iterations from the committed state to time ``t`` (``u`` updated in place).
+        Returns the relative residuals, the reason of a failure and, on convergence, the
+        trial states, stresses and tangents to commit (None on failure)."""
         f = self._set_time(t)
         tm = step.timings
         history: list[float] = []
@@ -363,20 +372,20 @@ class ConstitutiveFE:
                 t2 = perf_counter()
                 self._ksp.solve(self._b, self._du.x.petsc_vec)
             except PETSc.Error as exc:
-                return False, history, f"linear solver error {exc}"
+                return history, f"linear solver error {exc}", None
             t3 = perf_counter()
             tm["assemble"] += t1 - t0
             tm["factorise"] += t2 - t1
             tm["solve"] += t3 - t2
             if self._ksp.getConvergedReason() < 0:
-                return False, history, f"linear solve failed (KSP reason {self._ksp.getConvergedReason()})"
+                return history, f"linear solve failed (KSP reason {self._ksp.getConvergedReason()})", None
             self.u.x.petsc_vec.axpy(-1.0, self._du.x.petsc_vec)           # u <- u + Δu, Δu = -du
             self.u.x.scatter_forward()
             t4 = perf_counter()
             eps = self.initial_strain + self.points.evaluate(self._eps_expr)
             t5 = perf_counter()
             if not np.all(np.isfinite(eps)):
-                return False, history, "non-finite displacement"
+                return history, "non-finite displacement", None
             sig, C = self._sig_n.copy(), self._C_n.copy()
             for r, (model, idx, st) in enumerate(zip(self.models, self._index, self.states)):
                 if st is not None:
@@ -395,15 +404,13 @@ class ConstitutiveFE:
             tm["assemble"] += t7 - t6
             history.append(float(r))
             if not np.isfinite(r):
-                return False, history, "non-finite residual"
+                return history, "non-finite residual", None
             if r <= self.rtol:
-                self._trial = (trial, sig, C)
-                return True, history, ""
-        return False, history, f"no convergence in {self.max_iterations} iterations"
+                return history, "", (trial, sig, C)
+        return history, f"no convergence in {self.max_iterations} iterations", None
 
-    def _commit(self, t: float) -> None:
+    def _commit(self, t: float, trial: list[Any], sig: np.ndarray, C: np.ndarray) -> None:
         """Commit the converged (sub)step: states, external work, reactions, platens."""
-        trial, sig, C = self._trial
         self.states = list(trial)
         self._sig_n, self._C_n = sig, C
         P = self._F.copy()
@@ -425,9 +432,10 @@ class ConstitutiveFE:
         self.t = t
 
     def _restore(self) -> None:
-        """Back to the committed displacement after a failed attempt."""
+        """Back to the committed displacement and boundary data after a failed attempt."""
         self._u_n.copy(self.u.x.petsc_vec)
         self.u.x.scatter_forward()
+        self.boundary.set_time(self.t)
 
     # ------------------------------------------------------------------ helpers
     def _assign_quadrature(self, sig: np.ndarray, C: np.ndarray) -> None:
@@ -442,8 +450,8 @@ class ConstitutiveFE:
         self._F.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
     def residual(self) -> np.ndarray:
-        """Equilibrium residual F_int - f of the last converged step at this rank's owned dofs,
-        Dirichlet rows zeroed (there it is the reaction)."""
+        """Equilibrium residual F_int - f of the last converged step (after construction: of
+        the initial state at t = 0) at this rank's owned dofs, Dirichlet rows zeroed."""
         R = self._F_n.copy()
         R.axpy(-1.0, self.boundary.f)
         fpetsc.set_bc(R, self.boundary.bcs_homogeneous)
