@@ -22,7 +22,11 @@ the rules implemented (:class:`Admissibility`) are
 
 s_0 = 1e-12 x the energy scale of the data set keeps the test meaningful for transitions
 that do not move. Staying at the current state (d_eps = dA = dD = 0) is always admissible,
-so the search never comes back empty.
+so the search never comes back empty. With ``follow_paths=True`` (default) the states further
+along the current state's own response path (same path id, later step) are admissible too:
+the material passed through them, and eq. (16) holds along the path summed over its
+increments, whereas the mid-point rule over several increments at once (a DD step coarser
+than the data, across the onset of yield) can miss the balance.
 
 The search (:class:`AdmissibleProjection`) is fast: the k nearest candidates within the
 distance of the current state (farther ones cannot beat staying) come from the k-d tree, are
@@ -51,6 +55,7 @@ ADMISSIBILITY_MODES = ("balance", "second_law")
 class Admissibility:
     """The admissible set of eq. (17); see the module docstring for the inequalities.
 
+    follow_paths : states later on the current state's own path are admissible.
     energy_tolerance : tau_E, relative to the transition's energy scale s. The default 5 %
         admits transitions that span several increments of a data path across a change of
         regime (e.g. the onset of yield: the mid-point rule over two 0.05 % increments of the
@@ -60,6 +65,7 @@ class Admissibility:
     """
 
     mode: str = "balance"
+    follow_paths: bool = True
     energy_tolerance: float = 5e-2
     dissipation_tolerance: float = 1e-9
 
@@ -174,9 +180,12 @@ class AdmissibleProjection(DataProjection):
                 valid = (i < N) & (d <= bound[:, None])
                 ic = np.minimum(i, N - 1)
                 c = cur[todo][:, None]
-                adm = valid & self.rule.admissible(
+                adm = self.rule.admissible(
                     ds.strain[c], ds.stress[c], ds.free_energy[c], ds.dissipation[c],
                     ds.strain[ic], ds.stress[ic], ds.free_energy[ic], ds.dissipation[ic], self._s0[r])
+                if self.rule.follow_paths:
+                    adm |= (ds.path_id[ic] == ds.path_id[c]) & (ds.step[ic] >= ds.step[c])
+                adm &= valid
                 has = adm.any(axis=1)
                 rows = np.flatnonzero(has)
                 first = np.argmax(adm, axis=1)[rows]

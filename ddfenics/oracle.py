@@ -31,9 +31,22 @@ class Oracle(Protocol):
         """Drive one sample along ``path`` from the model's reference state."""
         ...
 
-    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath]:
-        """Run independent experiments (possibly in parallel); order is preserved."""
+    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath | Exception]:
+        """Run independent experiments (possibly in parallel); order is preserved. A path
+        whose experiment fails gets the exception in its place, so that one failure costs
+        one experiment, not the campaign."""
         ...
+
+
+def run_each(oracle: "Oracle", paths: Sequence[LoadingPath]) -> list[ResponsePath | Exception]:
+    """Serial ``run_many``: every path through ``oracle.run``, failures returned in place."""
+    out: list[ResponsePath | Exception] = []
+    for p in paths:
+        try:
+            out.append(oracle.run(p))
+        except (ValueError, RuntimeError, ArithmeticError) as exc:
+            out.append(exc)
+    return out
 
 
 def mixed_control_solve(C: np.ndarray, eps_known: np.ndarray, sig_known: np.ndarray,
@@ -90,5 +103,5 @@ class LinearElasticOracle:
         A = 0.5 * np.einsum("ki,ki->k", eps, sig)
         return ResponsePath(eps, sig, A, np.zeros(n + 1), metadata={"model": self.name, **path.metadata})
 
-    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath]:
-        return [self.run(p) for p in paths]
+    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath | Exception]:
+        return run_each(self, paths)

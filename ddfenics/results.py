@@ -81,6 +81,10 @@ class ResultsWriter:
             "cell_volume": pts.gather_cells(pts.cell_volume),
             "cell_region": pts.gather_cells(pts.cell_region),
         }
+        initial = None
+        if problem.history is not None:  # the initial material states: where every path starts
+            e0, s0 = problem.projection.states(problem.projection.current)
+            initial = pts.gather_points(e0), pts.gather_points(s0)
         self._f: h5py.File | None = None
         if self.comm.rank == 0:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -94,6 +98,9 @@ class ResultsWriter:
             g["global_index"], g["cell"] = info["point_global_index"], info["point_cell"]
             g["region"], g["weight"], g["x"] = info["point_region"], info["point_weight"], info["point_x"]
             f.create_dataset("regions/metric", data=np.array([r.metric.C for r in problem.regions]))
+            if initial is not None:
+                f.create_dataset("initial/eps", data=initial[0])
+                f.create_dataset("initial/sig", data=initial[1])
             c = f.create_group("cells")
             c["volume"], c["region"] = info["cell_volume"], info["cell_region"]
             f.create_group("nodes")["x"] = self._nodes.coordinates
@@ -197,6 +204,9 @@ class DDResults:
             self.cell_region = f["cells/region"][()]
             self.node_x = f["nodes/x"][()]
             self.metrics = f["regions/metric"][()]
+            #: history-dependent problems: the initial material state of every point (or None)
+            self.initial_eps = f["initial/eps"][()] if "initial" in f else None
+            self.initial_sig = f["initial/sig"][()] if "initial" in f else None
 
     @property
     def n_steps(self) -> int:
@@ -205,6 +215,12 @@ class DDResults:
     @property
     def n_cells(self) -> int:
         return len(self.cell_volume)
+
+    def cell_average(self, values: np.ndarray) -> np.ndarray:
+        """Volume-weighted element averages of point values (..., M, k) -> (..., cells, k)."""
+        v = values.reshape(values.shape[:-2] + (self.n_cells, self.nq, values.shape[-1]))
+        w = self.weight.reshape(self.n_cells, self.nq)
+        return np.einsum("...cqk,cq->...ck", v, w) / self.cell_volume[:, None]
 
     def cell_mean(self, name: str, steps: slice | int | np.ndarray = slice(None)) -> np.ndarray:
         """Volume-weighted element averages of a point field: (steps, cells, ...), or

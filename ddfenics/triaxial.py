@@ -94,3 +94,32 @@ class TriaxialTest:
         exx = (-p - lam * ezz) / (2 * lam + 2 * mu)
         eps = np.array([exx, exx, ezz, 0.0, 0.0, 0.0])
         return eps, C @ eps
+
+
+def macroscopic_response(strain: np.ndarray, stress: np.ndarray, weight: np.ndarray, z: np.ndarray,
+                         height: float, top_fraction: float = 0.15) -> dict[str, np.ndarray]:
+    """Macroscopic triaxial response of point fields (paper §4.2.6), per step.
+
+    ``strain``, ``stress``: (steps, M, 6); ``weight``, ``z``: (M,) volume weights and heights of
+    the material points. Returns the stress ratio sig_zz^t / ((sig_xx + sig_yy)/2), with
+    sig_zz^t averaged over the points in the top ``top_fraction`` of the height and the lateral
+    stresses over the whole specimen (the paper averages nodal stresses the same way), and the
+    volumetric strain averaged over all points.
+    """
+    w = weight / weight.sum()
+    top = z >= (1.0 - top_fraction) * height
+    if not top.any():
+        raise ValueError(f"no material point in the top {top_fraction:.0%} of the height {height}")
+    wt = np.where(top, weight, 0.0) / weight[top].sum()
+    lateral = 0.5 * (np.einsum("m,sm->s", w, stress[..., 0]) + np.einsum("m,sm->s", w, stress[..., 1]))
+    szz_top = np.einsum("m,sm->s", wt, stress[..., 2])
+    ev = np.einsum("m,sm->s", w, strain[..., :3].sum(axis=-1))
+    return {"stress_ratio": szz_top / lateral, "volumetric_strain": ev, "sigma_zz_top": szz_top,
+            "sigma_lateral": lateral}
+
+
+def curve_error(values: np.ndarray, reference: np.ndarray) -> float:
+    """Relative L2 difference of two response curves sampled at the same steps."""
+    den = float(np.sqrt((np.asarray(reference) ** 2).sum()))
+    num = float(np.sqrt(((np.asarray(values) - reference) ** 2).sum()))
+    return num / den if den > 0 else num

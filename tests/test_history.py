@@ -107,3 +107,21 @@ def test_load_unload_reload_is_told_apart():
     plain, _, _ = _run(history=False)
     assert plain["D"][unload].min() < D[19] - 0.1 * D[19]     # the plain search unloads along the loading path
     assert np.abs(plain["sig"] - ref.stress[1:]).max() / np.abs(ref.stress).max() > 1e-2
+
+
+def test_own_path_is_followed_across_several_data_increments():
+    """A DD step spanning several data increments across the onset of yield misses the
+    mid-point balance (1.4 % here); the state is still reachable along its own path."""
+    ds = _data()
+    cur, nxt = 8, 10  # 0.4 % -> 0.5 % on the monotonic path, yield in between
+    args = (ds.strain[cur], ds.stress[cur], ds.free_energy[cur], ds.dissipation[cur],
+            ds.strain[nxt], ds.stress[nxt], ds.free_energy[nxt], ds.dissipation[nxt], 1e-12)
+    assert not Admissibility(energy_tolerance=1e-2).admissible(*args)
+    from ddfenics.admissible import AdmissibleProjection
+    M = 3
+    for follow in (True, False):
+        proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), np.full(M, cur),
+                                    Admissibility(follow_paths=follow, energy_tolerance=1e-2))
+        idx, d, _ = proj.project(np.tile(ds.strain[nxt], (M, 1)), np.tile(ds.stress[nxt], (M, 1)))
+        # the target itself (distance 0) only when the own path may be followed
+        assert np.all(d < 1e-12) == follow

@@ -183,3 +183,20 @@ def test_elastic_oracle_follows_mixed_control():
     assert np.allclose(r.stress[-1], METRIC.C @ r.strain[-1])
     with pytest.raises(ValueError, match="unknown component"):
         control_mask("zw")
+
+
+def test_representative_path_is_closest_to_the_time_averaged_cluster_path():
+    rng = np.random.default_rng(5)
+    base = np.cumsum(rng.normal(size=(1, 8, 12)), axis=1)
+    paths = np.concatenate([base + rng.normal(scale=0.01, size=(40, 8, 12)),
+                            base + 5 + rng.normal(scale=0.01, size=(30, 8, 12))])
+    dist = np.full(len(paths), 1.0)
+    c = Clustering(radius=0.2, min_samples=5).fit(paths, dist)
+    assert c.n_clusters == 2
+    D = path_distance_matrix(paths)
+    for rep, lab in zip(c.representatives, c.representative_label):
+        members = np.flatnonzero(c.labels == lab)
+        mean_path = paths[members].mean(axis=0)  # time-wise average of the member paths
+        to_mean = np.sqrt(((paths[members] - mean_path) ** 2).sum(axis=(1, 2)))
+        assert rep == members[np.argmin(to_mean)]
+        assert np.all(D[rep, members] < 0.2 * 2)

@@ -38,3 +38,34 @@ def test_elastic_cylinder_workflow(tmp_path):
 def test_quickstart(tmp_path):
     _run("quickstart.py", "--out", str(tmp_path / "qs"), "--points", "2000")
     assert (tmp_path / "qs/results.h5").exists() and (tmp_path / "qs/paraview.xdmf").exists()
+
+
+def _records(out):
+    return json.loads((out / "summary.json").read_text())["iterations"]
+
+
+def test_inelastic_cylinder_homogeneous_validation_1(tmp_path):
+    """The DD response converges to the oracle's own triaxial response (observed: response
+    error 0.12 -> 0.009, volumetric 1.2 -> 0.09, global distance 23 -> 1.1 in 3 iterations)."""
+    out = tmp_path / "hom"
+    _run("inelastic_cylinder.py", "--quick", "--case", "homogeneous", "--iterations", "3", "--out", str(out))
+    rec = _records(out)
+    assert rec[-1]["response_error"] < rec[0]["response_error"] / 5
+    assert rec[-1]["volumetric_error"] < rec[0]["volumetric_error"] / 5
+    assert rec[-1]["global_distance"] < rec[0]["global_distance"] / 10
+    for fig in ("fig10_clustered_paths", "fig11_mechanical_response_stress_ratio",
+                "fig12_material_response_volumetric_strain", "fig13a_path_distances", "fig13b_global_distance"):
+        assert (out / f"{fig}.png").exists()
+
+
+def test_inelastic_cylinder_band_validation_2(tmp_path):
+    """Two regions, direct FE reference (observed over 2 iterations: response error 0.13 ->
+    0.013, volumetric 1.21 -> 0.095, global distance 23 -> 1.2)."""
+    out = tmp_path / "band"
+    _run("inelastic_cylinder.py", "--quick", "--iterations", "2", "--out", str(out))
+    rec = _records(out)
+    assert {"database_size", "global_distance", "response_error", "displacement_error", "stress_error"} <= set(rec[0])
+    assert set(rec[0]["dataset_sizes"]) == {"inside", "outside"}
+    assert rec[-1]["response_error"] < rec[0]["response_error"] / 4
+    assert rec[-1]["volumetric_error"] < rec[0]["volumetric_error"] / 4
+    assert rec[-1]["global_distance"] < rec[0]["global_distance"] / 5

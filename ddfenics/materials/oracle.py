@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..loading_path import LoadingPath
+from ..oracle import run_each
 from ..response import ResponsePath
 from .driver import drive
 from .drucker_prager import DruckerPrager
@@ -64,5 +65,5 @@ class DruckerPragerOracle:
         response.metadata = {**path.metadata, "model": self.name, "parameters": self.parameters}
         return response
 
-    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath]:
-        return [self.run(p) for p in paths]
+    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath | Exception]:
+        return run_each(self, paths)

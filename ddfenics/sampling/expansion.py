@@ -3,7 +3,8 @@
 The states of each response become new data points with provenance (iteration, cluster,
 oracle); a response path keeps its path identity and step order, so history-dependent data
 stay organised in paths (§2.2). Points that duplicate existing ones (or each other) within a
-tolerance of the whitened phase space are not added twice.
+tolerance of the whitened phase space (and, for history-dependent data, with the same free
+energy and dissipation) are not added twice.
 """
 
 from __future__ import annotations
@@ -56,13 +57,24 @@ def expand(dataset: MaterialDataSet, responses: Sequence[ResponsePath], metric: 
         raise ValueError("the data set carries free energy and dissipation but a response does not")
     A = np.concatenate([r.free_energy[s] for r, s in zip(responses, rows)]) if hist else None
     D = np.concatenate([r.dissipation[s] for r, s in zip(responses, rows)]) if hist else None
-    keep = _new_points(metric.whiten(dataset.strain, dataset.stress), metric.whiten(eps, sig), duplicate_tolerance)
+    keep = _new_points(_key(dataset.strain, dataset.stress, dataset.free_energy, dataset.dissipation, metric),
+                       _key(eps, sig, A, D, metric), duplicate_tolerance)
     n_dup = int((~keep).sum())
     if not keep.any():
         return dataset, ExpansionReport(0, n_dup, len(responses))
     new = dataset.appended(eps[keep], sig[keep], None if A is None else A[keep], None if D is None else D[keep],
                            pid[keep], step[keep], **provenance)
     return new, ExpansionReport(int(keep.sum()), n_dup, len(responses))
+
+
+def _key(eps, sig, A, D, metric: Metric) -> np.ndarray:
+    """The coordinates in which two points are the same: whitened (eps, sig), and for
+    history-dependent data also A and D (the same strain and stress reached with another
+    dissipation is another material state)."""
+    z = metric.whiten(eps, sig)
+    if A is None:
+        return z
+    return np.column_stack([z, np.sqrt(np.abs(A)), np.sqrt(np.abs(D))])
 
 
 def _new_points(existing: np.ndarray, candidates: np.ndarray, tol: float) -> np.ndarray:

@@ -177,6 +177,7 @@ class AdaptiveSampling:
         elif cov.n_poorly_covered == 0:
             stop = "no poorly covered element"
         new_sets, n_clusters, n_exp, n_added, analysis = datasets, 0, 0, 0, {}
+        self._failed = []
         if stop is None and not last:
             new_sets, n_clusters, n_exp, n_added, analysis = self._expand(k, results, cov, datasets)
             if n_exp == 0:
@@ -185,8 +186,8 @@ class AdaptiveSampling:
             stop = f"iteration budget ({opt.max_iterations} DD simulations) reached"
         np.savez(d / "analysis.npz", coverage_distance=cov.distance, coverage_cell=cov.cell, coverage_step=cov.step,
                  coverage_region=cov.region, poorly_covered=cov.poorly_covered, **analysis)
-        rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, stop=stop,
-                   wall_time_s=time.perf_counter() - t0)
+        rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, failed_experiments=self._failed,
+                   stop=stop, wall_time_s=time.perf_counter() - t0)
         self.log(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
                  f"{cov.n_poorly_covered} poorly covered, {n_clusters} cluster(s), {n_added} point(s) added, "
                  f"{rec['wall_time_s']:.1f} s")
@@ -206,6 +207,7 @@ class AdaptiveSampling:
         new_sets = dict(datasets)
         n_clusters = n_exp = n_added = 0
         analysis: dict[str, np.ndarray] = {}
+        failed: list[dict[str, Any]] = []
         (self.iteration_dir(k) / "responses").mkdir(exist_ok=True)
         for r, name in enumerate(results.regions):
             if name not in self.regions:
@@ -221,17 +223,30 @@ class AdaptiveSampling:
             else:
                 e, s = eps[:, cells].transpose(1, 0, 2), sig[:, cells].transpose(1, 0, 2)
                 samples = rs.metric.whiten(e, s)
+                if results.initial_eps is not None:   # paths start at the initial material state
+                    e0 = results.cell_average(results.initial_eps)[cells]
+                    s0 = results.cell_average(results.initial_sig)[cells]
+                    e, s = np.concatenate([e0[:, None], e], axis=1), np.concatenate([s0[:, None], s], axis=1)
             clusters = opt.clustering.fit(samples, cov.distance[sel])
-            path_masks = np.stack([rs.mask(k, j) for j in range(1, results.n_steps)]) if opt.mode == "path" else None
+            if opt.mode == "path":  # increment j of a path ends at stored step j (or j - 1 without initial state)
+                first = 0 if results.initial_eps is not None else 1
+                path_masks = np.stack([rs.mask(k, j) for j in range(first, results.n_steps)])
             paths = []
             for rep, label in zip(clusters.representatives, clusters.representative_label):
                 meta = {"iteration": k, "region": name, "cluster": int(label), "cell": int(cells[rep]),
                         "step": int(steps[rep])}
                 paths.append(state_path(e[rep], s[rep], rs.mask(k, int(steps[rep])), meta) if opt.mode == "state"
                              else mechanical_path(e[rep], s[rep], path_masks, meta))
-            responses = rs.oracle.run_many(paths) if paths else []
-            for i, resp in enumerate(responses):
+            outcomes = rs.oracle.run_many(paths) if paths else []
+            responses = []
+            for i, (path, resp) in enumerate(zip(paths, outcomes)):
+                path.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}_path.json")
+                if isinstance(resp, BaseException):
+                    failed.append({"region": name, "experiment": i, "error": f"{type(resp).__name__}: {resp}"})
+                    self.log(f"sampling: iteration {k}: experiment {name}/{i} failed and is skipped: {resp}")
+                    continue
                 resp.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}.npz")
+                responses.append(resp)
             new_sets[name], report = expand(datasets[name], responses, rs.metric,
                                             which="last" if opt.mode == "state" else "all",
                                             duplicate_tolerance=opt.duplicate_tolerance, iteration=k,
@@ -244,6 +259,7 @@ class AdaptiveSampling:
                          f"{name}_representatives": sel[clusters.representatives] if len(clusters.representatives)
                          else np.zeros(0, np.int64),
                          f"{name}_radius": np.array(clusters.radius), f"{name}_min_samples": np.array(clusters.min_samples)}
+        self._failed = failed
         return new_sets, n_clusters, n_exp, n_added, analysis
 
     def _write_summary(self, records: list[dict[str, Any]]) -> None:

@@ -1,0 +1,259 @@
+"""History-dependent DD with path-based adaptive sampling, against a known inelastic material
+(paper §2.2, §3, §4.2.4-4.2.5; the §4.2 triaxial test with a constitutive oracle for LS-DEM).
+
+The §4.2 triaxial test: a cylinder (D = 1 cm, H = 2.3 cm) consolidated isotropically at
+100 kPa, then compressed axially to 15 % at constant cell pressure. The lower-scale model is
+a non-associated Drucker-Prager material with exact thermodynamics
+(:mod:`ddfenics.materials`), so the answer is known.
+
+Cases (--case):
+
+* ``band`` (default, Validation 2): the mesh has a band of elements at 48° (paper Fig. 8b);
+  the material inside is weaker (friction angle 30° against 35°), each region has its own
+  data set and oracle. The reference is the direct FE solution of the same problem with the
+  model (:class:`~ddfenics.materials.fe.ConstitutiveFE`, Newton with return mapping).
+* ``homogeneous`` (Validation 1): one region, one material; the reference is the oracle's own
+  drained triaxial response, which the DD response must approach.
+
+Initial data: per region, two loading histories from the consolidated state run by the oracle:
+drained triaxial compression to 5 % only (eps_zz controlled, the other stresses held) and
+simple shear to 15 % (eps_xz controlled, the other stresses held), 30 increments each (62
+points): scarce, and without the answer beyond a third of the test. Path
+sampling: elements above the median path distance are clustered by DBSCAN with the path metric
+of eq. (25) (r = 0.1 x mean path distance, s_min = ceil(n_p/10)); one path per cluster, the
+closest to the time-averaged cluster path, and the 10 most poorly covered noise paths, are run
+by the region's oracle with mixed control: eps_zz and the other stresses (§4.2.5). The paper
+controls eps_xz inside the band, where its sand localises in simple shear; this hardening
+Drucker-Prager band does not localise, its elements deform triaxially, and eps_zz control
+serves them better (``--control-inside xz`` gives the paper's choice). The oracle integrates
+each path increment in 4 sub-steps; an experiment it cannot integrate (a load reversal within
+one increment) is skipped and recorded in ``failed_experiments``.
+
+    .venv/bin/python workflows/inelastic_cylinder.py --quick --out out/inelastic
+    .venv/bin/python workflows/inelastic_cylinder.py --case homogeneous --quick --out out/inelastic_hom
+
+Outputs in --out: summary.json (per iteration database_size, global_distance, response_error,
+volumetric_error, displacement_error, stress_error, n_clusters, wall_time_s, ...),
+fig10_clustered_paths.png, fig11_mechanical_response.png, fig12_material_response.png,
+fig13a_path_distances.png, fig13b_global_distance.png, and iterations/NNN/ (data sets, DD
+results, ParaView files). An interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+import ddfenics  # noqa: F401  (loads MPI before dolfinx)
+import numpy as np
+from dolfinx import fem
+from mpi4py import MPI
+
+from ddfenics import plotting
+from ddfenics.admissible import Admissibility
+from ddfenics.bcs import Dirichlet, Pressure
+from ddfenics.dataset import MaterialDataSet, load_datasets
+from ddfenics.loading_path import LoadingPath
+from ddfenics.materials import DruckerPrager, DruckerPragerOracle
+from ddfenics.materials.driver import isotropic_stress
+from ddfenics.materials.fe import ConstitutiveFE
+from ddfenics.metric import Metric
+from ddfenics.problem import DDProblem
+from ddfenics.projection import Region
+from ddfenics.reference import ErrorHistory
+from ddfenics.results import DDResults
+from ddfenics.run import run_dd
+from ddfenics.sampling.clustering import Clustering
+from ddfenics.sampling.experiments import control_mask
+from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
+from ddfenics.triaxial import BOTTOM, LATERAL, TOP, curve_error, macroscopic_response
+from meshes import COARSE, PAPER, BandSpec, create_cylinder
+
+P0, H, EPS_A = 100.0, 2.3, 0.15
+SIG0 = isotropic_stress(P0)
+MATERIALS = {"outside": DruckerPrager(friction_angle=35.0), "inside": DruckerPrager(friction_angle=30.0)}
+CONTROL = {"outside": "zz", "inside": "zz"}
+SIZES = {"quick": dict(mesh=COARSE, n_steps=10, iterations=6, data_increments=30),
+         "full": dict(mesh=PAPER, n_steps=15, iterations=7, data_increments=30)}
+
+
+def history_path(component: str, n: int, total: float) -> LoadingPath:
+    """``n`` equal increments of one strain component to ``total`` (Mandel), the other
+    stresses held at their consolidated values."""
+    mask = control_mask(component)
+    inc = np.zeros((n, 6))
+    inc[:, list(mask).index(False)] = total / n
+    return LoadingPath(inc, mask)
+
+
+def initial_data(oracle: DruckerPragerOracle, n: int) -> MaterialDataSet:
+    """Two loading histories from the consolidated state: drained triaxial compression to
+    5 % only (a third of the test) and simple shear (eps_xz) to 15 % (tensor component), with
+    ``n`` increments each: the data do not contain the answer beyond eps_a = 5 %."""
+    ds = None
+    for k, path in enumerate([history_path("zz", n, -EPS_A / 3), history_path("xz", n, np.sqrt(2) * EPS_A)]):
+        r = oracle.run(path)
+        if ds is None:
+            ds = MaterialDataSet(r.strain, r.stress, r.free_energy, r.dissipation, np.zeros(r.n_states),
+                                 np.arange(r.n_states), provenance=[{"batch": 0, "n_points": r.n_states,
+                                                                      "iteration": None, "source": "initial",
+                                                                      "produced_by": "triaxial history"}])
+        else:
+            ds = ds.appended(r.strain, r.stress, r.free_energy, r.dissipation, np.zeros(r.n_states),
+                             np.arange(r.n_states), source="initial", produced_by="simple-shear history")
+    return ds
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--quick", action="store_true", help="coarse mesh, 10 steps, 6 iterations (default)")
+    size.add_argument("--full", action="store_true", help="paper-size mesh, 15 steps, 7 iterations")
+    ap.add_argument("--case", choices=["band", "homogeneous"], default="band")
+    ap.add_argument("--out", type=Path, default=Path("out/inelastic_cylinder"))
+    ap.add_argument("--iterations", type=int)
+    ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
+    ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
+                    help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
+    ap.add_argument("--control-outside", default=CONTROL["outside"], help="strain-controlled component outside")
+    ap.add_argument("--control-inside", default=CONTROL["inside"], help="strain-controlled component in the band")
+    ap.add_argument("--radius-factor", type=float, default=0.1, help="DBSCAN r / mean path distance (§4.2.4)")
+    ap.add_argument("--min-samples-fraction", type=float, default=0.1, help="DBSCAN s_min / n_p (§4.2.4)")
+    ap.add_argument("--noise", choices=["ignore", "sample"], default="sample",
+                    help="DBSCAN noise policy (default 'sample': with the paper's DBSCAN parameters the "
+                         "clusters of this coarse problem empty after the first expansion; the most poorly "
+                         "covered noise paths keep the loop going)")
+    ap.add_argument("--max-noise-samples", type=int, default=10)
+    args = ap.parse_args()
+    cfg = SIZES["full" if args.full else "quick"]
+    comm = MPI.COMM_WORLD
+    if args.fresh and comm.rank == 0 and args.out.exists():
+        shutil.rmtree(args.out)
+    comm.barrier()
+    log = print if comm.rank == 0 else (lambda *a: None)
+
+    band = args.case == "band"
+    names = ["outside", "inside"] if band else ["outside"]
+    mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
+                                                  band=BandSpec() if band else None)
+    V = fem.functionspace(mesh, ("Lagrange", 1, (3,)))
+    metric = Metric(MATERIALS["outside"].elastic_stiffness(6))
+    oracles = {n: DruckerPragerOracle(MATERIALS[n], initial_stress=SIG0, substeps=4) for n in names}
+    n = cfg["n_steps"]
+    times = np.arange(1, n + 1) / n
+    dirichlet = [Dirichlet(BOTTOM, 0.0, component=2), Dirichlet(TOP, lambda t: -EPS_A * t * H, component=2),
+                 Dirichlet(lambda x: (np.abs(x[0]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=0),
+                 Dirichlet(lambda x: (np.abs(x[1]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=1)]
+    loads = [Pressure(LATERAL, P0)]
+    tags = {"outside": 1, "inside": 2}
+
+    def problem(datasets) -> DDProblem:
+        regions = [Region(datasets[nm], metric, tag=tags[nm] if band else None, name=nm) for nm in names]
+        return DDProblem(V, regions, dirichlet, loads, facet_tags=facet_tags, cell_tags=cell_tags if band else None,
+                         history=Admissibility(args.admissibility), initial_state=[0] * len(names))
+
+    initial = {nm: initial_data(oracles[nm], cfg["data_increments"]) for nm in names}
+    pb0 = problem(initial)
+    pts = pb0.points
+    z = pts.coordinates[:, 2]
+
+    # the reference: direct FE with the model (band) or the oracle's triaxial response (homogeneous)
+    if band:
+        fe = ConstitutiveFE.from_problem(pb0, [MATERIALS[nm] for nm in names], initial_stress=SIG0)
+        eps0 = fe.strain.copy()
+        ref_fields, ref_eps, ref_sig = [], [], []
+        t_fe = time.perf_counter()
+        for t in times:
+            fe.solve(t)
+            ref_fields.append((fe.u.x.array.copy(), fe.stress.copy()))
+            ref_eps.append(fe.strain - eps0)
+            ref_sig.append(fe.stress.copy())
+        log(f"reference: direct FE with the Drucker-Prager model, {n} steps in {time.perf_counter() - t_fe:.1f} s")
+        ref = macroscopic_response(np.array(ref_eps), np.array(ref_sig), pts.weights, z, H)
+    else:
+        r = oracles["outside"].run(history_path("zz", n, -EPS_A))
+        ref = {"stress_ratio": r.stress[1:, 2] / r.stress[1:, 0], "volumetric_strain": r.strain[1:, :3].sum(axis=1)}
+        ref_fields = None
+
+    def simulate(datasets, k, out_dir):
+        pb = problem(datasets)
+        writers = [ErrorHistory(pb, ref_fields.__getitem__)] if band else []
+        path = run_dd(pb, times, out_dir, log=log, label=f"[it {k}] ",
+                      metadata={"workflow": "inelastic_cylinder", "case": args.case, "iteration": k}, writers=writers)
+        if comm.rank == 0 and band:
+            (Path(out_dir) / "errors.json").write_text(json.dumps(writers[0].summary()))
+        return path
+
+    def evaluate(k, results: DDResults, datasets) -> dict:
+        mech = macroscopic_response(results.field("eps"), results.field("sig"), results.weight, results.x[:, 2], H)
+        mat = macroscopic_response(results.field("eps_star"), results.field("sig_star"), results.weight,
+                                   results.x[:, 2], H)
+        out = {"response_error": curve_error(mech["stress_ratio"], ref["stress_ratio"]),
+               "volumetric_error": curve_error(mech["volumetric_strain"], ref["volumetric_strain"]),
+               "material_response_error": curve_error(mat["stress_ratio"], ref["stress_ratio"]),
+               "mechanical_response": {k2: v.tolist() for k2, v in mech.items()},
+               "material_response": {k2: v.tolist() for k2, v in mat.items()}}
+        if band:
+            out |= json.loads((Path(results.path).parent / "errors.json").read_text())
+        return out
+
+    control = {"outside": args.control_outside, "inside": args.control_inside}
+    regions = {nm: RegionSampling(oracles[nm], metric, control_mask(control[nm])) for nm in names}
+    clustering = Clustering(args.radius_factor, args.min_samples_fraction, noise=args.noise,
+                            max_noise_samples=args.max_noise_samples)
+    options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering)
+    loop = AdaptiveSampling(args.out, simulate, regions, initial, options, evaluate, log)
+    t0 = time.perf_counter()
+    records = loop.run()
+    if comm.rank == 0:
+        summary = json.loads((args.out / "summary.json").read_text())
+        summary["reference"] = {"case": args.case, "stress_ratio": ref["stress_ratio"].tolist(),
+                                "volumetric_strain": ref["volumetric_strain"].tolist(),
+                                "axial_strain": (EPS_A * times).tolist()}
+        (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
+        figures(args.out, loop, records, ref, names, times)
+        last = records[-1]
+        log(f"inelastic cylinder ({args.case}): {len(records)} iterations in {time.perf_counter() - t0:.1f} s; "
+            f"response error {records[0]['response_error']:.3e} -> {last['response_error']:.3e}, volumetric "
+            f"{records[0]['volumetric_error']:.3e} -> {last['volumetric_error']:.3e}, global distance "
+            f"{records[0]['global_distance']:.3e} -> {last['global_distance']:.3e}")
+
+
+def figures(out: Path, loop: AdaptiveSampling, records: list[dict], ref: dict, names: list[str],
+            times: np.ndarray) -> None:
+    its = [r["iteration"] for r in records]
+    ea = EPS_A * times
+    for kind, fig in (("mechanical_response", "fig11_mechanical_response"),
+                      ("material_response", "fig12_material_response")):
+        for quantity, label in (("stress_ratio", r"$\sigma_{zz}^t / ((\sigma_{xx}+\sigma_{yy})/2)$"),
+                                ("volumetric_strain", r"$\epsilon_V$")):
+            curves = {f"iteration {k + 1}": (ea, np.array(r[kind][quantity])) for k, r in zip(its, records)}
+            plotting.plot_curves(curves, out / f"{fig}_{quantity}.png", r"$\epsilon_a$", label,
+                                 (ea, np.asarray(ref[quantity])), reference_label="reference")
+    dists = [np.load(loop.iteration_dir(k) / "analysis.npz")["coverage_distance"] for k in its]
+    plotting.plot_distance_distributions(dists, out / "fig13a_path_distances.png", "element path distance")
+    plotting.plot_global_distance(its, [r["global_distance"] for r in records], out / "fig13b_global_distance.png")
+    # Fig. 10: the clustered paths of the first iteration, every region
+    res = DDResults(loop.iteration_dir(0) / "results.h5")
+    a = np.load(loop.iteration_dir(0) / "analysis.npz")
+    eps, sig = res.cell_mean("eps"), res.cell_mean("sig")
+    pe, ps, lab = [], [], []
+    offset = 0
+    for nm in names:
+        if f"{nm}_samples" not in a:
+            continue
+        cells = a["coverage_cell"][a[f"{nm}_samples"]]
+        pe.append(eps[:, cells].transpose(1, 0, 2))
+        ps.append(sig[:, cells].transpose(1, 0, 2))
+        labels = a[f"{nm}_labels"]
+        lab.append(np.where(labels >= 0, labels + offset, -1))
+        offset += int(labels.max()) + 1
+    if pe:
+        plotting.plot_paths(np.concatenate(pe), np.concatenate(ps), np.concatenate(lab), out / "fig10_clustered_paths.png")
+
+
+if __name__ == "__main__":
+    main()
