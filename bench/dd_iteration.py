@@ -39,10 +39,10 @@ METRIC = Metric.isotropic(E, NU)
 MESHES = {"paper": (0.15, 0.14), "refined-2x": (0.075, 0.07), "refined-4x": (0.0375, 0.035)}
 
 
-def _problem(msh, ft, data):
+def _problem(msh, ft, data, backend: str = "pykdtree"):
     V = fem.functionspace(msh, ("Lagrange", 1, (3,)))
     bcs = [Dirichlet(1, 0.0), Dirichlet(2, lambda t: [0.0, 0.0, -0.05 * H * t])]
-    return DDProblem(V, [Region(data, METRIC)], bcs, [Pressure(3, 10.0)], facet_tags=ft)
+    return DDProblem(V, [Region(data, METRIC)], bcs, [Pressure(3, 10.0)], facet_tags=ft, search_backend=backend)
 
 
 def bench_mesh(name: str, h_xy: float, h_z: float, sizes_N, warm_iterations: int) -> dict:

@@ -28,8 +28,9 @@ the material passed through them, and eq. (16) holds along the path summed over 
 increments, whereas the mid-point rule over several increments at once (a DD step coarser
 than the data, across the onset of yield) can miss the balance.
 
-The search (:class:`AdmissibleProjection`) is fast: the k nearest candidates within the
-distance of the current state (farther ones cannot beat staying) come from the k-d tree, are
+The search (:class:`AdmissibleProjection`) is fast: staying and the next few states of the
+own path are tried first (always admissible); the k nearest candidates nearer than the best
+of them (farther ones cannot win) come from the k-d tree, are
 filtered by admissibility in one vectorised pass, and k is widened (x4) only for the points
 where no candidate qualified while closer candidates may remain. It is exact up to
 ``k_max`` candidates: a point whose ``k_max`` nearest candidates are all inadmissible (its
@@ -88,6 +89,15 @@ class Admissibility:
         return ok & (W - dA >= -self.energy_tolerance * s)
 
 
+def _successors(ds) -> np.ndarray:
+    """For every data point, the index of the next step of its path (itself at a path's end)."""
+    order = np.lexsort((ds.step, ds.path_id))
+    nxt = np.arange(len(ds))
+    same = ds.path_id[order[1:]] == ds.path_id[order[:-1]]
+    nxt[order[:-1][same]] = order[1:][same]
+    return nxt
+
+
 class AdmissibleProjection(DataProjection):
     """The projection onto the admissible data set D_{e,k+1} of eq. (17).
 
@@ -99,11 +109,13 @@ class AdmissibleProjection(DataProjection):
     rule : the :class:`Admissibility` rule.
     k0 : candidates of the first round.
     k_max : the widest candidate list (see the module docstring).
+    lookahead : with ``follow_paths``, the next ``lookahead`` states of each point's own path
+        are tried first; the nearest of them (or staying) bounds the tree search.
     """
 
     def __init__(self, regions: Sequence[Region], point_region: np.ndarray, initial_state: np.ndarray,
                  rule: Admissibility | None = None, backend: str = DEFAULT_BACKEND, workers: int = 1,
-                 tie_tolerance: float = 1e-8, k0: int = 16, k_max: int = 1024) -> None:
+                 tie_tolerance: float = 1e-8, k0: int = 16, k_max: int = 1024, lookahead: int = 4) -> None:
         for r in regions:
             if not r.dataset.has_history:
                 raise ValueError(f"region {r.name!r}: history-dependent DD needs data with free energy and "
@@ -114,6 +126,10 @@ class AdmissibleProjection(DataProjection):
         if not 2 <= k0 <= k_max:
             raise ValueError(f"need 2 <= k0 <= k_max, got k0={k0}, k_max={k_max}")
         self.k0, self.k_max = int(k0), int(k_max)
+        if lookahead < 0:
+            raise ValueError(f"lookahead must be >= 0, got {lookahead}")
+        self.lookahead = int(lookahead)
+        self._next = [_successors(r.dataset) for r in self.regions]
         self.current = self._checked_index(initial_state)
         self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), np.abs(r.dataset.dissipation).max(), 1e-300)
                     for r in self.regions]
@@ -167,14 +183,24 @@ class AdmissibleProjection(DataProjection):
             n_distinct = self._rep[r].size
             z = reg.metric.whiten(eps[sel], sig[sel])
             cur = self.current[sel]
-            d_stay = np.sqrt(((z - self._z[r][cur]) ** 2).sum(axis=1))
-            dist[sel] = d_stay
+            # staying, or moving on along the own path: always admissible; the nearest of these
+            # bounds the tree search (only nearer candidates can win)
+            own = [cur]
+            if self.rule.follow_paths:
+                for _ in range(self.lookahead):
+                    own.append(self._next[r][own[-1]])
+            own = np.stack(own, axis=1)
+            d_own = np.sqrt(((z[:, None, :] - self._z[r][own]) ** 2).sum(axis=2))
+            j = np.argmin(d_own, axis=1)
+            rows_all = np.arange(sel.size)
+            idx[sel], dist[sel] = own[rows_all, j], d_own[rows_all, j]
+            d_best = d_own[rows_all, j]
             prev = cur if previous is None else previous[sel]
             todo = np.arange(sel.size)
             k = min(self.k0, n_distinct)
             while todo.size:
                 rounds += 1
-                bound = d_stay[todo] * (1.0 + 1e-9) + 1e-300
+                bound = d_best[todo] * (1.0 + 1e-9) + 1e-300
                 d, i = self._nearest(r, z[todo], bound, k=k)
                 d, i = d.reshape(todo.size, -1), i.reshape(todo.size, -1)
                 valid = (i < N) & (d <= bound[:, None])

@@ -1,8 +1,9 @@
-"""Exact nearest-neighbour search in the whitened phase space (projection P_D, paper eq. 14).
+"""Nearest-neighbour search in the whitened phase space (projection P_D, paper eq. 14).
 
 The search runs in the space where the local distance of eq. (8) is Euclidean
 (:meth:`ddfenics.metric.Metric.whiten`). Backends are well-kept k-d trees behind one small
-interface; all are exact. Warm start: a query can carry an upper bound on its nearest
+interface, all exact, and one approximate FAISS index (``"faiss-ivf"``) for comparison:
+at these dimensions it is no faster than the exact trees (bench/search.py). Warm start: a query can carry an upper bound on its nearest
 distance (the distance to the point it was assigned before), which prunes the tree walk;
 queries far from the data otherwise cost 10-50x more.
 """
@@ -89,6 +90,39 @@ class SklearnKDTreeIndex:
         return (d[:, 0], i[:, 0].astype(np.int64)) if k == 1 else (d, i.astype(np.int64))
 
 
+class FaissIVFIndex:
+    """Approximate: FAISS inverted-file index (k-means cells, ``nprobe`` cells searched).
+
+    Not exact: its recall is measured in bench/search.py. Bounds are ignored.
+    """
+
+    name = "faiss-ivf"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, nprobe: int = 8, seed: int = 0) -> None:
+        import faiss
+
+        faiss.omp_set_num_threads(max(1, workers))
+        self.n, d = points.shape
+        nlist = max(1, min(int(4 * np.sqrt(self.n)), self.n // 39))
+        quantizer = faiss.IndexFlatL2(d)
+        self._index = faiss.IndexIVFFlat(quantizer, d, nlist)
+        rng = np.random.default_rng(seed)
+        train = points[rng.choice(self.n, size=min(self.n, 50 * nlist), replace=False)]
+        self._index.train(np.ascontiguousarray(train, dtype=np.float32))
+        self._index.add(np.ascontiguousarray(points, dtype=np.float32))
+        self._index.nprobe = int(nprobe)
+        self._points = points
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        _, i = self._index.search(np.ascontiguousarray(x, dtype=np.float32), k)
+        i = i.astype(np.int64)
+        i[i < 0] = self.n
+        # distances recomputed in double precision from the candidates found
+        d = np.sqrt(((x[:, None, :] - self._points[np.minimum(i, self.n - 1)]) ** 2).sum(axis=2))
+        d[i >= self.n] = np.inf
+        return (d[:, 0], i[:, 0]) if k == 1 else (d, i)
+
+
 class BruteForceIndex:
     """Exhaustive search in blocks (reference for tests; O(N M))."""
 
@@ -123,6 +157,7 @@ BACKENDS: dict[str, type] = {
     "pykdtree": PyKDTreeIndex,
     "sklearn": SklearnKDTreeIndex,
     "brute": BruteForceIndex,
+    "faiss-ivf": FaissIVFIndex,
 }
 
 #: Default backend, chosen from bench/search.py (docs/benchmarks.md): pykdtree built and
@@ -186,7 +221,7 @@ def nearest(index: NeighbourIndex, x: np.ndarray, upper: np.ndarray | None = Non
     a true bound, possible for round-off) are re-queried without a bound.
     """
     x = np.ascontiguousarray(x, dtype=np.float64)
-    if upper is None or index.name in ("sklearn", "brute"):
+    if upper is None or index.name in ("sklearn", "brute", "faiss-ivf"):
         return index.query(x, k=k)
     m = x.shape[0]
     d = np.empty((m, k)) if k > 1 else np.empty(m)

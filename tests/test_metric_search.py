@@ -50,7 +50,7 @@ def test_bad_elastic_constants(E, nu):
         isotropic_stiffness(E, nu)
 
 
-@pytest.mark.parametrize("backend", sorted(BACKENDS))
+@pytest.mark.parametrize("backend", sorted(b for b in BACKENDS if b != "faiss-ivf"))
 def test_backends_agree_with_brute_force(backend):
     rng = np.random.default_rng(2)
     data = rng.normal(size=(5000, 12))
@@ -66,6 +66,16 @@ def test_backends_agree_with_brute_force(backend):
     upper = d_ref[np.arange(len(queries)), prev]
     d2, i2 = nearest(index, queries, upper)
     assert np.array_equal(i2, i_ref)
+
+
+def test_approximate_backend_has_high_recall():
+    rng = np.random.default_rng(3)
+    data = rng.normal(size=(20000, 12))
+    q = rng.normal(size=(2000, 12))
+    exact = build_index(data, "brute").query(q)[1]
+    d, i = build_index(data, "faiss-ivf").query(q)
+    assert np.mean(i == exact) > 0.8  # approximate: recall measured, not exactness
+    assert np.allclose(d, np.sqrt(((q - data[i]) ** 2).sum(axis=1)))
 
 
 def test_search_errors():

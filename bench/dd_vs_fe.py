@@ -1,0 +1,143 @@
+"""DD against the conventional FE solve of the same inelastic problem (issue: performance).
+
+The §4.2 triaxial test on the cylinder with a 48° band (Drucker-Prager, friction angle 35°
+outside, 30° inside; consolidated at 100 kPa; 15 % axial strain in 15 steps), solved
+
+(a) conventionally: Newton with return mapping at the Gauss points, tangent re-assembled and
+    re-factorised (MUMPS LU) every iteration (:class:`ddfenics.materials.fe.ConstitutiveFE`);
+(b) by history-dependent DD with a data set of N points of the same material: the material
+    responses along the strain paths of the Gauss points of the FE solution (the paths an
+    ideal adaptive campaign would have sampled), thinned or completed with perturbed paths
+    to N points per region, every path starting at the consolidated state.
+
+Both on the same mesh and load steps, in one process; prints the wall times, their ratio and
+the DD errors against (a).
+
+    OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import ddfenics  # noqa: F401  (MPI before dolfinx)
+import numpy as np
+from dolfinx import fem
+from mpi4py import MPI
+
+from ddfenics.admissible import Admissibility
+from ddfenics.bcs import Dirichlet, Pressure
+from ddfenics.dataset import MaterialDataSet
+from ddfenics.materials import DruckerPrager
+from ddfenics.materials.driver import isotropic_stress
+from ddfenics.materials.fe import ConstitutiveFE
+from ddfenics.metric import Metric
+from ddfenics.problem import DDProblem
+from ddfenics.projection import Region
+from ddfenics.reference import relative_l2_point_error
+from ddfenics.solver import DDSolver
+from ddfenics.triaxial import BOTTOM, LATERAL, TOP
+from meshes import BandSpec, create_cylinder
+
+P0, H, EPS_A, STEPS = 100.0, 2.3, 0.15, 15
+MODELS = [DruckerPrager(friction_angle=35.0), DruckerPrager(friction_angle=30.0)]
+SIG0 = isotropic_stress(P0)
+MESHES = {"paper": (0.15, 0.14), "refined-2x": (0.075, 0.07)}
+
+
+def conditions():
+    return ([Dirichlet(BOTTOM, 0.0, component=2), Dirichlet(TOP, lambda t: -EPS_A * t * H, component=2),
+             Dirichlet(lambda x: (np.abs(x[0]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=0),
+             Dirichlet(lambda x: (np.abs(x[1]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=1)],
+            [Pressure(LATERAL, P0)])
+
+
+def path_data(model: DruckerPrager, strain_paths: np.ndarray, n_target: int, seed: int) -> MaterialDataSet:
+    """Strain-controlled responses along (paths, steps, 6) strain histories (relative to the
+    consolidated state), thinned or completed with perturbed copies to about n_target points."""
+    rng = np.random.default_rng(seed)
+    n_paths, steps = strain_paths.shape[0], strain_paths.shape[1] + 1
+    want = max(1, n_target // steps)
+    if want <= n_paths:
+        paths = strain_paths[rng.choice(n_paths, want, replace=False)]
+    else:
+        extra = strain_paths[rng.integers(0, n_paths, want - n_paths)]
+        paths = np.concatenate([strain_paths, extra * rng.uniform(0.9, 1.1, (want - n_paths, 1, 6))])
+    state = model.initial_state(len(paths), SIG0)
+    eps0 = state.strain.copy()
+    rows = [(np.zeros_like(eps0), state.stress, state.free_energy, state.dissipation)]
+    for k in range(paths.shape[1]):
+        _, _, state = model.update(eps0 + paths[:, k], state)
+        rows.append((state.strain - eps0, state.stress, state.free_energy, state.dissipation))
+    eps, sig, A, D = (np.concatenate([r[i] for r in rows]) for i in range(4))
+    pid = np.tile(np.arange(len(paths)), steps)
+    step = np.repeat(np.arange(steps), len(paths))
+    return MaterialDataSet(eps, sig, A, D, pid, step)
+
+
+def bench(name: str, h_xy: float, h_z: float, sizes) -> dict:
+    msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
+    V = fem.functionspace(msh, ("Lagrange", 1, (3,)))
+    metric = Metric(MODELS[0].elastic_stiffness(6))
+    times = np.arange(1, STEPS + 1) / STEPS
+    dirichlet, loads = conditions()
+    dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))
+
+    def problem(sets):
+        return DDProblem(V, [Region(sets[0], metric, tag=1, name="outside"), Region(sets[1], metric, tag=2, name="inside")],
+                         dirichlet, loads, facet_tags=ft, cell_tags=ct, history=Admissibility(), initial_state=[0, 0])
+
+    pb0 = problem([dummy, dummy])
+    # (a) conventional Newton FE
+    t0 = time.perf_counter()
+    fe = ConstitutiveFE.from_problem(pb0, MODELS, initial_stress=SIG0)
+    eps0 = fe.strain.copy()
+    fe_eps, fe_sig, newton = [], [], 0
+    for t in times:
+        step = fe.solve(t)
+        newton += step.iterations
+        fe_eps.append(fe.strain - eps0)
+        fe_sig.append(fe.stress.copy())
+    t_fe = time.perf_counter() - t0
+    paths = np.array(fe_eps).transpose(1, 0, 2)          # (points, steps, 6)
+    region = pb0.points.region
+    out = {"mesh": name, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
+           "steps": STEPS, "fe_time_s": t_fe, "fe_newton_iterations": newton, "fe_timings": fe.timings, "dd": []}
+    print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
+          f"({newton} iterations)", flush=True)
+    for N in sizes:
+        sets = [path_data(MODELS[r], paths[region == r], N // 2, seed=r) for r in (0, 1)]
+        t0 = time.perf_counter()
+        pb = problem(sets)
+        solver = DDSolver(pb, max_iterations=100)
+        its = 0
+        for t in times:
+            its += solver.solve_step(t).iterations
+        t_dd = time.perf_counter() - t0
+        err = relative_l2_point_error(pb, solver.sig, fe_sig[-1])
+        row = {"N": sum(len(s) for s in sets), "dd_time_s": t_dd, "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe,
+               "stress_error_final": err, "global_distance_final": solver.history[-1].global_distance,
+               "timings": {k: sum(h.timings[k] for h in solver.history) for k in solver.history[0].timings}}
+        out["dd"].append(row)
+        print(f"  DD N={row['N']:7d}: {t_dd:.2f} s ({its} iterations), DD/FE = {row['ratio_dd_over_fe']:.2f}, "
+              f"stress error vs FE {err:.3e}; search {row['timings']['search']:.2f} s, solves "
+              f"{row['timings']['solve']:.2f} s", flush=True)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="paper mesh, N = 1e4 only")
+    args = ap.parse_args()
+    meshes = {"paper": MESHES["paper"]} if args.quick else MESHES
+    sizes = [10**4] if args.quick else [10**4, 10**5]
+    res = [bench(n, *h, sizes) for n, h in meshes.items()]
+    if args.json:
+        print(json.dumps({"benchmark": "dd_vs_fe", "results": res}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
