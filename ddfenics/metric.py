@@ -8,15 +8,40 @@ state ``(eps', sig')`` is
 with C symmetric positive definite (Mandel notation). With the Cholesky factor C = L L^T,
 the map ``z = [L^T eps / sqrt2, L^{-1} sig / sqrt2]`` makes eq. (8) the squared Euclidean
 distance, so that a k-d tree in z-space searches eq. (8) exactly.
+
+C is of purely numerical nature (§2.1), but its choice matters for convergence; besides the
+elasticity matrix of a guessed law, :func:`metric_from_data` estimates it from a data set:
+
+* ``"lstsq"``: the least-squares stiffness of the stress on the strain, sig - sig_m ~ C (eps -
+  eps_m) over the centred data (the means absorb a reference state, e.g. a consolidation
+  stress), symmetrised, its eigenvalues clipped from below at ``eigenvalue_floor`` times the
+  largest so that it is SPD.
+* ``"covariance"``: the C that balances the two terms of eq. (8) over the data, C Cov_eps C =
+  Cov_sig: in the whitened space the strain and the stress halves then have equal covariance.
+  Its unique SPD solution is the geometric mean of Cov_eps^{-1} and Cov_sig,
+  C = A^{1/2} (A^{-1/2} B A^{-1/2})^{1/2} A^{1/2} with A = Cov_eps^{-1}, B = Cov_sig
+  (SPD whenever both covariances are).
+
+Both return the exact C for data sig = C eps spanning all strain directions; on noisy data
+"covariance" is inflated by the stress noise (Cov_sig = C Cov_eps C + noise) where "lstsq"
+is not. (The optimal metric that §2.1 cites, solved for together with the DD solution, is
+not implemented.)
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 import scipy.linalg
 
 from .notation import ncomp_of
+
+if TYPE_CHECKING:
+    from .dataset import MaterialDataSet
+
+METRIC_FIT_METHODS = ("lstsq", "covariance")
 
 
 def isotropic_stiffness(E: float, nu: float, gdim: int = 3) -> np.ndarray:
@@ -93,3 +118,64 @@ class Metric:
         eps = scipy.linalg.solve_triangular(self._Wst.T, z[..., :n].T, lower=False).T
         sig = z[..., n:] @ (self.L.T * np.sqrt(2.0))
         return eps, sig
+
+
+def _spd_power(A: np.ndarray, p: float) -> np.ndarray:
+    """A^p of a symmetric positive definite matrix."""
+    w, V = np.linalg.eigh(A)
+    return (V * w**p) @ V.T
+
+
+def _check_full_rank(cov: np.ndarray, what: str, rcond: float) -> None:
+    w = np.linalg.eigvalsh(cov)
+    rank = int(np.count_nonzero(w > rcond * max(w.max(), 0.0)))
+    if w.max() <= 0 or rank < cov.shape[0]:
+        raise ValueError(f"the {what} data are degenerate: their covariance has rank {rank} of {cov.shape[0]} "
+                         f"(eigenvalues {np.array2string(w, precision=3)}); a metric needs data that vary "
+                         f"along every {what} component")
+
+
+def metric_from_data(dataset: "MaterialDataSet", method: str = "lstsq", eigenvalue_floor: float = 1e-6,
+                     rcond: float = 1e-10) -> Metric:
+    """Estimate the metric C of eq. (8) from a data set (see the module docstring).
+
+    Parameters
+    ----------
+    dataset : the data (anything with (N, ncomp) ``strain`` and ``stress`` arrays).
+    method : "lstsq" (least-squares stiffness) or "covariance" (C Cov_eps C = Cov_sig).
+    eigenvalue_floor : "lstsq": eigenvalues of the symmetrised fit below this fraction of the
+        largest are raised to it (keeps C SPD).
+    rcond : covariance eigenvalues below ``rcond`` times the largest count as zero (degenerate
+        data raise ValueError).
+    """
+    if method not in METRIC_FIT_METHODS:
+        raise ValueError(f"unknown metric method {method!r}; choose one of {METRIC_FIT_METHODS}")
+    if not 0.0 < eigenvalue_floor < 1.0:
+        raise ValueError(f"eigenvalue_floor must lie in (0, 1), got {eigenvalue_floor}")
+    eps = np.asarray(dataset.strain, dtype=np.float64)
+    sig = np.asarray(dataset.stress, dtype=np.float64)
+    if eps.ndim != 2 or eps.shape != sig.shape or eps.shape[1] not in (3, 6):
+        raise ValueError(f"strain and stress must both have shape (N, 6) or (N, 3), got {eps.shape}, {sig.shape}")
+    n, m = eps.shape[1], eps.shape[0]
+    if m < n + 1:
+        raise ValueError(f"a {n}x{n} metric needs at least {n + 1} data points, got {m}")
+    if not (np.all(np.isfinite(eps)) and np.all(np.isfinite(sig))):
+        raise ValueError("the data contain NaN or inf")
+    e = eps - eps.mean(axis=0)
+    s = sig - sig.mean(axis=0)
+    cov_e = e.T @ e / (m - 1)
+    _check_full_rank(cov_e, "strain", rcond)
+    if method == "lstsq":
+        Ct = np.linalg.solve(e.T @ e, e.T @ s)          # normal equations of s ~ e C^T
+        w, V = np.linalg.eigh(0.5 * (Ct + Ct.T))
+        if w.max() <= rcond * np.abs(w).max():
+            raise ValueError("the least-squares stiffness has no positive eigenvalue: the stress does not "
+                             "grow with the strain in these data")
+        C = (V * np.maximum(w, eigenvalue_floor * w.max())) @ V.T
+    else:
+        cov_s = s.T @ s / (m - 1)
+        _check_full_rank(cov_s, "stress", rcond)
+        half = _spd_power(cov_e, 0.5)
+        inv_half = _spd_power(cov_e, -0.5)
+        C = inv_half @ _spd_power(half @ cov_s @ half, 0.5) @ inv_half
+    return Metric(0.5 * (C + C.T))

@@ -16,6 +16,7 @@ from dolfinx import fem, mesh as dmesh
 from .admissible import Admissibility, AdmissibleProjection
 from .bcs import BodyForce, Dirichlet, Pressure, Traction
 from .constraint import ConstraintSet
+from .convex import LocalConvex, LocalConvexProjection
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
 
@@ -47,6 +48,9 @@ class DDProblem:
         current material state, committed at converged steps.
     initial_state : history only: the initial material state, as one data index per region
         (e.g. the consolidated state) or an (M,) array of region-local indices.
+    local_convex : a :class:`~ddfenics.convex.LocalConvex` replaces the nearest data point of
+        eq. (14) by the nearest convex combination of the k nearest (history-independent
+        data only); default None: the plain nearest-point projection.
     """
 
     def __init__(self, V: fem.FunctionSpace, regions: Sequence[Region],
@@ -55,7 +59,8 @@ class DDProblem:
                  quadrature_degree: int | None = None, linear_solver: str = "mumps-lu",
                  search_backend: str = DEFAULT_BACKEND, search_workers: int = 1,
                  tie_tolerance: float = 1e-8, history: Admissibility | None = None,
-                 initial_state: Sequence[int] | np.ndarray | None = None) -> None:
+                 initial_state: Sequence[int] | np.ndarray | None = None,
+                 local_convex: LocalConvex | None = None) -> None:
         msh = V.mesh
         gdim = msh.geometry.dim
         if V.ufl_element().reference_value_shape != (gdim,) or V.ufl_element().family_name not in ("P", "Q", "Lagrange"):
@@ -68,6 +73,11 @@ class DDProblem:
             if r.metric.ncomp != ncomp:
                 raise ValueError(f"region {r.name!r}: a {gdim}D problem needs {ncomp}-component data and metric, "
                                  f"got {r.metric.ncomp}")
+        if local_convex is not None and not isinstance(local_convex, LocalConvex):
+            raise TypeError(f"local_convex must be a ddfenics.convex.LocalConvex, got {type(local_convex).__name__}")
+        if local_convex is not None and history is not None:
+            raise ValueError("local_convex is for history-independent data: convex combinations of data "
+                             "points carry no free energy or dissipation (history=... was given)")
         self.V = V
         self.mesh = msh
         self.regions = regions
@@ -81,8 +91,12 @@ class DDProblem:
         if history is None:
             if initial_state is not None:
                 raise ValueError("initial_state is only meaningful with history=Admissibility(...)")
-            self.projection = DataProjection(regions, self.points.region, search_backend, search_workers,
-                                             tie_tolerance)
+            if local_convex is None:
+                self.projection = DataProjection(regions, self.points.region, search_backend, search_workers,
+                                                 tie_tolerance)
+            else:
+                self.projection = LocalConvexProjection(regions, self.points.region, local_convex, search_backend,
+                                                        search_workers, tie_tolerance)
         else:
             if initial_state is None:
                 raise ValueError("a history-dependent problem needs initial_state: the data index of the "

@@ -4,6 +4,23 @@ Per load step t_k: project the current material states onto the constraint set (
 eq. 9-13), project the mechanical states onto the data set (P_D, eq. 14), and repeat until
 the assignment of data points to material points no longer changes. The first step starts
 from a seeded random assignment, later steps from the previous step's optimum.
+
+This plain scheme is the default and the reference. Options (measured against it by
+bench/variants.py):
+
+* ``update="accelerated"``: search from the mechanical state shifted by half the multiplier
+  correction (:mod:`ddfenics.accelerated`, which derives it); the distance reported stays
+  the true d(z, y).
+* ``restarts=n``: solve the first step from n seeded random assignments (seeds ``seed`` ...
+  ``seed + n - 1``) and keep the one of lowest global distance (eq. 7); the choice is made on
+  rank 0 and broadcast, the distances being reductions over all ranks.
+* a problem with ``local_convex`` (:mod:`ddfenics.convex`): the material states are convex
+  combinations of data points, carried as :class:`~ddfenics.convex.ConvexState`; the
+  iteration stops when they change by less than ``state_tolerance``: sqrt(sum_e w_e d_e^2(
+  y_new, y)) <= state_tolerance * sqrt(sum_e w_e |y_e|^2), in the metric of eq. (8).
+
+Whatever the variant, a step ends with a consistent pair: z = P_C(y) and the material state y
+it came from, and the distance reported is d(z, y).
 """
 
 from __future__ import annotations
@@ -17,6 +34,8 @@ from time import perf_counter
 import numpy as np
 from mpi4py import MPI
 
+from .accelerated import PATIENCE, UPDATES, shifted_state
+from .convex import ConvexState, LocalConvexProjection
 from .problem import DDProblem
 
 log = logging.getLogger("ddfenics")
@@ -30,7 +49,11 @@ class ConvergenceWarning(UserWarning):
 
 @dataclass
 class StepInfo:
-    """Summary of one converged (or stopped) load step."""
+    """Summary of one converged (or stopped) load step.
+
+    ``restarts``: (iterations, global distance) of every start of a first step solved with
+    ``restarts > 1`` (empty otherwise); the step reports the one kept.
+    """
 
     step: int
     t: float
@@ -41,6 +64,42 @@ class StepInfo:
     reactions: list[float] = field(default_factory=list)
     platens: list[float] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+    restarts: list[tuple[int, float]] = field(default_factory=list)
+
+
+@dataclass
+class _Pass:
+    """The outcome of one staggered iteration from one start: a consistent pair z = P_C(y)."""
+
+    iterations: int
+    converged: bool
+    changed: list[int]
+    eps: np.ndarray
+    sig: np.ndarray
+    eps_star: np.ndarray
+    sig_star: np.ndarray
+    distance: np.ndarray
+    index: np.ndarray
+    state: ConvexState | None
+    global_distance: float
+    search_time: float
+
+
+class _Safeguard:
+    """Falls back from accelerated to plain updates after :data:`~ddfenics.accelerated.PATIENCE`
+    iterations without a new lowest global distance d(z, y_new) (see ddfenics.accelerated)."""
+
+    def __init__(self, accelerate: bool) -> None:
+        self.accelerate = accelerate
+        self._best = np.inf
+        self._stalled = 0
+
+    def update(self, global_distance: float) -> None:
+        if global_distance < self._best * (1.0 - 1e-12):
+            self._best, self._stalled = global_distance, 0
+        else:
+            self._stalled += 1
+        self.accelerate = self.accelerate and self._stalled < PATIENCE
 
 
 class DDSolver:
@@ -57,19 +116,42 @@ class DDSolver:
         (history-dependent problems: the initial material states), or an (M,) array of
         region-local data indices (an informed assignment, §4.2.5-4.2.6). Default: "current"
         for history-dependent problems, "random" otherwise.
+    update : "plain" (eq. 9-14, default) or "accelerated" (:mod:`ddfenics.accelerated`).
+    restarts : random starts of the first step (``initial="random"`` only); the lowest global
+        distance wins.
+    state_tolerance : local convex search only: relative change of the material states below
+        which the iteration has converged (module docstring). The default 1e-4 leaves the
+        errors against FE unchanged to three digits against 1e-8 (bench/variants.py box),
+        with the iteration contracting by about 1/2 (plain) or 1/4 (accelerated) per step.
+
+    After a step: ``eps, sig`` (mechanical states), ``eps_star, sig_star`` (material states),
+    ``distance`` (d_e), ``index`` (data indices; with a local convex search the neighbour of
+    largest weight) and, with a local convex search, ``state`` (the :class:`ConvexState`).
     """
 
     def __init__(self, problem: DDProblem, max_iterations: int = 200, seed: int = 0,
-                 warm_start: bool = True, initial: str | np.ndarray | None = None) -> None:
+                 warm_start: bool = True, initial: str | np.ndarray | None = None, update: str = "plain",
+                 restarts: int = 1, state_tolerance: float = 1e-4) -> None:
         if max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+        if update not in UPDATES:
+            raise ValueError(f"unknown update {update!r}; choose one of {UPDATES}")
+        if int(restarts) != restarts or restarts < 1:
+            raise ValueError(f"restarts must be an integer >= 1, got {restarts}")
+        if not 0.0 < state_tolerance < 1.0:
+            raise ValueError(f"state_tolerance must lie in (0, 1), got {state_tolerance}")
         self.problem = problem
         self.max_iterations = int(max_iterations)
         self.seed = int(seed)
         self.warm_start = bool(warm_start)
+        self.update = update
+        self.restarts = int(restarts)
+        self.state_tolerance = float(state_tolerance)
         pts = problem.points
         self.comm: MPI.Comm = pts.comm
         self.index: np.ndarray | None = None
+        self.state: ConvexState | None = None
+        self._convex = isinstance(problem.projection, LocalConvexProjection)
         history = problem.history is not None
         if initial is None:
             initial = "current" if history else "random"
@@ -83,6 +165,9 @@ class DDSolver:
             self.index = np.asarray(initial, dtype=np.int64)
             self._check_index(self.index)
         self.initial = initial if isinstance(initial, str) else "given"
+        if self.restarts > 1 and self.initial != "random":
+            raise ValueError(f"restarts={self.restarts} needs initial='random' (a {self.initial!r} first "
+                             "assignment is the same at every restart)")
         M, n = pts.M, pts.ncomp
         self.eps = np.zeros((M, n))
         self.sig = np.zeros((M, n))
@@ -106,24 +191,71 @@ class DDSolver:
         pb = self.problem
         pts, cs, proj = pb.points, pb.constraint, pb.projection
         cs.set_time(t)
-        if self.index is None:
-            if self.initial == "random":
-                self.index = proj.random_assignment(pts.global_index, pts.n_global, self.seed)
-            elif self.initial == "current":
-                self.index = proj.current.copy()
-            else:
-                self.index = proj.project(*cs.elastic_state())[0]
-        idx = self.index
-        t_search = 0.0
         tm0 = dict(cs.timings)
+        passes = [self._iterate(start) for start in self._starts()]
+        best = self.comm.bcast(int(np.argmin([p.global_distance for p in passes])) if self.comm.rank == 0 else None,
+                               root=0)
+        p = passes[best]
+        if best != len(passes) - 1:
+            cs.project(p.eps_star, p.sig_star)   # u, eta and the platens of the pass kept
+        if not p.converged:
+            warnings.warn(f"load step t={t:g}: the assignment still changed at {p.changed[-1]} point(s) after "
+                          f"{self.max_iterations} iterations; the step is not converged", ConvergenceWarning,
+                          stacklevel=2)
+        self.index, self.state = p.index, p.state
+        cs.advance()
+        if pb.history is not None:
+            proj.advance(p.index)   # history advances only here, at the end of a load step
+        self.eps, self.sig, self.eps_star, self.sig_star, self.distance = p.eps, p.sig, p.eps_star, p.sig_star, \
+            p.distance
+        timings = {k: cs.timings[k] - tm0[k] for k in cs.timings} | {"search": sum(q.search_time for q in passes)}
+        info = StepInfo(len(self.history), float(t), p.iterations, p.converged, p.global_distance, p.changed,
+                        cs.reactions(p.sig).tolist(), [pl.delta for pl in cs.boundary.platens], timings,
+                        [(q.iterations, q.global_distance) for q in passes] if len(passes) > 1 else [])
+        self.history.append(info)
+        return info
+
+    def _starts(self) -> list[np.ndarray | ConvexState]:
+        """The material states the step's iteration(s) start from."""
+        pts, cs, proj = self.problem.points, self.problem.constraint, self.problem.projection
+        if self.state is not None:
+            return [self.state]
+        if self.index is not None:
+            starts = [self.index]
+        elif self.initial == "random":
+            starts = [proj.random_assignment(pts.global_index, pts.n_global, self.seed + i)
+                      for i in range(self.restarts)]
+        elif self.initial == "current":
+            starts = [proj.current.copy()]
+        else:
+            starts = [proj.project(*cs.elastic_state())[0]]
+        return [proj.from_index(s) for s in starts] if self._convex else starts
+
+    def _iterate(self, start: np.ndarray | ConvexState) -> _Pass:
+        return self._iterate_convex(start) if self._convex else self._iterate_index(start)
+
+    def _query(self, eps: np.ndarray, sig: np.ndarray, eps_star: np.ndarray, sig_star: np.ndarray,
+               accelerate: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The point the data set is searched from: z (plain) or the shifted z~ (accelerated)."""
+        if not accelerate:
+            return eps, sig
+        return shifted_state(eps, sig, eps_star, sig_star, [r.metric for r in self.problem.regions],
+                             self.problem.points.region)
+
+    def _iterate_index(self, idx: np.ndarray) -> _Pass:
+        """Staggered iteration over data indices until the assignment no longer changes."""
+        pts, cs, proj = self.problem.points, self.problem.constraint, self.problem.projection
+        t_search = 0.0
         changed: list[int] = []
         converged = False
         gd_prev = np.inf
+        guard = _Safeguard(self.update == "accelerated")
         for it in range(1, self.max_iterations + 1):
             eps_star, sig_star = proj.states(idx)
             eps, sig = cs.project(eps_star, sig_star)
             ts = perf_counter()
-            new_idx, dist, tie_move = proj.project(eps, sig, idx, self.warm_start)
+            query = self._query(eps, sig, eps_star, sig_star, guard.accelerate)
+            new_idx, dist, tie_move = proj.project(*query, idx, self.warm_start)
             t_search += perf_counter() - ts
             moved = proj.changed(new_idx, idx)
             n_changed, n_strict = self.comm.allreduce(
@@ -132,35 +264,60 @@ class DDSolver:
             if n_changed == 0:
                 converged = True
                 break
+            if guard.accelerate:   # the search distance is from z~: the true one is d(z, y_new)
+                dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, *proj.states(new_idx)), 0.0))
             gd = float(np.sqrt(pts.integral(dist**2)))
+            guard.update(gd)
             if n_strict == 0 and gd >= gd_prev * (1.0 - 1e-12):
                 # only tie moves and no progress: stay (tied data points would alternate)
                 converged = True
-                dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, eps_star, sig_star), 0.0))
                 break
             gd_prev = gd
             idx = new_idx
-        if not converged:
-            # keep the last consistent pair: z = P_C(y) with y the assignment it came from
-            dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, eps_star, sig_star), 0.0))
-            warnings.warn(f"load step t={t:g}: the assignment still changed at {changed[-1]} point(s) after "
-                          f"{self.max_iterations} iterations; the step is not converged", ConvergenceWarning,
-                          stacklevel=2)
-        self.index = idx
-        cs.advance()
-        if pb.history is not None:
-            proj.advance(idx)   # history advances only here, at the end of a load step
-        self.eps, self.sig, self.eps_star, self.sig_star, self.distance = eps, sig, eps_star, sig_star, dist
-        gd = float(np.sqrt(pts.integral(dist**2)))
-        timings = {k: cs.timings[k] - tm0[k] for k in cs.timings} | {"search": t_search}
-        info = StepInfo(len(self.history), float(t), it, converged, gd, changed,
-                        cs.reactions(sig).tolist(), [p.delta for p in cs.boundary.platens], timings)
-        self.history.append(info)
-        return info
+        # the consistent pair: z = P_C(y) with y the assignment it came from
+        return self._pass(it, converged, changed, eps, sig, eps_star, sig_star, idx, None, t_search)
+
+    def _iterate_convex(self, state: ConvexState) -> _Pass:
+        """Staggered iteration over convex combinations until the material states settle."""
+        pts, cs, proj = self.problem.points, self.problem.constraint, self.problem.projection
+        t_search = 0.0
+        changed: list[int] = []
+        converged = False
+        tol = self.state_tolerance
+        volume = pts.integral(np.ones(pts.M))
+        guard = _Safeguard(self.update == "accelerated")
+        for it in range(1, self.max_iterations + 1):
+            eps, sig = cs.project(state.eps, state.sig)
+            ts = perf_counter()
+            new, _ = proj.combine(*self._query(eps, sig, state.eps, state.sig, guard.accelerate), state,
+                                  self.warm_start)
+            t_search += perf_counter() - ts
+            if guard.accelerate:
+                guard.update(np.sqrt(pts.integral(self._local_distance_sq(eps, sig, new.eps, new.sig))))
+            step_sq = np.maximum(self._local_distance_sq(new.eps, new.sig, state.eps, state.sig), 0.0)
+            norm_sq = np.maximum(self._local_distance_sq(state.eps, state.sig, 0.0, 0.0), 0.0)
+            step, norm = np.sqrt(pts.integral(step_sq)), np.sqrt(pts.integral(norm_sq))
+            moved = np.count_nonzero(step_sq * volume > (tol * norm) ** 2)   # by more than tol x RMS norm
+            changed.append(int(self.comm.allreduce(moved, op=MPI.SUM)))
+            if step <= tol * norm:
+                converged = True
+                break
+            state = new
+        return self._pass(it, converged, changed, eps, sig, state.eps, state.sig, state.index, state, t_search)
+
+    def _pass(self, iterations: int, converged: bool, changed: list[int], eps: np.ndarray, sig: np.ndarray,
+              eps_star: np.ndarray, sig_star: np.ndarray, index: np.ndarray, state: ConvexState | None,
+              search_time: float) -> _Pass:
+        dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, eps_star, sig_star), 0.0))
+        gd = float(np.sqrt(self.problem.points.integral(dist**2)))
+        return _Pass(iterations, converged, changed, eps, sig, eps_star, sig_star, dist, index, state, gd,
+                     search_time)
 
     def _local_distance_sq(self, eps, sig, eps_star, sig_star) -> np.ndarray:
         pts = self.problem.points
         out = np.empty(pts.M)
+        eps_star = np.broadcast_to(eps_star, eps.shape)
+        sig_star = np.broadcast_to(sig_star, sig.shape)
         for r, reg in enumerate(self.problem.regions):
             sel = pts.region == r
             out[sel] = reg.metric.local_distance_sq(eps[sel], sig[sel], eps_star[sel], sig_star[sel])

@@ -1,0 +1,244 @@
+"""Local convex-combination search (locally convex data-driven computing).
+
+The projection P_D of eq. (14) picks, for every material point, the single data point nearest
+to its mechanical state z. The local convex variant replaces it by the point nearest to z of
+the convex hull of z's k nearest data points (all in the whitened space of the region's
+metric, where eq. 8 is Euclidean):
+
+    y = sum_i w_i y_i,   w = argmin |z - sum_i w_i y_i|^2   over  w_i >= 0, sum_i w_i = 1.
+
+The candidates are the k nearest data points of z *and* the data points the current material
+state is made of (its support, up to k of them). Then the current state is itself a candidate
+combination, the new one is never farther from z, and, with P_C optimal too, the global
+distance of the plain iteration never increases (the property a single nearest point has
+for free). With the k nearest alone, a point whose k-th neighbour flips between two data
+points as z moves can alternate between two combinations for ever.
+
+With a_i = y_i - z and G_ij = a_i . a_j the weights solve min_w w^T G w on the probability
+simplex, a small problem per point. :func:`simplex_least_squares` solves all points at once
+by a batched primal active-set method (Lawson-Hanson on the simplex): from a feasible start
+(the current weights; the nearest neighbour alone otherwise) each round solves the equality-
+constrained problem on the free set (G_FF p = 1, v = p / sum p); if v has a negative weight
+it steps back to the boundary and drops the blocking weight, otherwise it frees the candidate
+of most negative KKT multiplier (G w)_i - w^T G w, until none is negative. It is exact (up to
+a ridge of 1e-10 max G_ii that keeps G_FF invertible when candidates are affinely dependent,
+as elastic data are: they span a 6-D subspace of the 12-D phase space) and vectorised: every
+round is one batched solve of the points still working, in cache-sized blocks.
+
+The material state of a point is then no data point: it is carried as candidates and weights
+(:class:`ConvexState`); the solver tests convergence on the change of these states
+(:class:`~ddfenics.solver.DDSolver`, ``state_tolerance``). Warm start: the k-th nearest
+distance of a query is at most its largest distance to the previous k nearest, which bounds
+the k-NN tree walk exactly. Convex combinations carry no free energy or dissipation, so this
+search is for history-independent data (§2.1) only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .projection import DataProjection, Region
+from .search import DEFAULT_BACKEND
+
+
+@dataclass(frozen=True)
+class LocalConvex:
+    """Options of the local convex-combination search.
+
+    k : nearest neighbours per material point (2 <= k <= 32). Elastic-like data fill a 6-D
+        manifold in 3D: about 7 points are needed to surround a state, 8-12 is a good range.
+    max_rounds : active-set rounds of :func:`simplex_least_squares` (default 4 x candidates).
+    """
+
+    k: int = 8
+    max_rounds: int | None = None
+
+    def __post_init__(self) -> None:
+        if not 2 <= self.k <= 32:
+            raise ValueError(f"LocalConvex: k must lie in [2, 32], got {self.k}")
+        if self.max_rounds is not None and self.max_rounds < 1:
+            raise ValueError(f"LocalConvex: max_rounds must be >= 1, got {self.max_rounds}")
+
+
+@dataclass
+class ConvexState:
+    """Material states that are convex combinations of data points.
+
+    neighbours, weights : (M, m) region-local data indices and weights (rows sum to 1; zero
+        weights allowed). After a search the first k columns are the k nearest data points of
+        the query (what bounds the next search).
+    eps, sig : (M, ncomp) the combined states sum_i w_i (eps_i, sig_i).
+    """
+
+    neighbours: np.ndarray
+    weights: np.ndarray
+    eps: np.ndarray
+    sig: np.ndarray
+
+    @property
+    def index(self) -> np.ndarray:
+        """(M,) the data point of largest weight of every material point."""
+        return np.take_along_axis(self.neighbours, np.argmax(self.weights, axis=1)[:, None], axis=1)[:, 0]
+
+
+def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start: np.ndarray | None = None,
+                          max_rounds: int | None = None, block: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+    """Batched min_w |sum_i w_i a_i|^2 over the simplex (w >= 0, sum w = 1).
+
+    Parameters
+    ----------
+    A : (M, m, d) the vectors a_i of each problem (candidate minus query point).
+    valid : (M, m) bool, False for candidates never to use (missing, duplicate).
+    start : (M, m) feasible starting weights (non-negative, rows summing to 1, zero where not
+        valid); default all weight on column 0 (which must then be valid).
+    max_rounds : active-set rounds (default 4 m); rows unfinished then keep their feasible,
+        slightly suboptimal weights.
+    block : rows solved together (temporaries stay in cache: ~2x faster than all at once).
+
+    Returns (w (M, m), unfinished (M,) bool).
+    """
+    M, m, _ = A.shape
+    valid = np.ones((M, m), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    if start is None:
+        if M and not valid[:, 0].all():
+            raise ValueError("simplex_least_squares: without a start, column 0 of every problem must be valid")
+        start = np.zeros((M, m))
+        start[:, 0] = 1.0
+    elif M and (start.min() < 0 or np.abs(start.sum(axis=1) - 1.0).max() > 1e-9 or np.any(start[~valid] != 0)):
+        raise ValueError("simplex_least_squares: start must be non-negative weights summing to 1, zero where not valid")
+    if max_rounds is not None and max_rounds < 1:
+        raise ValueError(f"max_rounds must be >= 1, got {max_rounds}")
+    rounds = 4 * m if max_rounds is None else int(max_rounds)
+    w = np.empty((M, m))
+    unfinished = np.empty(M, dtype=bool)
+    for s in range(0, M, block):
+        b = slice(s, s + block)
+        w[b], unfinished[b] = _simplex_block(A[b], valid[b], start[b], rounds)
+    return w, unfinished
+
+
+def _simplex_block(A: np.ndarray, valid: np.ndarray, start: np.ndarray, max_rounds: int
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Lawson-Hanson on the simplex for one block of rows (see :func:`simplex_least_squares`)."""
+    M, m, _ = A.shape
+    ar = np.arange(m)
+    G = np.einsum("mid,mjd->mij", A, A)
+    scale = np.einsum("mii->mi", G).max(axis=1, initial=0.0)
+    G[:, ar, ar] += 1e-10 * scale[:, None] + 1e-300
+    out = np.zeros((M, m))
+    # the working rows, compacted as they finish: ids, G, free set, weights, valid, tolerance
+    rows, F, w, ok, tol = np.arange(M), start > 0, start.astype(float, copy=True), valid, 1e-12 * scale + 1e-300
+    for _ in range(max_rounds):
+        if rows.size == 0:
+            break
+        # equality-constrained minimiser on the free set: G_FF p = 1, v = p / sum(p)
+        H = G * (F[:, :, None] & F[:, None, :])
+        H[:, ar, ar] += ~F
+        p = np.linalg.solve(H, F[:, :, None].astype(float))[:, :, 0]
+        v = p / p.sum(axis=1, keepdims=True)
+        neg = F & (v <= 0.0)
+        back = neg.any(axis=1)
+        # infeasible: step from w towards v until the first weight reaches zero; unfree it
+        ratio = np.where(neg, w / np.maximum(w - v, 1e-300), np.inf)
+        alpha = np.minimum(ratio.min(axis=1), 1.0)
+        hit = neg & (ratio <= alpha[:, None] * (1.0 + 1e-12))
+        w_back = np.where(hit | ~F, 0.0, np.maximum(w + alpha[:, None] * (v - w), 0.0))
+        # feasible: accept v; free the candidate of most negative multiplier, if any
+        w_ok = np.where(F, v, 0.0)
+        g = np.einsum("mij,mj->mi", G, w_ok)
+        mult = np.where(~F & ok, g - (w_ok * g).sum(axis=1, keepdims=True), np.inf)
+        j = np.argmin(mult, axis=1)
+        add = ~back & (mult[np.arange(rows.size), j] < -tol)
+        w = np.where(back[:, None], w_back, w_ok)
+        F = F & ~hit
+        F[np.flatnonzero(add), j[add]] = True
+        keep = back | add
+        out[rows[~keep]] = w[~keep]
+        rows, G, F, w, ok, tol = rows[keep], G[keep], F[keep], w[keep], ok[keep], tol[keep]
+    out[rows] = w
+    out /= out.sum(axis=1, keepdims=True)
+    unfinished = np.zeros(M, dtype=bool)
+    unfinished[rows] = True
+    return out, unfinished
+
+
+class LocalConvexProjection(DataProjection):
+    """P_D onto the local convex hulls of the nearest data points (module docstring).
+
+    Parameters
+    ----------
+    regions, point_region, backend, workers, tie_tolerance : as :class:`DataProjection`
+        (its nearest-point search stays available, e.g. for an "elastic" first assignment).
+    options : the :class:`LocalConvex` options.
+    """
+
+    def __init__(self, regions: Sequence[Region], point_region: np.ndarray, options: LocalConvex | None = None,
+                 backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8) -> None:
+        super().__init__(regions, point_region, backend, workers, tie_tolerance)
+        self.options = options or LocalConvex()
+        #: counters of the last search: points whose active set was cut at max_rounds
+        self.stats = {"unfinished": 0}
+
+    def from_index(self, index: np.ndarray) -> ConvexState:
+        """The material states of data indices, as one-point combinations."""
+        index = np.asarray(index, dtype=np.int64)
+        eps, sig = self.states(index)
+        return ConvexState(index[:, None].copy(), np.ones((index.size, 1)), eps, sig)
+
+    def combine(self, eps: np.ndarray, sig: np.ndarray, current: ConvexState, warm_start: bool = True,
+                block: int = 2048) -> tuple[ConvexState, np.ndarray]:
+        """The nearest convex combination, to each (eps, sig), of its k nearest data points and
+        the support of the ``current`` state (module docstring). Returns (state, distance from
+        (eps, sig) to it). ``block``: rows processed together (cache-sized temporaries)."""
+        M, k = eps.shape[0], self.options.k
+        # the current support, heaviest first, at most k points: candidates and the start
+        order = np.argsort(-current.weights, axis=1, kind="stable")[:, :k]
+        sup = np.take_along_axis(current.neighbours, order, axis=1)
+        sup_w = np.take_along_axis(current.weights, order, axis=1)
+        sup_w /= sup_w.sum(axis=1, keepdims=True)
+        m = k + sup.shape[1]
+        nb = np.zeros((M, m), dtype=np.int64)
+        wt = np.zeros((M, m))
+        eps_s = np.empty((M, self.ncomp))
+        sig_s = np.empty((M, self.ncomp))
+        dist = np.empty(M)
+        bounded = warm_start and current.neighbours.shape[1] >= k
+        unfinished = 0
+        for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
+            zr, n = self._z[r], len(self.regions[r].dataset)
+            z = reg.metric.whiten(eps[sel], sig[sel])
+            blocks = [slice(b, b + block) for b in range(0, sel.size, block)]
+            upper = None
+            if bounded:   # the k-th nearest distance is at most the farthest of the last k nearest
+                prev = current.neighbours[sel, :k]
+                upper = np.concatenate([np.sqrt(((zr[prev[b]] - z[b, None, :]) ** 2).sum(axis=2)).max(axis=1)
+                                        for b in blocks] or [np.zeros(0)])
+            near = self._nearest(r, z, upper, k=k)[1].reshape(sel.size, k) if sel.size else np.zeros((0, k), int)
+            for b in blocks:
+                rows = sel[b]
+                c, w, dist[rows], cut = self._weights(zr, n, z[b], near[b], sup[rows], sup_w[rows])
+                nb[rows], wt[rows] = c, w
+                eps_s[rows] = np.einsum("mk,mkc->mc", w, reg.dataset.strain[c])
+                sig_s[rows] = np.einsum("mk,mkc->mc", w, reg.dataset.stress[c])
+                unfinished += int(cut.sum())
+        self.stats = {"unfinished": unfinished}
+        return ConvexState(nb, wt, eps_s, sig_s), dist
+
+    def _weights(self, zr: np.ndarray, n: int, z: np.ndarray, near: np.ndarray, sup: np.ndarray, sup_w: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Candidates (nearest, then support), optimal weights, distances and unfinished rows
+        of one block (``n``: the missing index of ``_nearest``)."""
+        near_ok = near < n
+        near = np.where(near_ok, near, near[:, :1])
+        same = (sup[:, :, None] == near[:, None, :]) & near_ok[:, None, :]
+        dup = same.any(axis=2)
+        start = np.concatenate([(sup_w[:, :, None] * same).sum(axis=1), np.where(dup, 0.0, sup_w)], axis=1)
+        cand = np.concatenate([near, sup], axis=1)
+        valid = np.concatenate([near_ok, (sup_w > 0) & ~dup], axis=1)
+        A = zr[cand] - z[:, None, :]
+        w, cut = simplex_least_squares(A, valid, start, self.options.max_rounds, block=cand.shape[0])
+        d = np.sqrt((np.einsum("mk,mkd->md", w, A) ** 2).sum(axis=1))
+        return cand, w, d, cut
