@@ -159,6 +159,13 @@ class AdmissibleProjection(DataProjection):
         """Commit the assignment of a converged load step as the current material states."""
         self.current = np.asarray(index, dtype=np.int64).copy()
 
+    def successor(self, index: np.ndarray) -> np.ndarray:
+        """The next state on each point's own data path (the same state at a path's end)."""
+        out = np.asarray(index, dtype=np.int64).copy()
+        for r, sel in enumerate(self._members):
+            out[sel] = self._next[r][out[sel]]
+        return out
+
     def energies(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Free energy and dissipation of the assigned data points."""
         A = np.empty(index.shape)

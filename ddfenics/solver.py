@@ -120,7 +120,12 @@ class DDSolver:
     restarts : random starts of the first step (``initial="random"`` only); the lowest global
         distance wins.
     state_tolerance : local convex search only: relative change of the material states below
-        which the iteration has converged (module docstring). The default 1e-4 leaves the
+        which the iteration has converged (module docstring).
+    predictor : history-dependent problems: "path" (default) starts every load step after the
+        first from the next state of each point's own data path, the state a path-following
+        material would reach; "none" from the last converged assignment (paper §2.1). The
+        iteration then converges to the same kind of fixed point, in fewer iterations
+        (bench/dd_vs_fe.py). The default 1e-4 leaves the
         errors against FE unchanged to three digits against 1e-8 (bench/variants.py box),
         with the iteration contracting by about 1/2 (plain) or 1/4 (accelerated) per step.
 
@@ -131,9 +136,12 @@ class DDSolver:
 
     def __init__(self, problem: DDProblem, max_iterations: int = 200, seed: int = 0,
                  warm_start: bool = True, initial: str | np.ndarray | None = None, update: str = "plain",
-                 restarts: int = 1, state_tolerance: float = 1e-4) -> None:
+                 restarts: int = 1, state_tolerance: float = 1e-4, predictor: str = "path") -> None:
         if max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
+        if predictor not in ("path", "none"):
+            raise ValueError(f"predictor must be 'path' or 'none', got {predictor!r}")
+        self.predictor = predictor
         if update not in UPDATES:
             raise ValueError(f"unknown update {update!r}; choose one of {UPDATES}")
         if int(restarts) != restarts or restarts < 1:
@@ -222,6 +230,9 @@ class DDSolver:
             return [self.state]
         if self.index is not None:
             starts = [self.index]
+            if self.problem.history is not None and self.predictor == "path" and self.history:
+                # each point's own path goes on: start the step from the next state of it
+                starts = [proj.successor(self.index)]
         elif self.initial == "random":
             starts = [proj.random_assignment(pts.global_index, pts.n_global, self.seed + i)
                       for i in range(self.restarts)]
