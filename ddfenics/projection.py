@@ -56,14 +56,30 @@ class Region:
                              f"the metric {self.metric.ncomp}")
 
 
-def _distinct_rows(key: np.ndarray, tol: float) -> np.ndarray:
+def _distinct_rows(key: np.ndarray, tol: float, block: int = 65536) -> np.ndarray:
     """Indices of the first occurrence of every distinct row (rows equal after rounding to
-    ``tol``), in increasing order."""
-    if tol <= 0 or key.shape[0] < 2:
-        return np.arange(key.shape[0])
-    q = np.round(key / tol)
-    _, first = np.unique(q, axis=0, return_index=True)
-    return np.sort(first)
+    ``tol``), in increasing order. Rows are hashed block by block (64-bit random projection of
+    the rounded row), so the memory beyond the input is a few bytes per row; rows whose hashes
+    collide are compared exactly."""
+    n = key.shape[0]
+    if tol <= 0 or n < 2:
+        return np.arange(n)
+    mult = np.random.default_rng(12345).integers(1, 2**62, size=key.shape[1], dtype=np.int64) | 1
+    h = np.empty(n, dtype=np.int64)
+    for s in range(0, n, block):
+        q = np.round(key[s:s + block] / tol).astype(np.int64)
+        with np.errstate(over="ignore"):
+            h[s:s + block] = (q * mult).sum(axis=1)
+    _, first, inverse, counts = np.unique(h, return_index=True, return_inverse=True, return_counts=True)
+    keep = np.zeros(n, dtype=bool)
+    keep[first] = True
+    # exact check where a hash is shared: a row differing from its group's first is distinct
+    shared = np.flatnonzero(counts[inverse] > 1)
+    if shared.size:
+        lead = first[inverse[shared]]
+        differ = np.any(np.round(key[shared] / tol) != np.round(key[lead] / tol), axis=1)
+        keep[shared[differ]] = True
+    return np.flatnonzero(keep)
 
 
 class DataProjection:

@@ -174,10 +174,15 @@ class PrincipalAxes:
     (about 2x fewer work per query measured on DD states, bench/search.py).
     """
 
-    def __init__(self, points: np.ndarray) -> None:
+    def __init__(self, points: np.ndarray, block: int = 65536) -> None:
         self.mean = points.mean(axis=0)
-        _, _, vt = np.linalg.svd(points - self.mean, full_matrices=False)
-        self._rot = np.ascontiguousarray(vt.T)
+        d = points.shape[1]
+        cov = np.zeros((d, d))
+        for s in range(0, points.shape[0], block):  # blockwise: no centred copy of the data
+            c = points[s:s + block] - self.mean
+            cov += c.T @ c
+        w, v = np.linalg.eigh(cov)
+        self._rot = np.ascontiguousarray(v[:, np.argsort(w)[::-1]])
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return (np.asarray(x, dtype=np.float64) - self.mean) @ self._rot
