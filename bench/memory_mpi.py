@@ -5,8 +5,8 @@ points) to convergence in fresh processes with N = 1e3 and N = 1e6 data points a
 their peak resident set sizes (``ru_maxrss``) against the size of the data arrays.
 
 ``--mpi``: the same problem with N = 1e5 under ``mpiexec -n 1`` and ``-n 2`` (one thread per
-rank): wall time of the solve, speed-up, and whether both give the same assignment, global
-distance and iteration count.
+rank), best of three alternating runs: wall time of the solve, speed-up, and whether both give
+the same assignment, global distance and iteration count.
 
     .venv/bin/python bench/memory_mpi.py --memory --mpi [--json]
 """
@@ -47,7 +47,8 @@ rss = MPI.COMM_WORLD.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrs
 if MPI.COMM_WORLD.rank == 0:
     print(json.dumps({{"N": N, "ranks": MPI.COMM_WORLD.size, "time_s": t, "iterations": info.iterations,
                       "global_distance": info.global_distance, "peak_rss_mb_max_rank": rss / 1024,
-                      "index_checksum": int((idx * np.arange(len(idx))).sum() % 1000000007)}}))
+                      "index_checksum": int((idx * np.arange(len(idx))).sum() % 1000000007),
+                      "timings": info.timings}}))
 """
 
 
@@ -79,11 +80,14 @@ def main() -> None:
                          "extra_rss_mb": big["peak_rss_mb_max_rank"] - small["peak_rss_mb_max_rank"]}
         print(f"peak RSS: N=1e3 {small['peak_rss_mb_max_rank']:.0f} MB, N=1e6 {big['peak_rss_mb_max_rank']:.0f} MB "
               f"(+{out['memory']['extra_rss_mb']:.0f} MB for {data_mb:.0f} MB of strain/stress data)", flush=True)
-    if args.mpi:
-        one, two = _run(10**5, 1), _run(10**5, 2)
+    if args.mpi:  # best of 3 alternating runs: the machine is shared
+        runs = [(_run(10**5, 1), _run(10**5, 2)) for _ in range(3)]
+        one = min((r[0] for r in runs), key=lambda r: r["time_s"])
+        two = min((r[1] for r in runs), key=lambda r: r["time_s"])
         same = one["index_checksum"] == two["index_checksum"] and one["iterations"] == two["iterations"]
         out["mpi"] = {"1": one, "2": two, "speedup": one["time_s"] / two["time_s"], "same_result": same,
                       "global_distance_rel_diff": abs(one["global_distance"] - two["global_distance"]) / one["global_distance"]}
+        print(f"MPI timings 1 rank {one['timings']}, 2 ranks {two['timings']}")
         print(f"MPI: 1 rank {one['time_s']:.2f} s, 2 ranks {two['time_s']:.2f} s, speed-up {out['mpi']['speedup']:.2f}, "
               f"same assignment and iterations: {same}", flush=True)
     if args.json:
