@@ -80,7 +80,7 @@ def summary(r, cell: dict) -> dict:
         "void_ratio_final": float(diag["void_ratio"][-1]),
         "yade_wall_time_s": r.metadata["wall_time_s"], "steps": int(diag["steps"][-1]),
         "steps_per_s": r.metadata["steps_per_s"],
-        "dense_sand_like": bool(ratio[k] > 1.15 * tail.mean() and ev[-1] > 0),
+        "dense_sand_like": bool(ratio[k] > 1.1 * tail.mean() and ev[-1] > 0.02),
     }
 
 

@@ -1,0 +1,33 @@
+"""micro_yade: YADE periodic unit cells as lower-scale "oracles" (paper §4.2.2-4.2.5).
+
+Two halves that never import each other's interpreter:
+
+* :mod:`micro_yade.cell` runs *inside* YADE's own Python (3.11): packings, consolidation,
+  mixed strain/stress control, energies. It never imports dolfinx or ddfenics.
+* the host side (this package's other modules, Python >= 3.12) writes job specs, launches
+  ``yade`` subprocesses with their remote servers disabled, validates the results with
+  :class:`ddfenics.response.ResponsePath` and runs campaigns on any
+  ``concurrent.futures.Executor`` (local process pool, Dask). It never imports YADE.
+
+This ``__init__`` imports nothing eagerly, so that YADE's Python can import
+``micro_yade.cell`` (and the ``-L micro_yade.cell.noremote`` hook) without the host stack.
+"""
+
+import importlib
+
+__all__ = ["YadeUnitCellOracle", "JobError", "DivergenceError", "CampaignError", "SpecError",
+           "JobResult", "write_job", "run_job", "run_jobs", "append_to_dataset",
+           "default_executor"]
+
+_LAZY = {
+    "YadeUnitCellOracle": "oracle", "JobError": "errors", "DivergenceError": "errors",
+    "CampaignError": "errors", "SpecError": "errors", "JobResult": "jobs",
+    "write_job": "jobs", "run_job": "jobs", "run_jobs": "campaign",
+    "append_to_dataset": "campaign", "default_executor": "campaign",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'micro_yade' has no attribute {name!r}")

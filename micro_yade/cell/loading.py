@@ -1,0 +1,290 @@
+"""Imposing a mixed-control loading path on a consolidated cell (paper §4.2.5).
+
+Runs inside YADE. Every path starts from the saved consolidated cell (same state, same
+cell); row 0 of the response is that state, with zero strain (the consolidated cell is the
+strain reference). Increment k is applied in two phases:
+
+* **ramp**: strain-controlled components move at constant rate to their targets while the
+  targets of stress-controlled components move linearly; the servo of
+  :class:`~micro_yade.cell.driver.Driver` follows them. The duration is set by the largest
+  strain change at the rate of the target inertial number I = eps_dot d sqrt(rho/p) (and at
+  least ``min_steps`` steps);
+* **hold** (only if some component is stress-controlled): strain-controlled components stay
+  put and the servo brings every stress-controlled component within
+  ``stress_tolerance * p_ref`` of its target, ``p_ref = max(p, p_floor p0)``. A cell that
+  keeps straining (``max_hold_strain``) or does not converge in ``max_hold_steps`` cannot
+  carry the requested stress: the job fails with the rows done so far saved.
+
+Targets are cumulative within a control segment (docs/formats.md): if the control of
+component i last changed at increment s, its target at the end of increment k is the value
+achieved at row s plus the sum of the increments s..k, so errors never accumulate.
+
+Per row the Love-Weber stress (eq. 21), the strain, the free energy A (eq. 22), the
+Hill-Mandel dissipation D = int sig:deps - (A - A_0) (eq. 23), the frictional dissipation
+(eq. 24), the damping dissipation, the kinetic energy and the external work are recorded,
+together with the inertial number, the stress error, the stress asymmetry, the void ratio,
+the energy-balance residual and the unbalanced force (in the metadata).
+"""
+
+import math
+import os
+import time
+
+import numpy as np
+from yade import O, utils
+
+from .driver import Driver, asymmetry, contact_free_energy, energy_value
+from .pathio import read_loading_path, write_response
+from .prepare import Infeasible, void_ratio
+from .spec import STRESS_UNITS, cell_key
+
+#: Mandel indices of the components of a 3-component (plane strain) path.
+PLANE = [0, 1, 5]
+
+
+class CellMismatch(ValueError):
+    """The cell file was not prepared from the job's cell spec."""
+
+
+def grain_facts(rho: float) -> tuple[float, float]:
+    """Solid volume (m³) and mean volume-equivalent diameter (m) of the loaded scene."""
+    vols = [b.state.mass / rho for b in O.bodies if b.isClump or b.isStandalone]
+    d = [(6.0 * v / math.pi) ** (1.0 / 3.0) for v in vols]
+    return sum(vols), float(np.mean(d))
+
+
+class Recorder:
+    """Rows of the response (SI units) and their diagnostics."""
+
+    def __init__(self, driver, solid, d_mean, rho, p0, p_floor):
+        self.driver, self.solid, self.d_mean, self.rho = driver, solid, d_mean, rho
+        self.p0, self.p_floor = p0, p_floor
+        self.rows = {k: [] for k in ("strain", "stress", "free_energy", "dissipation",
+                                     "frictional_dissipation", "damping_dissipation",
+                                     "kinetic_energy", "external_work", "inertial_number")}
+        self.diag = {k: [] for k in ("steps", "time_s", "stress_error", "stress_asymmetry",
+                                     "void_ratio", "energy_residual", "unbalanced_force",
+                                     "elastic_energy_check")}
+        self.A0 = None
+        self._t = (0, 0.0)
+        self._eps_prev = None
+
+    def p_ref(self) -> float:
+        return max(self.driver.pressure(), self.p_floor * self.p0)
+
+    def record(self, stress_error: float) -> None:
+        d = self.driver
+        V = d.V
+        e_py = contact_free_energy()
+        e_yade = energy_value("elastPotential")
+        A = e_py / V
+        if self.A0 is None:
+            self.A0 = A
+        steps, t = d.steps - self._t[0], d.time - self._t[1]
+        eps = list(d.eps)
+        if self._eps_prev is None or t <= 0:
+            inertial = 0.0
+        else:
+            de = math.sqrt(sum((a - b) ** 2 for a, b in zip(eps, self._eps_prev)))
+            inertial = de / t * self.d_mean * math.sqrt(self.rho / self.p_ref())
+        self._t, self._eps_prev = (d.steps, d.time), eps
+        _, _, _, _, _, res, scale = d.balance()
+        r = self.rows
+        r["strain"].append(eps)
+        r["stress"].append(list(d.sig))
+        r["free_energy"].append(A)
+        r["dissipation"].append(d.w - (A - self.A0))
+        r["frictional_dissipation"].append(d.df)
+        r["damping_dissipation"].append(d.dd)
+        r["kinetic_energy"].append(energy_value("kinetic") / V)
+        r["external_work"].append(d.w)
+        r["inertial_number"].append(inertial)
+        g = self.diag
+        g["steps"].append(d.steps)
+        g["time_s"].append(d.time)
+        g["stress_error"].append(stress_error)
+        g["stress_asymmetry"].append(asymmetry(d.S))
+        g["void_ratio"].append(void_ratio(self.solid))
+        g["energy_residual"].append(res / scale)
+        g["unbalanced_force"].append(utils.unbalancedForce())
+        g["elastic_energy_check"].append(abs(e_py - e_yade) / max(abs(e_yade), 1e-300))
+
+    def n(self) -> int:
+        return len(self.rows["strain"])
+
+    def write(self, path: str, comps: list[int], unit: float, metadata: dict) -> None:
+        """Write the rows in the job's units (stress and energies / unit, strain as is)."""
+        r = self.rows
+        strain = np.array(r["strain"])[:, comps]
+        stress = np.array(r["stress"])[:, comps] / unit
+        arrays = {k: np.array(v) / unit for k, v in r.items()
+                  if k not in ("strain", "stress", "inertial_number")}
+        arrays["inertial_number"] = np.array(r["inertial_number"])
+        meta = dict(metadata)
+        meta["diagnostics"] = self.diag
+        write_response(path, strain, stress, meta, **arrays)
+
+
+def run_path(job: dict, paths: dict, log) -> dict:
+    """Apply the job's loading path to its saved cell and write the response."""
+    t_wall = time.time()
+    cell, control = job["cell"], job["control"]
+    unit = STRESS_UNITS[job["units"]["stress"]]
+    path = read_loading_path(paths["loading_path"])
+    if not os.path.exists(paths["cell"]):
+        raise FileNotFoundError(f"cell file {paths['cell']} does not exist: run a 'prepare' "
+                                f"job first")
+    O.load(paths["cell"])
+    key = cell_key(cell)
+    stored = O.tags["micro_yade_cell_key"] if "micro_yade_cell_key" in O.tags.keys() else None
+    if stored != key:
+        raise CellMismatch(f"cell file {paths['cell']} was prepared from another cell spec "
+                           f"(key {stored!r}, this job's cell has key {key!r})")
+    O.trackEnergy = True
+    O.dt *= control["dt_safety_factor"]
+    p0, rho = cell["p0_Pa"], cell["density_kg_m3"]
+    solid, d_mean = grain_facts(rho)
+    driver = Driver(p0, control)
+    rec = Recorder(driver, solid, d_mean, rho, p0, control["p_floor"])
+
+    m = path.ncomp
+    comps = list(range(6)) if m == 6 else PLANE
+    n = path.n_increments
+    inc = np.zeros((n, 6))
+    mask = np.zeros((n, 6), dtype=bool)
+    inc[:, comps] = path.increments
+    mask[:, comps] = path.stress_controlled
+    inc[mask] *= unit                                   # stress increments to Pa
+    starts = np.zeros((n, 6), dtype=np.int64)
+    for k in range(1, n):
+        starts[k] = np.where(mask[k] != mask[k - 1], k, starts[k - 1])
+
+    metadata = dict(path.metadata)
+    metadata.update({
+        "model": "yade-unit-cell", "cell_key": key, "shape": cell["shape"],
+        "n_grains": sum(1 for b in O.bodies if b.isClump or b.isStandalone),
+        "seed": cell["seed"], "p0_Pa": p0, "stress_unit": job["units"]["stress"],
+        "energy_unit": job["units"]["stress"] + " (per unit volume)",
+        "strain_measure": "time integral of the rate of deformation sym(L) (logarithmic "
+                          "strain for coaxial paths; small strain to first order)",
+        "spin": "none (pure deformation, symmetric velocity gradient)",
+        "reference_state": "the consolidated cell (row 0, zero strain)",
+        "dt_s": O.dt, "d_mean_m": d_mean, "control": control,
+        "energy_tolerance": control["energy_tolerance"],
+        "stress_tolerance": control["stress_tolerance"],
+        "loading_path_file": os.path.basename(paths["loading_path"]),
+    })
+    stem = paths["response"][:-4] if paths["response"].endswith(".npz") else paths["response"]
+    partial = stem + ".partial.npz"
+    last_save = [time.time()]
+
+    def checkpoint(status):
+        metadata["status"] = status
+        metadata["wall_time_s"] = time.time() - t_wall
+        metadata["steps_per_s"] = driver.steps / max(metadata["wall_time_s"], 1e-9)
+        rec.write(partial, comps, unit, metadata)
+        last_save[0] = time.time()
+
+    rec.record(0.0)
+    cum = np.zeros(6)
+    prev_target = np.zeros(6)
+    dt = O.dt
+    tangent_period = control["tangent_period"]
+    since_tangent = [0]
+    pending = False
+
+    def step(D):
+        driver.step(D)
+        since_tangent[0] += 1
+        if since_tangent[0] >= tangent_period:
+            driver.refresh_tangent()
+            since_tangent[0] = 0
+
+    try:
+        for k in range(n):
+            mk = mask[k].tolist()
+            new_seg = starts[k] == k
+            cum = np.where(new_seg, 0.0, cum) + inc[k]
+            eps_rows, sig_rows = rec.rows["strain"], rec.rows["stress"]
+            base = np.array([sig_rows[starts[k, i]][i] if mk[i] else eps_rows[starts[k, i]][i]
+                             for i in range(6)])
+            target = base + cum
+            p_ref = rec.p_ref()
+            rate = control["inertial_number"] * math.sqrt(p_ref / rho) / d_mean
+            eps_cmd = [driver.eps[i] + driver.D[i] * dt for i in range(6)]
+            d_e = [0.0 if mk[i] else target[i] - eps_cmd[i] for i in range(6)]
+            tau0 = [(sig_rows[-1][i] if new_seg[i] else prev_target[i]) if mk[i] else 0.0
+                    for i in range(6)]
+            n_e = max(abs(x) for x in d_e) / (rate * dt)
+            n_s = max([4.0 * abs(target[i] - tau0[i])
+                       / ((driver.C[i, i] + driver.C_floor) * rate * dt)
+                       for i in range(6) if mk[i]] or [0.0])
+            nk = max(control["min_steps"], int(math.ceil(min(max(n_e, n_s), 1e8))))
+            rates_e = [x / (nk * dt) for x in d_e]
+            tau = list(tau0)
+            for j in range(1, nk + 1):
+                f = j / nk
+                for i in range(6):
+                    if mk[i]:
+                        tau[i] = tau0[i] + (target[i] - tau0[i]) * f
+                step(driver.rates(mk, rates_e, tau, rate))
+                if pending:
+                    rec.record(0.0)
+                    pending = False
+            prev_target = target.copy()
+            s_idx = [i for i in range(6) if mk[i]]
+            if s_idx:
+                zero = [0.0] * 6
+                hold_eps0 = [driver.eps[i] for i in s_idx]
+                tol = control["stress_tolerance"]
+                h = 0
+                while True:
+                    step(driver.rates(mk, zero, tau, rate))
+                    h += 1
+                    pr = rec.p_ref()
+                    err = max(abs(driver.sig[i] - target[i]) for i in s_idx) / pr
+                    if err <= tol:
+                        break
+                    drift = max(abs(driver.eps[i] - e0) for i, e0 in zip(s_idx, hold_eps0))
+                    if drift > control["max_hold_strain"] or h >= control["max_hold_steps"]:
+                        comp = ["xx", "yy", "zz", "yz", "xz", "xy"]
+                        worst = max(s_idx, key=lambda i: abs(driver.sig[i] - target[i]))
+                        why = (f"strained {drift:.3g} while holding" if drift >
+                               control["max_hold_strain"] else f"not within tolerance after "
+                               f"{h} steps")
+                        raise Infeasible(
+                            f"increment {k}: stress target not reachable ({why}); component "
+                            f"{comp[worst]}: target {target[worst] / unit:.6g}, reached "
+                            f"{driver.sig[worst] / unit:.6g} {job['units']['stress']} "
+                            f"(error {100 * err:.3g} % of p_ref)")
+                rec.record(err)
+            else:
+                nxt_same = k + 1 < n and mask[k + 1].tolist() == mk
+                if nxt_same:
+                    pending = True
+                else:
+                    step([0.0] * 6)
+                    rec.record(0.0)
+            if time.time() - last_save[0] > 30.0:
+                checkpoint("running")
+    except BaseException:
+        checkpoint("failed")
+        raise
+    metadata["status"] = "ok"
+    metadata["wall_time_s"] = time.time() - t_wall
+    metadata["steps_per_s"] = driver.steps / max(metadata["wall_time_s"], 1e-9)
+    W, d_el, d_f, d_d, d_k, res, scale = driver.balance()
+    metadata["energy_balance_J"] = {"external_work": W, "elastic_change": d_el,
+                                    "frictional": d_f, "damping": d_d, "kinetic_change": d_k,
+                                    "residual": res, "scale": scale}
+    rec.write(paths["response"], comps, unit, metadata)
+    if os.path.exists(partial):
+        os.remove(partial)
+    g = rec.diag
+    return {"n_rows": rec.n(), "steps": driver.steps, "wall_time_s": metadata["wall_time_s"],
+            "steps_per_s": metadata["steps_per_s"],
+            "max_energy_residual": max(abs(x) for x in g["energy_residual"]),
+            "max_stress_error": max(g["stress_error"]),
+            "max_stress_asymmetry": max(g["stress_asymmetry"]),
+            "max_inertial_number": max(rec.rows["inertial_number"]),
+            "energy_tolerance": control["energy_tolerance"]}

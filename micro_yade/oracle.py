@@ -1,0 +1,140 @@
+"""The YADE unit cell as a :class:`ddfenics.oracle.Oracle` (paper §4.2.5).
+
+:class:`YadeUnitCellOracle` prepares (consolidates) its cell once, saves it under
+``workdir/cells/<cell key>/`` and reuses it from then on, also across instances and
+processes: the key is a hash of the normalised cell spec, so the same spec always finds the
+same saved cell and every loading path starts from the same state of the same cell. Each
+loading path becomes one job folder under ``workdir/runs/`` and the jobs run on an
+executor (local process pool by default, or a Dask client).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import time
+import uuid
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from ddfenics.loading_path import LoadingPath
+from ddfenics.response import ResponsePath
+
+from .campaign import run_jobs
+from .cell.spec import STRESS_UNITS, SpecError, cell_key, normalise_cell, normalise_control
+from .errors import CampaignError, JobError
+from .jobs import JobResult, run_job, write_job
+
+
+class YadeUnitCellOracle:
+    """Lower-scale oracle backed by a periodic YADE unit cell.
+
+    Parameters
+    ----------
+    cell : cell spec (docs/formats.md, "Unit-cell job"; SI units), defaults filled in.
+    workdir : folder of the saved cells and of the job folders.
+    control : control spec of the loading paths (inertial number, stress tolerance, ...).
+    stress_unit : unit of the stresses of loading paths and responses ("kPa" by default).
+    executor : ``concurrent.futures.Executor`` or Dask ``Client`` for :meth:`run_many`
+        (None: a local process pool per call, one job per core).
+    timeout : seconds allowed per job attempt; ``retries``: extra attempts of a failed job.
+    """
+
+    def __init__(self, cell: Mapping[str, Any] | None = None, workdir: str | os.PathLike = "yade_work",
+                 control: Mapping[str, Any] | None = None, stress_unit: str = "kPa",
+                 executor: Any = None, timeout: float = 3600.0, retries: int = 1,
+                 name: str | None = None) -> None:
+        self.cell = normalise_cell(dict(cell or {}))          # raises SpecError early
+        self.control = normalise_control(dict(control or {}))
+        if stress_unit not in STRESS_UNITS:
+            raise SpecError(f"job spec [units.stress]: must be one of {sorted(STRESS_UNITS)}, "
+                            f"got {stress_unit!r}")
+        self.stress_unit = stress_unit
+        self.workdir = Path(workdir).resolve()
+        self.executor = executor
+        self.timeout = timeout
+        self.retries = retries
+        self.key = cell_key(self.cell)
+        self.name = name or (f"yade_unit_cell[{self.cell['shape']},n={self.cell['n_particles']},"
+                             f"p0={self.cell['p0_Pa']:g}Pa,key={self.key}]")
+        self._cell_info: dict[str, Any] | None = None
+
+    # ------------------------------------------------------------------ the cell
+    @property
+    def cell_dir(self) -> Path:
+        return self.workdir / "cells" / self.key
+
+    @property
+    def cell_file(self) -> Path:
+        return self.cell_dir / "cell.yade.gz"
+
+    def prepare(self, force: bool = False) -> dict[str, Any]:
+        """Consolidate and save the cell unless a saved cell of the same spec exists;
+        returns the cell facts (void ratio, stress, coordination, ...). Raises JobError."""
+        if self._cell_info is not None and not force:
+            return self._cell_info["facts"]
+        self.cell_dir.mkdir(parents=True, exist_ok=True)
+        with self._lock():                 # one preparation even with concurrent oracles
+            info_file = self.cell_dir / "cell.json"
+            if not force and self.cell_file.exists() and info_file.exists():
+                info = json.loads(info_file.read_text())
+                if info.get("facts", {}).get("cell_key") == self.key:
+                    self._cell_info = info
+            if self._cell_info is None or force:
+                job = write_job(self.cell_dir, "prepare", self.cell, self.control,
+                                self.stress_unit)
+                result = run_job(job, timeout=self.timeout, retries=self.retries)
+                self._cell_info = result.unwrap()        # type: ignore[assignment]
+        return self._cell_info["facts"]                  # type: ignore[index]
+
+    @contextlib.contextmanager
+    def _lock(self):  # type: ignore[no-untyped-def]
+        with open(self.cell_dir / ".lock", "w") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+    @property
+    def cell_info(self) -> dict[str, Any]:
+        self.prepare()
+        return self._cell_info["facts"]                  # type: ignore[index]
+
+    # ------------------------------------------------------------------ experiments
+    def job_files(self, paths: Sequence[LoadingPath]) -> list[Path]:
+        """Write one job folder per loading path (the cell must be prepared)."""
+        self.prepare()
+        stamp = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:8]
+        files = []
+        for i, p in enumerate(paths):
+            folder = self.workdir / "runs" / f"{stamp}-{i:04d}"
+            files.append(write_job(folder, "run_path", self.cell, self.control,
+                                   self.stress_unit, files={"cell": str(self.cell_file)},
+                                   loading_path=p, metadata={"oracle": self.name}))
+        return files
+
+    def results(self, paths: Sequence[LoadingPath]) -> list[JobResult]:
+        """Run the paths; one :class:`JobResult` per path, in order (failures included)."""
+        return run_jobs(self.job_files(paths), self.executor, self.timeout, self.retries)
+
+    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath]:
+        """Responses to ``paths`` (order preserved). If any job fails, raises
+        :class:`CampaignError` after all jobs finished, with the good responses kept in
+        its ``results``."""
+        results = self.results(paths)
+        failures: dict[int, JobError] = {i: r.error for i, r in enumerate(results)
+                                         if not r.ok and r.error is not None}
+        responses = [r.response if r.ok else None for r in results]
+        if failures:
+            raise CampaignError(responses, failures)
+        return responses                                  # type: ignore[return-value]
+
+    def run(self, path: LoadingPath) -> ResponsePath:
+        """Response of the cell to one path (runs in this process's subprocess)."""
+        self.prepare()
+        job = self.job_files([path])[0]
+        return run_job(job, timeout=self.timeout, retries=self.retries).unwrap()  # type: ignore[return-value]

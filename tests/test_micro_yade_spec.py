@@ -1,0 +1,180 @@
+"""micro_yade without YADE: job specs, shared file formats, host-side result checks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ddfenics.errors import FormatError
+from ddfenics.loading_path import LoadingPath
+from ddfenics.oracle import Oracle
+from ddfenics.response import ResponsePath
+from micro_yade import DivergenceError, JobError, SpecError, YadeUnitCellOracle, write_job
+from micro_yade.cell import pathio
+from micro_yade.cell.spec import cell_key, normalise_job
+from micro_yade.jobs import check_response, read_job, yade_command
+
+BASE = {"format": "micro-yade-job", "format_version": 1, "task": "prepare"}
+
+
+def job(**over):
+    d = dict(BASE)
+    d.update(over)
+    return d
+
+
+def test_defaults_are_filled_and_valid():
+    j = normalise_job(job())
+    assert j["cell"]["shape"] == "clumps"
+    assert j["cell"]["p0_Pa"] == 1e5
+    assert j["control"]["stress_tolerance"] == 0.005
+    assert j["units"] == {"stress": "kPa"}
+    assert j["files"]["cell"] == "cell.yade.gz"
+
+
+@pytest.mark.parametrize("over, words", [
+    ({"cell": {"shape": "cubes"}}, ["cell.shape", "cubes", "clumps"]),
+    ({"cell": {"p0_Pa": -1.0}}, ["cell.p0_Pa", "> 0"]),
+    ({"cell": {"n_particles": 10}}, ["cell.n_particles", ">= 20"]),
+    ({"cell": {"n_partcles": 300}}, ["unknown key", "n_partcles"]),
+    ({"cell": {"void_ratio": 5.0}}, ["cell.void_ratio", "<= 2"]),
+    ({"cell": {"friction": "high"}}, ["cell.friction", "number"]),
+    ({"cell": {"p0_Pa": 1e7}}, ["cell.p0_Pa", "1 %"]),
+    ({"cell": {"psd": {"diameters_m": [3e-4, 2e-4], "passing": [0, 1]}}},
+     ["cell.psd.diameters_m", "increasing"]),
+    ({"cell": {"psd": {"diameters_m": [2e-4, 3e-4], "passing": [0, 0.9]}}},
+     ["cell.psd.passing", "0 to 1"]),
+    ({"cell": {"clump_templates": [{"fraction": 0.5, "radii": [1, 1],
+                                    "positions": [[0, 0, 0], [1, 0, 0]]}]}},
+     ["clump_templates", "sum to 1"]),
+    ({"control": {"stress_tolerance": 0.0}}, ["control.stress_tolerance", ">="]),
+    ({"control": {"inertial_number": 1.0}}, ["control.inertial_number", "<= 0.1"]),
+    ({"units": {"stress": "psi"}}, ["units.stress", "psi", "kPa"]),
+    ({"task": "explode"}, ["task", "explode"]),
+    ({"format_version": 2}, ["format_version", "2"]),
+    ({"extra": 1}, ["unknown key", "extra"]),
+])
+def test_bad_specs_are_rejected_with_clear_messages(over, words):
+    with pytest.raises(SpecError) as exc:
+        normalise_job(job(**over))
+    msg = str(exc.value)
+    for w in words:
+        assert w in msg, f"{w!r} not in {msg!r}"
+
+
+def test_write_job_writes_nothing_for_a_bad_spec(tmp_path):
+    with pytest.raises(SpecError):
+        write_job(tmp_path / "j", "prepare", {"shape": "cubes"})
+    assert not (tmp_path / "j").exists()
+    with pytest.raises(SpecError, match="loading path"):
+        write_job(tmp_path / "k", "run_path", {"shape": "spheres"})
+
+
+def test_oracle_rejects_a_bad_cell_at_construction(tmp_path):
+    with pytest.raises(SpecError, match="cell.young_Pa"):
+        YadeUnitCellOracle({"young_Pa": 0.0}, workdir=tmp_path)
+    with pytest.raises(SpecError, match="units.stress"):
+        YadeUnitCellOracle({}, workdir=tmp_path, stress_unit="bar")
+    with pytest.raises(SpecError, match="level-set cell needs >= 150"):
+        YadeUnitCellOracle({"shape": "level_sets", "n_particles": 100}, workdir=tmp_path)
+    assert not list(tmp_path.iterdir())                          # nothing written
+
+
+def test_oracle_satisfies_the_protocol(tmp_path):
+    o = YadeUnitCellOracle({"shape": "spheres", "n_particles": 100}, workdir=tmp_path)
+    assert isinstance(o, Oracle)
+    assert o.key in o.name and "spheres" in o.name
+
+
+def test_cell_key_is_a_function_of_the_normalised_spec():
+    assert cell_key({}) == cell_key({"shape": "clumps"})          # default made explicit
+    assert cell_key({"seed": 1}) != cell_key({"seed": 2})
+
+
+def test_job_file_roundtrip_and_command(tmp_path):
+    p = LoadingPath(np.full((3, 6), 0.001), np.zeros(6, bool))
+    f = write_job(tmp_path, "run_path", {"shape": "spheres"}, {"inertial_number": 5e-4},
+                  "MPa", loading_path=p)
+    spec = read_job(f)
+    assert spec["control"]["inertial_number"] == 5e-4 and spec["units"]["stress"] == "MPa"
+    assert (tmp_path / "path.json").exists()
+    cmd = yade_command(f)
+    assert cmd[1:6] == ["-j1", "-n", "-x", "-L", "micro_yade.cell.noremote"]
+
+
+def test_cell_side_path_reader_agrees_with_ddfenics(tmp_path):
+    rng = np.random.default_rng(0)
+    inc = rng.normal(size=(7, 6))
+    mask = rng.random((7, 6)) < 0.5
+    LoadingPath(inc, mask, metadata={"cluster": 3}).save(tmp_path / "p.json")
+    p = pathio.read_loading_path(tmp_path / "p.json")
+    assert np.array_equal(p.increments, inc) and np.array_equal(p.stress_controlled, mask)
+    assert p.metadata == {"cluster": 3}
+    ref = LoadingPath(inc, mask)
+    assert np.array_equal(p.segment_starts(), ref.segment_starts())
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda d: d.update(notation="voigt"), ["notation", "voigt"]),
+    (lambda d: d.update(format_version=9), ["format_version"]),
+    (lambda d: d.update(increments=[[1, 2]]), ["shape"]),
+    (lambda d: d.update(stress_controlled=[[2] * 6]), ["booleans"]),
+    (lambda d: d.pop("increments"), ["missing", "increments"]),
+])
+def test_cell_side_path_reader_rejects_bad_files(tmp_path, edit, words):
+    d = LoadingPath(np.zeros((1, 6)), np.zeros(6, bool)).to_dict()
+    edit(d)
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps(d))
+    with pytest.raises(pathio.PathError) as exc:
+        pathio.read_loading_path(f)
+    assert str(f) in str(exc.value)
+    for w in words:
+        assert w in str(exc.value)
+
+
+def _response_arrays(n=5):
+    t = np.linspace(0, 1, n)
+    eps = np.outer(t, [0.01, 0, -0.02, 0, 0, 0])
+    sig = np.outer(1 + t, [-100, -100, -150, 0, 0, 0])
+    return eps, sig, {"free_energy": 0.1 + 0.01 * t, "dissipation": t,
+                      "kinetic_energy": 1e-6 * np.ones(n)}
+
+
+def test_cell_side_response_writer_is_read_by_the_host(tmp_path):
+    eps, sig, arrays = _response_arrays()
+    meta = {"diagnostics": {"energy_residual": [0.0, 1e-4, 2e-4, 1e-4, 0.0]}}
+    pathio.write_response(tmp_path / "r.npz", eps, sig, meta, **arrays)
+    r = ResponsePath.load(tmp_path / "r.npz")
+    assert np.array_equal(r.strain, eps) and np.array_equal(r.stress, sig)
+    assert np.array_equal(r.diagnostics["kinetic_energy"], arrays["kinetic_energy"])
+    check_response(r, normalise_job(BASE)["control"], "r.npz")     # passes
+
+
+def test_host_checks_detect_divergence_and_unclosed_balance(tmp_path):
+    control = normalise_job(BASE)["control"]
+    eps, sig, arrays = _response_arrays()
+    arrays["kinetic_energy"] = np.array([0, 0, 0, 5.0, 1e3])       # > stored energy
+    pathio.write_response(tmp_path / "k.npz", eps, sig, {}, **arrays)
+    with pytest.raises(DivergenceError, match="kinetic energy"):
+        check_response(ResponsePath.load(tmp_path / "k.npz"), control, "k.npz")
+    eps, sig, arrays = _response_arrays()
+    pathio.write_response(tmp_path / "b.npz", eps, sig,
+                          {"diagnostics": {"energy_residual": [0, 0.02, 0, 0, 0]}}, **arrays)
+    with pytest.raises(JobError) as exc:
+        check_response(ResponsePath.load(tmp_path / "b.npz"), control, "b.npz")
+    assert exc.value.kind == "energy_balance"
+    sig[3, 2] = np.nan
+    pathio.write_response(tmp_path / "n.npz", eps, sig, {}, **arrays)
+    with pytest.raises(FormatError, match="NaN"):
+        ResponsePath.load(tmp_path / "n.npz")
+
+
+def test_job_errors_survive_pickling():
+    import pickle
+    e = JobError("boom", "killed", "/x/job.json", -9, "tail", 2)
+    f = pickle.loads(pickle.dumps(e))
+    assert (f.kind, f.returncode, f.stderr_tail, f.attempts) == ("killed", -9, "tail", 2)
+    assert "signal" not in str(f) and "boom" in str(f) and "tail" in str(f)
