@@ -121,17 +121,20 @@ class YadeUnitCellOracle:
         """Run the paths; one :class:`JobResult` per path, in order (failures included)."""
         return run_jobs(self.job_files(paths), self.executor, self.timeout, self.retries)
 
-    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath]:
-        """Responses to ``paths`` (order preserved). If any job fails, raises
-        :class:`CampaignError` after all jobs finished, with the good responses kept in
-        its ``results``."""
-        results = self.results(paths)
-        failures: dict[int, JobError] = {i: r.error for i, r in enumerate(results)
-                                         if not r.ok and r.error is not None}
-        responses = [r.response if r.ok else None for r in results]
+    def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath | JobError]:
+        """Responses to ``paths`` (order preserved), after all jobs finished; a failed job
+        has its :class:`JobError` in its place (the :class:`ddfenics.oracle.Oracle` protocol:
+        one failure costs one experiment). :meth:`run_all` raises instead."""
+        return [r.response if r.ok else r.error for r in self.results(paths)]  # type: ignore[misc]
+
+    def run_all(self, paths: Sequence[LoadingPath]) -> list[ResponsePath]:
+        """Like :meth:`run_many`, but raises :class:`CampaignError` if any job failed, after
+        all jobs finished, with the good responses kept in its ``results``."""
+        outcomes = self.run_many(paths)
+        failures: dict[int, JobError] = {i: o for i, o in enumerate(outcomes) if isinstance(o, JobError)}
         if failures:
-            raise CampaignError(responses, failures)
-        return responses                                  # type: ignore[return-value]
+            raise CampaignError([None if isinstance(o, JobError) else o for o in outcomes], failures)
+        return outcomes                                   # type: ignore[return-value]
 
     def run(self, path: LoadingPath) -> ResponsePath:
         """Response of the cell to one path (runs in this process's subprocess)."""

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ddfenics.loading_path import LoadingPath
-from micro_yade import CampaignError, YadeUnitCellOracle, run_jobs
+from micro_yade import CampaignError, JobError, YadeUnitCellOracle, run_jobs
 
 pytestmark = [pytest.mark.yade,
               pytest.mark.skipif(shutil.which("yade") is None, reason="needs the yade executable")]
@@ -72,14 +72,17 @@ def test_any_executor_and_partial_failure(oracle, pool_results):
         run_jobs([ok], executor="not an executor")
 
 
-def test_run_many_raises_after_all_jobs_with_the_good_ones_kept(oracle, tmp_path):
+def test_failed_jobs_cost_one_experiment_each(oracle, tmp_path):
     o = YadeUnitCellOracle(CELL, workdir=oracle.workdir, retries=0,
                            control={"max_hold_strain": 0.005})
     inc = np.zeros((2, 6))
     inc[:, 2] = -400.0                               # unreachable axial stress
     good, bad = paths()[0], LoadingPath(inc, np.ones(6, bool))
-    with pytest.raises(CampaignError) as exc:
-        o.run_many([good, bad])
+    outcomes = o.run_many([good, bad])            # the Oracle protocol: failures in place
+    assert not isinstance(outcomes[0], Exception) and isinstance(outcomes[1], JobError)
+    assert outcomes[1].kind == "infeasible"
+    with pytest.raises(CampaignError) as exc:      # run_all raises, good responses kept
+        o.run_all([good, bad])
     e = exc.value
     assert e.results[0] is not None and e.results[1] is None
     assert list(e.failures) == [1] and e.failures[1].kind == "infeasible"
