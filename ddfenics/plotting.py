@@ -144,3 +144,20 @@ def plot_paths(paths_eps: np.ndarray, paths_sig: np.ndarray, labels: np.ndarray,
         ax.set_ylabel("q")
         ax.set_zlabel(z)
     return _save(fig, path)
+
+
+def plot_localisation(cell_x: np.ndarray, values: np.ndarray, path: str | os.PathLike, title: str = "") -> Path:
+    """Fig. 8b: a per-element field near the vertical mid-plane y = 0 (the elements whose
+    centroids lie within twice the smallest |y| of any centroid), contoured in the x-z plane."""
+    y = np.abs(cell_x[:, 1])
+    near = y <= 2.0 * y.min() + 1e-9 * np.ptp(cell_x[:, 2])
+    fig, ax = plt.subplots(figsize=(3.6, 6))
+    x, z, v = cell_x[near, 0], cell_x[near, 2], values[near]
+    cs = ax.tricontourf(x, z, v, levels=20, cmap="magma") if near.sum() >= 3 else ax.scatter(x, z, c=v)
+    ax.plot(x, z, "k.", ms=2)
+    fig.colorbar(cs, ax=ax, shrink=0.8)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("z")
+    ax.set_title(title, fontsize=8)
+    return _save(fig, path)

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -69,3 +71,30 @@ def test_inelastic_cylinder_band_validation_2(tmp_path):
     assert rec[-1]["response_error"] < rec[0]["response_error"] / 4
     assert rec[-1]["volumetric_error"] < rec[0]["volumetric_error"] / 4
     assert rec[-1]["global_distance"] < rec[0]["global_distance"] / 5
+
+
+@pytest.mark.yade
+def test_sand_cylinder_smoke(tmp_path):
+    """The §4.2 loop closed with YADE unit cells, CI size: two cells, their initial histories,
+    one expansion by unit-cell jobs, every promised output."""
+    import shutil as _sh
+    if _sh.which("yade") is None:
+        pytest.skip("needs the yade executable")
+    out = tmp_path / "sand"
+    _run("sand_cylinder.py", "--smoke", "--out", str(out), timeout=1500)
+    summary = json.loads((out / "summary.json").read_text())
+    rec = summary["iterations"]
+    assert len(rec) == 2
+    for key in ("database_size", "global_distance", "n_clusters", "unit_cell_jobs", "wall_time_s",
+                "mechanical_response", "material_response"):
+        assert key in rec[0]
+    assert rec[0]["unit_cell_jobs"] > 0 and rec[1]["database_size"] > rec[0]["database_size"]
+    assert set(rec[0]["dataset_sizes"]) == {"inside", "outside"}
+    assert rec[1]["global_distance"] < rec[0]["global_distance"]
+    for fig in ("fig8b_localisation", "fig10_clustered_paths", "fig11_mechanical_response_stress_ratio",
+                "fig12_material_response_volumetric_strain", "fig13a_path_distances", "fig13b_global_distance",
+                "calibration_outside", "calibration_inside"):
+        assert (out / f"{fig}.png").exists(), fig
+    assert (out / "iterations/001/paraview.xdmf").exists()
+    # the unit-cell responses of the expansion were kept
+    assert list((out / "iterations/000/responses").glob("*.npz"))

@@ -49,27 +49,20 @@ from pathlib import Path
 
 import ddfenics  # noqa: F401  (loads MPI before dolfinx)
 import numpy as np
-from dolfinx import fem
 from mpi4py import MPI
 
-from ddfenics import plotting
 from ddfenics.admissible import Admissibility
-from ddfenics.bcs import Dirichlet, Pressure
-from ddfenics.dataset import MaterialDataSet, load_datasets
-from ddfenics.loading_path import LoadingPath
+from ddfenics.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager, DruckerPragerOracle
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.metric import Metric
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
 from ddfenics.reference import ErrorHistory
-from ddfenics.results import DDResults
-from ddfenics.run import run_dd
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.triaxial import BOTTOM, LATERAL, TOP, curve_error, macroscopic_response
+from ddfenics.sampling.triaxial_case import TriaxialCase, dataset_from_responses, history_path
+from ddfenics.triaxial import macroscopic_response
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
 
 P0, H, EPS_A = 100.0, 2.3, 0.15
@@ -80,31 +73,12 @@ SIZES = {"quick": dict(mesh=COARSE, n_steps=10, iterations=6, data_increments=30
          "full": dict(mesh=PAPER, n_steps=15, iterations=7, data_increments=30)}
 
 
-def history_path(component: str, n: int, total: float) -> LoadingPath:
-    """``n`` equal increments of one strain component to ``total`` (Mandel), the other
-    stresses held at their consolidated values."""
-    mask = control_mask(component)
-    inc = np.zeros((n, 6))
-    inc[:, list(mask).index(False)] = total / n
-    return LoadingPath(inc, mask)
-
-
 def initial_data(oracle: DruckerPragerOracle, n: int) -> MaterialDataSet:
     """Two loading histories from the consolidated state: drained triaxial compression to
     5 % only (a third of the test) and simple shear (eps_xz) to 15 % (tensor component), with
     ``n`` increments each: the data do not contain the answer beyond eps_a = 5 %."""
-    ds = None
-    for k, path in enumerate([history_path("zz", n, -EPS_A / 3), history_path("xz", n, np.sqrt(2) * EPS_A)]):
-        r = oracle.run(path)
-        if ds is None:
-            ds = MaterialDataSet(r.strain, r.stress, r.free_energy, r.dissipation, np.zeros(r.n_states),
-                                 np.arange(r.n_states), provenance=[{"batch": 0, "n_points": r.n_states,
-                                                                      "iteration": None, "source": "initial",
-                                                                      "produced_by": "triaxial history"}])
-        else:
-            ds = ds.appended(r.strain, r.stress, r.free_energy, r.dissipation, np.zeros(r.n_states),
-                             np.arange(r.n_states), source="initial", produced_by="simple-shear history")
-    return ds
+    paths = [history_path("zz", n, -EPS_A / 3), history_path("xz", n, np.sqrt(2) * EPS_A)]
+    return dataset_from_responses([oracle.run(p) for p in paths], ["triaxial history", "simple-shear history"])
 
 
 def main() -> None:
@@ -139,26 +113,11 @@ def main() -> None:
     names = ["outside", "inside"] if band else ["outside"]
     mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
                                                   band=BandSpec() if band else None)
-    V = fem.functionspace(mesh, ("Lagrange", 1, (3,)))
-    metric = Metric(MATERIALS["outside"].elastic_stiffness(6))
+    case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(MATERIALS["outside"].elastic_stiffness(6)),
+                        P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility))
     oracles = {n: DruckerPragerOracle(MATERIALS[n], initial_stress=SIG0, substeps=4) for n in names}
-    n = cfg["n_steps"]
-    times = np.arange(1, n + 1) / n
-    dirichlet = [Dirichlet(BOTTOM, 0.0, component=2), Dirichlet(TOP, lambda t: -EPS_A * t * H, component=2),
-                 Dirichlet(lambda x: (np.abs(x[0]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=0),
-                 Dirichlet(lambda x: (np.abs(x[1]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=1)]
-    loads = [Pressure(LATERAL, P0)]
-    tags = {"outside": 1, "inside": 2}
-
-    def problem(datasets) -> DDProblem:
-        regions = [Region(datasets[nm], metric, tag=tags[nm] if band else None, name=nm) for nm in names]
-        return DDProblem(V, regions, dirichlet, loads, facet_tags=facet_tags, cell_tags=cell_tags if band else None,
-                         history=Admissibility(args.admissibility), initial_state=[0] * len(names))
-
     initial = {nm: initial_data(oracles[nm], cfg["data_increments"]) for nm in names}
-    pb0 = problem(initial)
-    pts = pb0.points
-    z = pts.coordinates[:, 2]
+    pb0 = case.problem(initial)
 
     # the reference: direct FE with the model (band) or the oracle's triaxial response (homogeneous)
     if band:
@@ -166,93 +125,49 @@ def main() -> None:
         eps0 = fe.strain.copy()
         ref_fields, ref_eps, ref_sig = [], [], []
         t_fe = time.perf_counter()
-        for t in times:
+        for t in case.times:
             fe.solve(t)
             ref_fields.append((fe.u.x.array.copy(), fe.stress.copy()))
             ref_eps.append(fe.strain - eps0)
             ref_sig.append(fe.stress.copy())
-        log(f"reference: direct FE with the Drucker-Prager model, {n} steps in {time.perf_counter() - t_fe:.1f} s")
-        ref = macroscopic_response(np.array(ref_eps), np.array(ref_sig), pts.weights, z, H)
+        log(f"reference: direct FE with the Drucker-Prager model, {case.n_steps} steps in "
+            f"{time.perf_counter() - t_fe:.1f} s")
+        ref = macroscopic_response(np.array(ref_eps), np.array(ref_sig), pb0.points.weights,
+                                   pb0.points.coordinates[:, 2], H)
+        writers = lambda pb, k, d: [ErrorHistory(pb, ref_fields.__getitem__)]  # noqa: E731
+
+        def finish(extra, out_dir):
+            if comm.rank == 0:
+                (out_dir / "errors.json").write_text(json.dumps(extra[0].summary()))
+
+        def extra(k, results):
+            return json.loads((Path(results.path).parent / "errors.json").read_text())
     else:
-        r = oracles["outside"].run(history_path("zz", n, -EPS_A))
+        r = oracles["outside"].run(history_path("zz", case.n_steps, -EPS_A))
         ref = {"stress_ratio": r.stress[1:, 2] / r.stress[1:, 0], "volumetric_strain": r.strain[1:, :3].sum(axis=1)}
-        ref_fields = None
-
-    def simulate(datasets, k, out_dir):
-        pb = problem(datasets)
-        writers = [ErrorHistory(pb, ref_fields.__getitem__)] if band else []
-        path = run_dd(pb, times, out_dir, log=log, label=f"[it {k}] ",
-                      metadata={"workflow": "inelastic_cylinder", "case": args.case, "iteration": k}, writers=writers)
-        if comm.rank == 0 and band:
-            (Path(out_dir) / "errors.json").write_text(json.dumps(writers[0].summary()))
-        return path
-
-    def evaluate(k, results: DDResults, datasets) -> dict:
-        mech = macroscopic_response(results.field("eps"), results.field("sig"), results.weight, results.x[:, 2], H)
-        mat = macroscopic_response(results.field("eps_star"), results.field("sig_star"), results.weight,
-                                   results.x[:, 2], H)
-        out = {"response_error": curve_error(mech["stress_ratio"], ref["stress_ratio"]),
-               "volumetric_error": curve_error(mech["volumetric_strain"], ref["volumetric_strain"]),
-               "material_response_error": curve_error(mat["stress_ratio"], ref["stress_ratio"]),
-               "mechanical_response": {k2: v.tolist() for k2, v in mech.items()},
-               "material_response": {k2: v.tolist() for k2, v in mat.items()}}
-        if band:
-            out |= json.loads((Path(results.path).parent / "errors.json").read_text())
-        return out
+        writers = finish = extra = None
 
     control = {"outside": args.control_outside, "inside": args.control_inside}
-    regions = {nm: RegionSampling(oracles[nm], metric, control_mask(control[nm])) for nm in names}
+    regions = {nm: RegionSampling(oracles[nm], case.metric, control_mask(control[nm])) for nm in names}
     clustering = Clustering(args.radius_factor, args.min_samples_fraction, noise=args.noise,
                             max_noise_samples=args.max_noise_samples)
     options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering)
-    loop = AdaptiveSampling(args.out, simulate, regions, initial, options, evaluate, log)
+    loop = AdaptiveSampling(args.out, case.simulation(log, "inelastic_cylinder", writers, finish), regions,
+                            initial, options, case.evaluation(ref, extra), log)
     t0 = time.perf_counter()
     records = loop.run()
     if comm.rank == 0:
         summary = json.loads((args.out / "summary.json").read_text())
         summary["reference"] = {"case": args.case, "stress_ratio": ref["stress_ratio"].tolist(),
                                 "volumetric_strain": ref["volumetric_strain"].tolist(),
-                                "axial_strain": (EPS_A * times).tolist()}
+                                "axial_strain": (EPS_A * case.times).tolist()}
         (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
-        figures(args.out, loop, records, ref, names, times)
+        case.figures(args.out, loop, records, ref)
         last = records[-1]
         log(f"inelastic cylinder ({args.case}): {len(records)} iterations in {time.perf_counter() - t0:.1f} s; "
             f"response error {records[0]['response_error']:.3e} -> {last['response_error']:.3e}, volumetric "
             f"{records[0]['volumetric_error']:.3e} -> {last['volumetric_error']:.3e}, global distance "
             f"{records[0]['global_distance']:.3e} -> {last['global_distance']:.3e}")
-
-
-def figures(out: Path, loop: AdaptiveSampling, records: list[dict], ref: dict, names: list[str],
-            times: np.ndarray) -> None:
-    its = [r["iteration"] for r in records]
-    ea = EPS_A * times
-    for kind, fig in (("mechanical_response", "fig11_mechanical_response"),
-                      ("material_response", "fig12_material_response")):
-        for quantity, label in (("stress_ratio", r"$\sigma_{zz}^t / ((\sigma_{xx}+\sigma_{yy})/2)$"),
-                                ("volumetric_strain", r"$\epsilon_V$")):
-            curves = {f"iteration {k + 1}": (ea, np.array(r[kind][quantity])) for k, r in zip(its, records)}
-            plotting.plot_curves(curves, out / f"{fig}_{quantity}.png", r"$\epsilon_a$", label,
-                                 (ea, np.asarray(ref[quantity])), reference_label="reference")
-    dists = [np.load(loop.iteration_dir(k) / "analysis.npz")["coverage_distance"] for k in its]
-    plotting.plot_distance_distributions(dists, out / "fig13a_path_distances.png", "element path distance")
-    plotting.plot_global_distance(its, [r["global_distance"] for r in records], out / "fig13b_global_distance.png")
-    # Fig. 10: the clustered paths of the first iteration, every region
-    res = DDResults(loop.iteration_dir(0) / "results.h5")
-    a = np.load(loop.iteration_dir(0) / "analysis.npz")
-    eps, sig = res.cell_mean("eps"), res.cell_mean("sig")
-    pe, ps, lab = [], [], []
-    offset = 0
-    for nm in names:
-        if f"{nm}_samples" not in a:
-            continue
-        cells = a["coverage_cell"][a[f"{nm}_samples"]]
-        pe.append(eps[:, cells].transpose(1, 0, 2))
-        ps.append(sig[:, cells].transpose(1, 0, 2))
-        labels = a[f"{nm}_labels"]
-        lab.append(np.where(labels >= 0, labels + offset, -1))
-        offset += int(labels.max()) + 1
-    if pe:
-        plotting.plot_paths(np.concatenate(pe), np.concatenate(ps), np.concatenate(lab), out / "fig10_clustered_paths.png")
 
 
 if __name__ == "__main__":

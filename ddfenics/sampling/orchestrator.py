@@ -52,11 +52,14 @@ class RegionSampling:
         per iteration (§4.2.6) and along the loading (e.g. stress control in an isotropic
         stage, then eps_zz and the other stresses in the axial stage). ``step`` is the stored
         DD step a state comes from, or that an increment of a path ends at.
+    max_experiments : at most this many experiments per iteration (the representatives of the
+        most poorly covered samples first); None: one per representative.
     """
 
     oracle: Oracle
     metric: Metric
     control: np.ndarray | Callable[[int, int], np.ndarray] = field(default_factory=lambda: np.zeros(6, dtype=bool))
+    max_experiments: int | None = None
 
     def mask(self, iteration: int, step: int) -> np.ndarray:
         m = self.control(iteration, step) if callable(self.control) else self.control
@@ -231,8 +234,12 @@ class AdaptiveSampling:
             if opt.mode == "path":  # increment j of a path ends at stored step j (or j - 1 without initial state)
                 first = 0 if results.initial_eps is not None else 1
                 path_masks = np.stack([rs.mask(k, j) for j in range(first, results.n_steps)])
+            reps, rep_labels = clusters.representatives, clusters.representative_label
+            if rs.max_experiments is not None and len(reps) > rs.max_experiments:
+                keep = np.sort(np.argsort(-cov.distance[sel][reps], kind="stable")[: rs.max_experiments])
+                reps, rep_labels = reps[keep], rep_labels[keep]
             paths = []
-            for rep, label in zip(clusters.representatives, clusters.representative_label):
+            for rep, label in zip(reps, rep_labels):
                 meta = {"iteration": k, "region": name, "cluster": int(label), "cell": int(cells[rep]),
                         "step": int(steps[rep])}
                 paths.append(state_path(e[rep], s[rep], rs.mask(k, int(steps[rep])), meta) if opt.mode == "state"
@@ -251,13 +258,12 @@ class AdaptiveSampling:
                                             which="last" if opt.mode == "state" else "all",
                                             duplicate_tolerance=opt.duplicate_tolerance, iteration=k,
                                             source=f"oracle:{rs.oracle.name}", produced_by="AdaptiveSampling",
-                                            clusters=[int(c) for c in clusters.representative_label])
+                                            clusters=[int(c) for c in rep_labels])
             n_clusters += clusters.n_clusters
             n_exp += len(paths)
             n_added += report.n_added
             analysis |= {f"{name}_samples": sel, f"{name}_labels": clusters.labels,
-                         f"{name}_representatives": sel[clusters.representatives] if len(clusters.representatives)
-                         else np.zeros(0, np.int64),
+                         f"{name}_representatives": sel[reps] if len(reps) else np.zeros(0, np.int64),
                          f"{name}_radius": np.array(clusters.radius), f"{name}_min_samples": np.array(clusters.min_samples)}
         self._failed = failed
         return new_sets, n_clusters, n_exp, n_added, analysis

@@ -1,0 +1,239 @@
+"""Sand cylinder (paper §4.2): the adaptive loop closed with YADE unit cells.
+
+The §4.2 triaxial test on the cylinder with a band of elements at 48° (Fig. 8b): consolidated
+at 100 kPa, then compressed axially to 15 % at constant cell pressure. Two periodic YADE unit
+cells play the lower-scale model: one outside the band (target void ratio 0.43) and one
+inside (0.41), each consolidated once to 100 kPa and reused by every experiment
+(:mod:`micro_yade`). The initial database: per cell, two loading histories from the
+consolidated state, drained triaxial compression (eps_zz controlled, other stresses held) and
+simple shear (eps_xz controlled, other stresses held) to 15 %, with their free energy and
+dissipation (about 260 points with the default sizes).
+
+Adaptive iterations (§4.2.4-4.2.6): history-dependent DD, path distances, DBSCAN with the path
+metric of eq. (25), one experiment per cluster (plus the most poorly covered noise paths) in
+the region's cell, with mixed control: eps_zz and the other stresses outside, eps_xz and the
+other stresses inside (``--control-outside``, ``--control-inside``; ``--control-change
+4:outside=xx`` changes a region's control from an iteration on). Data sets are restricted to
+their region in the first iterations and shared by all points in the last ones
+(``--shared-from``; §4.2.6, Fig. 14), the initial material state still informed by region.
+Unit-cell jobs run in parallel through the campaign executor (a local process pool, one job
+per core; ``--dask`` for a Dask LocalCluster). An interrupted run resumes.
+
+``--case homogeneous``: the consistency reference: one region (the outside cell), and the DD
+response must match the cell's own triaxial response (its initial triaxial history, the same
+realisation of the DEM response, interpolated at the DD steps).
+
+Sizes: ``--smoke`` (CI: 200-sphere cells, coarse mesh, 6 steps, 2 iterations, a few minutes),
+default (300-clump cells at the target void ratios, coarse mesh, 10 steps, 5 iterations,
+well under an hour on 2 cores), ``--full`` (1000-clump cells, the paper's mesh, 15 steps,
+7 iterations).
+
+    .venv/bin/python workflows/sand_cylinder.py --smoke --out out/sand_smoke
+    .venv/bin/python workflows/sand_cylinder.py --out out/sand
+
+Outputs in --out: summary.json (per iteration database_size, global_distance, n_clusters,
+unit_cell_jobs, wall_time_s, the mechanical and material response curves), fig8b, fig10-13
+PNGs, calibration_*.png (the initial histories of the cells), iterations/NNN/ (data sets, DD
+results, ParaView files, unit-cell responses) and yade/ (cells and job folders).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+import ddfenics  # noqa: F401  (loads MPI before dolfinx)
+import numpy as np
+from mpi4py import MPI
+
+from ddfenics import plotting
+from ddfenics.admissible import Admissibility
+from ddfenics.dataset import MaterialDataSet
+from ddfenics.metric import Metric, isotropic_stiffness
+from ddfenics.notation import axial_strain, volumetric_strain
+from ddfenics.sampling.clustering import Clustering
+from ddfenics.sampling.experiments import control_mask
+from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
+from ddfenics.sampling.triaxial_case import TriaxialCase, dataset_from_responses, history_path
+from meshes import COARSE, PAPER, BandSpec, create_cylinder
+from micro_yade import YadeUnitCellOracle
+
+P0_KPA, H, EPS_A = 100.0, 2.3, 0.15
+SIZES = {
+    "smoke": dict(mesh=COARSE, n_steps=6, iterations=2, increments=12, max_experiments=2,
+                  cell=dict(shape="spheres", n_particles=200), void_ratio={"outside": None, "inside": None}),
+    "default": dict(mesh=COARSE, n_steps=10, iterations=5, increments=32, max_experiments=4,
+                    cell=dict(shape="clumps", n_particles=300), void_ratio={"outside": 0.43, "inside": 0.41}),
+    "full": dict(mesh=PAPER, n_steps=15, iterations=7, increments=64, max_experiments=6,
+                 cell=dict(shape="clumps", n_particles=1000), void_ratio={"outside": 0.43, "inside": 0.41}),
+}
+
+
+def elastic_metric(triaxial: MaterialDataSet) -> Metric:
+    """Isotropic metric fitted to the first increment of a drained triaxial history:
+    E = d sig_zz / d eps_zz, nu = -d eps_xx / d eps_zz (clipped to [0.05, 0.45])."""
+    d_eps = triaxial.strain[1] - triaxial.strain[0]
+    d_sig = triaxial.stress[1] - triaxial.stress[0]
+    E = d_sig[2] / d_eps[2]
+    nu = float(np.clip(-0.5 * (d_eps[0] + d_eps[1]) / d_eps[2], 0.05, 0.45))
+    if not E > 0:
+        raise RuntimeError(f"the triaxial history gives a non-positive stiffness E = {E:g}")
+    return Metric(isotropic_stiffness(E, nu))
+
+
+def parse_changes(items: list[str]) -> list[tuple[int, str, str]]:
+    """``ITER:REGION=COMPONENT`` -> (iteration, region, component)."""
+    out = []
+    for item in items:
+        try:
+            it, rest = item.split(":", 1)
+            region, comp = rest.split("=", 1)
+            out.append((int(it), region.strip(), comp.strip()))
+        except ValueError:
+            raise SystemExit(f"--control-change expects ITER:REGION=COMPONENT (e.g. 4:outside=xz), got {item!r}")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    size = ap.add_mutually_exclusive_group()
+    size.add_argument("--smoke", action="store_true", help="CI size: a few minutes")
+    size.add_argument("--full", action="store_true", help="the paper's mesh, 1000-clump cells, 7 iterations")
+    ap.add_argument("--case", choices=["band", "homogeneous"], default="band")
+    ap.add_argument("--out", type=Path, default=Path("out/sand_cylinder"))
+    ap.add_argument("--iterations", type=int)
+    ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
+    ap.add_argument("--control-outside", default="zz")
+    ap.add_argument("--control-inside", default="xz")
+    ap.add_argument("--control-change", action="append", default=[], metavar="ITER:REGION=COMPONENT")
+    ap.add_argument("--shared-from", type=int, help="iteration from which all points use all data sets "
+                                                    "(default: the last two iterations; never with --smoke)")
+    ap.add_argument("--max-experiments", type=int, help="unit-cell jobs per region and iteration")
+    ap.add_argument("--workers", type=int, default=2, help="parallel unit-cell jobs")
+    ap.add_argument("--dask", action="store_true", help="run the unit-cell jobs on a Dask LocalCluster")
+    args = ap.parse_args()
+    name = "smoke" if args.smoke else "full" if args.full else "default"
+    cfg = SIZES[name]
+    comm = MPI.COMM_WORLD
+    if comm.size > 1:
+        raise SystemExit("sand_cylinder.py runs the unit cells from one process: start it without mpiexec")
+    if args.fresh and args.out.exists():
+        shutil.rmtree(args.out)
+    log = print
+    iterations = args.iterations or cfg["iterations"]
+    shared_from = args.shared_from if args.shared_from is not None else (
+        iterations if args.smoke else max(iterations - 2, 1))
+
+    executor = None
+    if args.dask:
+        from distributed import Client, LocalCluster
+        cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None)
+        executor = Client(cluster)
+    else:
+        from concurrent.futures import ProcessPoolExecutor
+        import multiprocessing as mp
+        executor = ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn"))
+
+    band = args.case == "band"
+    regions = ["outside", "inside"] if band else ["outside"]
+    t_start = time.perf_counter()
+    oracles = {}
+    for seed, region in enumerate(regions, start=1):
+        cell = dict(cfg["cell"], p0_Pa=P0_KPA * 1e3, seed=seed, void_ratio=cfg["void_ratio"][region])
+        oracles[region] = YadeUnitCellOracle(cell, workdir=args.out / "yade", stress_unit="kPa", executor=executor,
+                                             name=f"yade:{region}")
+        facts = oracles[region].prepare()
+        log(f"unit cell {region}: {cell['n_particles']} {cell['shape']}, void ratio "
+            f"{facts.get('void_ratio', float('nan')):.3f}, consolidated at {P0_KPA:g} kPa")
+
+    # the initial database: two loading histories per cell, run in parallel
+    n = cfg["increments"]
+    histories = {"triaxial": history_path("zz", n, -EPS_A), "simple shear": history_path("xz", n, np.sqrt(2) * EPS_A)}
+    initial, triaxial_responses = {}, {}
+    for region in regions:
+        outcomes = oracles[region].run_many(list(histories.values()))
+        triaxial_responses[region] = outcomes[0]
+        failed = [f"{h}: {o}" for h, o in zip(histories, outcomes) if isinstance(o, Exception)]
+        if failed:
+            raise SystemExit(f"the initial histories of the {region} cell failed: {failed}")
+        initial[region] = dataset_from_responses(outcomes, [f"{h} history ({region} cell)" for h in histories])
+        plot_history(outcomes, list(histories), args.out / f"calibration_{region}.png", region)
+    log(f"initial database: {sum(len(d) for d in initial.values())} points "
+        f"({', '.join(f'{r}: {len(d)}' for r, d in initial.items())}), {time.perf_counter() - t_start:.0f} s")
+
+    mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
+                                                  band=BandSpec() if band else None)
+    metric = elastic_metric(initial["outside"])
+    case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
+                        Admissibility(), shared=lambda k: band and k >= shared_from)
+    reference = None
+    if not band:  # the consistency reference: the outside cell's own triaxial response (its
+        # initial history, the same realisation of the DEM response), at the DD steps
+        r = triaxial_responses["outside"]
+        ea = axial_strain(r.strain)
+        ratio = r.stress[:, 2] / (0.5 * (r.stress[:, 0] + r.stress[:, 1]))
+        reference = {"stress_ratio": np.interp(EPS_A * case.times, ea, ratio),
+                     "volumetric_strain": np.interp(EPS_A * case.times, ea, volumetric_strain(r.strain))}
+
+    changes = parse_changes(args.control_change)
+    base = {"outside": args.control_outside, "inside": args.control_inside}
+
+    def control_of(region: str):
+        def control(iteration: int, step: int) -> np.ndarray:
+            comp = base[region]
+            for it, reg, c in sorted(changes):
+                if reg == region and iteration >= it:
+                    comp = c
+            return control_mask(comp)
+        return control
+
+    max_exp = args.max_experiments or cfg["max_experiments"]
+    sampling = {r: RegionSampling(oracles[r], metric, control_of(r), max_experiments=max_exp) for r in regions}
+    options = SamplingOptions(mode="path", max_iterations=iterations,
+                              clustering=Clustering(noise="sample", max_noise_samples=max_exp))
+    loop = AdaptiveSampling(args.out, case.simulation(log, "sand_cylinder"), sampling, initial, options,
+                            case.evaluation(reference, lambda k, res: {}), log)
+    records = loop.run()
+    summary = json.loads((args.out / "summary.json").read_text())
+    for rec in summary["iterations"]:
+        rec["unit_cell_jobs"] = rec["n_experiments"]
+    summary |= {"size": name, "case": args.case, "shared_from": shared_from,
+                "cells": {r: {"spec": oracles[r].cell, "facts": oracles[r].cell_info} for r in regions},
+                "metric": {"C": metric.C.tolist()}, "reference": None if reference is None else
+                {k: v.tolist() for k, v in reference.items()},
+                "axial_strain": (EPS_A * case.times).tolist(), "total_wall_time_s": time.perf_counter() - t_start}
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    case.figures(args.out, loop, records, reference, "unit cell" if reference is not None else "reference")
+    last = records[-1]
+    msg = (f"sand cylinder ({name}, {args.case}): {len(records)} iterations, "
+           f"{sum(r['n_experiments'] for r in records)} unit-cell jobs, database {records[0]['database_size']} -> "
+           f"{last['database_size']} points, global distance {records[0]['global_distance']:.3e} -> "
+           f"{last['global_distance']:.3e}")
+    if reference is not None:
+        msg += f", response error {records[0]['response_error']:.3e} -> {last['response_error']:.3e}"
+    log(msg + f"; {time.perf_counter() - t_start:.0f} s in all")
+    if args.dask:
+        executor.close()
+    else:
+        executor.shutdown()
+
+
+def plot_history(responses, labels, path: Path, region: str) -> None:
+    """Stress ratio and volumetric strain of the initial histories of a cell."""
+    curves_q = {lab: (np.maximum(axial_strain(r.strain), 0.0) if "triax" in lab else
+                      np.sqrt(2) * np.abs(r.strain[:, 4]), -r.stress[:, 2] / (-0.5 * (r.stress[:, 0] + r.stress[:, 1])))
+                for lab, r in zip(labels, responses)}
+    plotting.plot_curves(curves_q, path, "axial strain (triaxial) / shear strain (simple shear)",
+                         r"$\sigma_{zz} / ((\sigma_{xx}+\sigma_{yy})/2)$")
+    curves_v = {lab: (np.maximum(axial_strain(r.strain), 0.0) if "triax" in lab else np.sqrt(2) * np.abs(r.strain[:, 4]),
+                      volumetric_strain(r.strain)) for lab, r in zip(labels, responses)}
+    plotting.plot_curves(curves_v, path.with_name(path.stem + "_volumetric.png"),
+                         "axial strain (triaxial) / shear strain (simple shear)", r"$\epsilon_V$")
+
+
+if __name__ == "__main__":
+    main()
