@@ -70,3 +70,31 @@ def triaxial_exact(E: float, nu: float, pressure: float, eps_zz: float) -> tuple
 
 def vector_space(msh, degree: int = 1):
     return fem.functionspace(msh, ("Lagrange", degree, (msh.geometry.dim,)))
+
+
+def two_region_case(n_data: int, seed: int = 0):
+    """The MPI agreement cases: a 4x4x8 box in two regions (tags 1 below z = 1.2, 2 above)
+    with random elastic data of their own stiffness, a platen switching from force to
+    displacement control, a traction and a pressure. Returns (mesh, facet_tags, cell_tags,
+    regions, dirichlet, loads)."""
+    from ddfenics.bcs import Platen, Traction
+    from ddfenics.dataset import MaterialDataSet
+    from ddfenics.metric import Metric
+    from ddfenics.projection import Region
+
+    msh, ft = tagged_box((4, 4, 8))
+    tdim = msh.topology.dim
+    cells = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
+    mid = mesh.compute_midpoints(msh, tdim, cells)
+    ct = mesh.meshtags(msh, tdim, cells, np.where(mid[:, 2] > 1.2, 2, 1).astype(np.int32))
+    rng = np.random.default_rng(seed)
+    regions = []
+    for tag, E in ((1, 100.0), (2, 150.0)):
+        m = Metric.isotropic(E, 0.3)
+        e = rng.uniform(-0.08, 0.08, size=(n_data, 6))
+        regions.append(Region(MaterialDataSet(e, e @ m.C.T), m, tag=tag, name=f"r{tag}"))
+    bcs = [Dirichlet(BOTTOM, 0.0),
+           Platen(TOP, 2, value=lambda t: -4.0 if t < 0.5 else -0.05 * t,
+                  mode=lambda t: "force" if t < 0.5 else "displacement")]
+    loads = [Traction(TOP, lambda t: [2.0 * t, 0.0, 0.0]), Pressure(LATERAL, 3.0)]
+    return msh, ft, ct, regions, bcs, loads
