@@ -8,7 +8,6 @@ three load steps; results written with ResultsWriter (global, partition-independ
 import sys
 
 import ddfenics  # noqa: F401
-import numpy as np
 
 from support import two_region_case, vector_space
 
