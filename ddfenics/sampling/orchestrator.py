@@ -244,7 +244,14 @@ class AdaptiveSampling:
                         "step": int(steps[rep])}
                 paths.append(state_path(e[rep], s[rep], rs.mask(k, int(steps[rep])), meta) if opt.mode == "state"
                              else mechanical_path(e[rep], s[rep], path_masks, meta))
+            if paths:
+                self.log(f"sampling: iteration {k}: {len(paths)} experiment(s) in region {name!r} "
+                         f"({clusters.n_clusters} cluster(s), {clusters.n_noise} noise sample(s)) with {rs.oracle.name}")
+            t_exp = time.perf_counter()
             outcomes = rs.oracle.run_many(paths) if paths else []
+            if paths:
+                self.log(f"sampling: iteration {k}: region {name!r}: experiments done in "
+                         f"{time.perf_counter() - t_exp:.1f} s")
             responses = []
             for i, (path, resp) in enumerate(zip(paths, outcomes)):
                 path.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}_path.json")
