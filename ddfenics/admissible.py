@@ -23,7 +23,9 @@ the rules implemented (:class:`Admissibility`) are
 s_0 = 1e-12 x the energy scale of the data set keeps the test meaningful for transitions
 that do not move. Staying at the current state (d_eps = dA = dD = 0) is always admissible,
 so the search never comes back empty. With ``follow_paths=True`` (default) the states further
-along the current state's own response path (same path id, later step) are admissible too:
+along the current state's own response path (same path id, later step), or along any path
+through a state equal to it (every path that starts at the consolidated state, for a point
+still there), are admissible too:
 the material passed through them, and eq. (16) holds along the path summed over its
 increments, whereas the mid-point rule over several increments at once (a DD step coarser
 than the data, across the onset of yield) can miss the balance.
@@ -98,6 +100,21 @@ def _successors(ds) -> np.ndarray:
     return nxt
 
 
+def _path_entries(ds, group: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Where the paths pass through states that several data points share: sorted keys
+    ``group * n_paths + path_id`` and the first step of that path at that state."""
+    n_paths = int(ds.path_id.max()) + 1 if len(ds) else 1
+    _, inverse, counts = np.unique(group, return_inverse=True, return_counts=True)
+    multi = np.flatnonzero(counts[inverse] > 1)
+    if multi.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), n_paths
+    key = group[multi] * n_paths + ds.path_id[multi]
+    order = np.lexsort((ds.step[multi], key))
+    key, step = key[order], ds.step[multi][order]
+    first = np.concatenate([[True], key[1:] != key[:-1]])
+    return key[first], step[first], n_paths
+
+
 class AdmissibleProjection(DataProjection):
     """The projection onto the admissible data set D_{e,k+1} of eq. (17).
 
@@ -130,6 +147,7 @@ class AdmissibleProjection(DataProjection):
             raise ValueError(f"lookahead must be >= 0, got {lookahead}")
         self.lookahead = int(lookahead)
         self._next = [_successors(r.dataset) for r in self.regions]
+        self._entries = [_path_entries(r.dataset, g) for r, g in zip(self.regions, self._group)]
         self.current = self._checked_index(initial_state)
         self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), np.abs(r.dataset.dissipation).max(), 1e-300)
                     for r in self.regions]
@@ -158,6 +176,19 @@ class AdmissibleProjection(DataProjection):
     def advance(self, index: np.ndarray) -> None:
         """Commit the assignment of a converged load step as the current material states."""
         self.current = np.asarray(index, dtype=np.int64).copy()
+
+    def _on_a_path_from(self, r: int, c: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Whether data point ``j`` lies further along a path that passes through (a state
+        equal to) ``c``: its own path, or any path through a duplicate of it (e.g. every path
+        starting at the consolidated state)."""
+        ds = self.regions[r].dataset
+        out = (ds.path_id[j] == ds.path_id[c]) & (ds.step[j] >= ds.step[c])
+        keys, first_step, n_paths = self._entries[r]
+        if keys.size:
+            key = self._group[r][c] * n_paths + ds.path_id[j]
+            pos = np.minimum(np.searchsorted(keys, key), keys.size - 1)
+            out |= (keys[pos] == key) & (ds.step[j] >= first_step[pos])
+        return out
 
     def successor(self, index: np.ndarray) -> np.ndarray:
         """The next state on each point's own data path (the same state at a path's end)."""
@@ -217,7 +248,7 @@ class AdmissibleProjection(DataProjection):
                     ds.strain[c], ds.stress[c], ds.free_energy[c], ds.dissipation[c],
                     ds.strain[ic], ds.stress[ic], ds.free_energy[ic], ds.dissipation[ic], self._s0[r])
                 if self.rule.follow_paths:
-                    adm |= (ds.path_id[ic] == ds.path_id[c]) & (ds.step[ic] >= ds.step[c])
+                    adm |= self._on_a_path_from(r, c, ic)
                 adm &= valid
                 has = adm.any(axis=1)
                 rows = np.flatnonzero(has)

@@ -56,11 +56,12 @@ class Region:
                              f"the metric {self.metric.ncomp}")
 
 
-def _distinct_rows(key: np.ndarray, tol: float, block: int = 65536) -> np.ndarray:
-    """Indices of the first occurrence of every distinct row (rows equal after rounding to
-    ``tol``), in increasing order. Rows are hashed block by block (64-bit random projection of
-    the rounded row), so the memory beyond the input is a few bytes per row; rows whose hashes
-    collide are compared exactly."""
+def row_groups(key: np.ndarray, tol: float, block: int = 65536) -> np.ndarray:
+    """For every row, the index of the first row equal to it after rounding to ``tol``.
+
+    Rows are hashed block by block (64-bit random projection of the rounded row), so the
+    memory beyond the input is a few bytes per row; rows whose hash collides with a different
+    row's are compared exactly and keep a group of their own."""
     n = key.shape[0]
     if tol <= 0 or n < 2:
         return np.arange(n)
@@ -71,15 +72,12 @@ def _distinct_rows(key: np.ndarray, tol: float, block: int = 65536) -> np.ndarra
         with np.errstate(over="ignore"):
             h[s:s + block] = (q * mult).sum(axis=1)
     _, first, inverse, counts = np.unique(h, return_index=True, return_inverse=True, return_counts=True)
-    keep = np.zeros(n, dtype=bool)
-    keep[first] = True
-    # exact check where a hash is shared: a row differing from its group's first is distinct
+    group = first[inverse]
     shared = np.flatnonzero(counts[inverse] > 1)
     if shared.size:
-        lead = first[inverse[shared]]
-        differ = np.any(np.round(key[shared] / tol) != np.round(key[lead] / tol), axis=1)
-        keep[shared[differ]] = True
-    return np.flatnonzero(keep)
+        differ = np.any(np.round(key[shared] / tol) != np.round(key[group[shared]] / tol), axis=1)
+        group[shared[differ]] = shared[differ]
+    return group
 
 
 class DataProjection:
@@ -106,7 +104,9 @@ class DataProjection:
         self._z = [r.metric.whiten(r.dataset.strain, r.dataset.stress) for r in self.regions]
         self._same = [1e-9 * float(np.sqrt((z**2).sum(axis=1).mean())) for z in self._z]
         #: per region: the data indices of distinct states (duplicates are searched once)
-        self._rep = [_distinct_rows(self._key(r), self._same[r]) for r in range(len(self.regions))]
+        #: per region: the group (first equal data point) of every data point, and the distinct ones
+        self._group = [row_groups(self._key(r), self._same[r]) for r in range(len(self.regions))]
+        self._rep = [np.unique(g) for g in self._group]
         self._index = [build_index(z[rep], backend, workers) for z, rep in zip(self._z, self._rep)]
 
     def _key(self, r: int) -> np.ndarray:

@@ -125,3 +125,21 @@ def test_own_path_is_followed_across_several_data_increments():
         idx, d, _ = proj.project(np.tile(ds.strain[nxt], (M, 1)), np.tile(ds.stress[nxt], (M, 1)))
         # the target itself (distance 0) only when the own path may be followed
         assert np.all(d < 1e-12) == follow
+
+
+def test_every_path_from_a_shared_state_is_followed():
+    """Paths that start at the same (consolidated) state: a point at that state may follow
+    any of them, however coarse its first step (the balance rule alone would refuse)."""
+    from ddfenics.admissible import AdmissibleProjection
+
+    ds = _data()
+    starts = np.flatnonzero(ds.step == 0)           # every path's consolidated state
+    assert len(starts) == 4 and np.allclose(ds.stress[starts], ds.stress[starts[0]])
+    target = np.flatnonzero((ds.path_id == ds.path_id[starts[2]]) & (ds.step == 45))[0]  # 2.25 % on path 2
+    rule = Admissibility(energy_tolerance=1e-3)
+    args = [a[starts[0]] for a in (ds.strain, ds.stress, ds.free_energy, ds.dissipation)]
+    assert not rule.admissible(*args, ds.strain[target], ds.stress[target], ds.free_energy[target],
+                               ds.dissipation[target], 1e-12)
+    proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(2, dtype=int), np.full(2, starts[0]), rule)
+    _, d, _ = proj.project(np.tile(ds.strain[target], (2, 1)), np.tile(ds.stress[target], (2, 1)))
+    assert np.all(d < 1e-12)
