@@ -61,10 +61,10 @@ def test_inelastic_cylinder_homogeneous_validation_1(tmp_path):
 
 
 def test_inelastic_cylinder_band_validation_2(tmp_path):
-    """Two regions, direct FE reference (observed over 2 iterations: response error 0.13 ->
-    0.013, volumetric 1.21 -> 0.095, global distance 23 -> 1.2)."""
+    """Two regions, direct FE reference (observed over 3 iterations: response error 0.14 ->
+    0.022, volumetric 1.22 -> 0.063, global distance 23 -> 1.3)."""
     out = tmp_path / "band"
-    _run("inelastic_cylinder.py", "--quick", "--iterations", "2", "--out", str(out))
+    _run("inelastic_cylinder.py", "--quick", "--iterations", "3", "--out", str(out))
     rec = _records(out)
     assert {"database_size", "global_distance", "response_error", "displacement_error", "stress_error"} <= set(rec[0])
     assert set(rec[0]["dataset_sizes"]) == {"inside", "outside"}

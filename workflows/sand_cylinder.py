@@ -113,6 +113,10 @@ def main() -> None:
                                                     "(default: the last two iterations; never with --smoke)")
     ap.add_argument("--max-experiments", type=int, help="unit-cell jobs per region and iteration")
     ap.add_argument("--workers", type=int, default=2, help="parallel unit-cell jobs")
+    ap.add_argument("--energy-tolerance", type=float, default=0.25,
+                    help="tau_E of the admissible set (docs/history.md); DEM data need more than the 5 %% "
+                         "default: adjacent increments of a cell's own path miss the mid-point balance by "
+                         "7 %% (median) to 24 %% (max), the cells accounting the work over every DEM step")
     ap.add_argument("--dask", action="store_true", help="run the unit-cell jobs on a Dask LocalCluster")
     args = ap.parse_args()
     name = "smoke" if args.smoke else "full" if args.full else "default"
@@ -169,7 +173,8 @@ def main() -> None:
                                                   band=BandSpec() if band else None)
     metric = elastic_metric(initial["outside"])
     case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
-                        Admissibility(), shared=lambda k: band and k >= shared_from)
+                        Admissibility(energy_tolerance=args.energy_tolerance),
+                        shared=lambda k: band and k >= shared_from)
     reference = None
     if not band:  # the consistency reference: the outside cell's own triaxial response (its
         # initial history, the same realisation of the DEM response), at the DD steps
