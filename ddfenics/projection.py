@@ -188,7 +188,7 @@ class DataProjection:
                 dist[sel], idx[sel] = d, i
                 continue
             n = len(reg.dataset)
-            first, second = np.minimum(i[:, 0], n - 1), np.minimum(i[:, 1], n - 1)
+            first = np.minimum(i[:, 0], n - 1)
             pick_second = ~self.distinct(r, first, prev) & (i[:, 1] < n) & \
                 (d[:, 1] <= d[:, 0] * (1.0 + self.tie_tolerance) + 1e-300)
             col = pick_second.astype(np.int64)

@@ -197,7 +197,7 @@ class DDSolver:
     def solve_step(self, t: float) -> StepInfo:
         """Solve the load step at time ``t`` (eq. 9-14 until the assignment is stable)."""
         pb = self.problem
-        pts, cs, proj = pb.points, pb.constraint, pb.projection
+        cs, proj = pb.constraint, pb.projection
         cs.set_time(t)
         tm0 = dict(cs.timings)
         passes = [self._iterate(start) for start in self._starts()]

@@ -106,7 +106,6 @@ def test_projection_is_equilibrated_and_meets_the_dirichlet_data():
     assert r_star > 1.0  # the data state itself is far from equilibrium
     assert np.linalg.norm(cs.residual(sig)) < 1e-10 * r_star
     top = msh.geometry.x[:, 2] > H - 1e-12
-    u = cs.u.eval if False else None  # noqa: F841  (the nodal check below uses dof coordinates)
     x = V.tabulate_dof_coordinates()
     uv = cs.u.x.array.reshape(-1, 3)[: len(x)]
     on_top = np.isclose(x[:, 2], H)

@@ -3,20 +3,18 @@ reproducibility. Every job is a real `yade` subprocess; each test takes a few se
 
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 
 from ddfenics.loading_path import LoadingPath
 from ddfenics.notation import SQRT2
 from micro_yade import JobError, YadeUnitCellOracle
+from yade_support import SPHERE_CELL, TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 
-pytestmark = [pytest.mark.yade,
-              pytest.mark.skipif(shutil.which("yade") is None, reason="needs the yade executable")]
+pytestmark = YADE_MARKS
 
-CELL = {"shape": "spheres", "n_particles": 200, "seed": 3}
-FREE = np.array([True, True, False, True, True, True])      # eps_zz controlled, rest stress
+CELL = SPHERE_CELL
+FREE = TRIAXIAL_MASK
 
 
 def triaxial(n=8, de=-0.0025):
@@ -42,10 +40,7 @@ def targets(path: LoadingPath, strain: np.ndarray, stress: np.ndarray) -> np.nda
 
 @pytest.fixture(scope="module")
 def oracle(tmp_path_factory):
-    o = YadeUnitCellOracle(CELL, workdir=tmp_path_factory.getbasetemp() / "micro_yade",
-                           timeout=300, retries=0)
-    o.prepare()
-    return o
+    return prepared_oracle(CELL, tmp_path_factory.getbasetemp() / "micro_yade")
 
 
 @pytest.fixture(scope="module")

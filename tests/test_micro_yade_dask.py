@@ -3,7 +3,6 @@ the same responses, in order."""
 
 from __future__ import annotations
 
-import shutil
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -11,12 +10,12 @@ import pytest
 
 from ddfenics.loading_path import LoadingPath
 from micro_yade import CampaignError, JobError, YadeUnitCellOracle, run_jobs
+from yade_support import SPHERE_CELL, TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 
-pytestmark = [pytest.mark.yade,
-              pytest.mark.skipif(shutil.which("yade") is None, reason="needs the yade executable")]
+pytestmark = YADE_MARKS
 
-CELL = {"shape": "spheres", "n_particles": 200, "seed": 3}
-FREE = np.array([True, True, False, True, True, True])
+CELL = SPHERE_CELL
+FREE = TRIAXIAL_MASK
 
 
 def paths():
@@ -31,10 +30,7 @@ def paths():
 
 @pytest.fixture(scope="module")
 def oracle(tmp_path_factory):
-    o = YadeUnitCellOracle(CELL, workdir=tmp_path_factory.getbasetemp() / "micro_yade",
-                           timeout=300, retries=0)
-    o.prepare()
-    return o
+    return prepared_oracle(CELL, tmp_path_factory.getbasetemp() / "micro_yade")
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -21,12 +20,12 @@ import pytest
 from ddfenics.dataset import MaterialDataSet, load_dataset
 from ddfenics.loading_path import LoadingPath
 from micro_yade import DivergenceError, YadeUnitCellOracle, append_to_dataset, run_job
+from yade_support import SPHERE_CELL, TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 
-pytestmark = [pytest.mark.yade,
-              pytest.mark.skipif(shutil.which("yade") is None, reason="needs the yade executable")]
+pytestmark = YADE_MARKS
 
-CELL = {"shape": "spheres", "n_particles": 200, "seed": 3}
-FREE = np.array([True, True, False, True, True, True])
+CELL = SPHERE_CELL
+FREE = TRIAXIAL_MASK
 
 
 def triaxial(n, de=-0.0025):
@@ -37,10 +36,7 @@ def triaxial(n, de=-0.0025):
 
 @pytest.fixture(scope="module")
 def oracle(tmp_path_factory):
-    o = YadeUnitCellOracle(CELL, workdir=tmp_path_factory.getbasetemp() / "micro_yade",
-                           timeout=300, retries=0)
-    o.prepare()
-    return o
+    return prepared_oracle(CELL, tmp_path_factory.getbasetemp() / "micro_yade")
 
 
 def inet_sockets(pid: int) -> list:

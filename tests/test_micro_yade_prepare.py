@@ -4,27 +4,22 @@ of eq. 21 with clump centroids is the one conjugate to the cell strain)."""
 
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 
 from ddfenics.loading_path import LoadingPath
 from micro_yade import JobError, YadeUnitCellOracle
+from yade_support import TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 
-pytestmark = [pytest.mark.yade,
-              pytest.mark.skipif(shutil.which("yade") is None, reason="needs the yade executable")]
+pytestmark = YADE_MARKS
 
 CLUMPS = {"shape": "clumps", "n_particles": 120, "seed": 1}
-FREE = np.array([True, True, False, True, True, True])
+FREE = TRIAXIAL_MASK
 
 
 @pytest.fixture(scope="module")
 def clumps(tmp_path_factory):
-    o = YadeUnitCellOracle(CLUMPS, workdir=tmp_path_factory.getbasetemp() / "micro_yade",
-                           timeout=300, retries=0)
-    o.prepare()
-    return o
+    return prepared_oracle(CLUMPS, tmp_path_factory.getbasetemp() / "micro_yade")
 
 
 def test_clump_cell_is_consolidated(clumps):

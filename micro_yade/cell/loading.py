@@ -80,7 +80,7 @@ class Recorder:
         A = e_py / V
         if self.A0 is None:
             self.A0 = A
-        steps, t = d.steps - self._t[0], d.time - self._t[1]
+        t = d.time - self._t[1]
         eps = list(d.eps)
         if self._eps_prev is None or t <= 0:
             inertial = 0.0
