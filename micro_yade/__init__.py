@@ -16,13 +16,13 @@ This ``__init__`` imports nothing eagerly, so that YADE's Python can import
 import importlib
 
 __all__ = ["YadeUnitCellOracle", "JobError", "DivergenceError", "CampaignError", "SpecError",
-           "JobResult", "write_job", "run_job", "run_jobs", "append_to_dataset",
+           "JobResult", "write_job", "run_job", "finished_result", "run_jobs", "append_to_dataset",
            "default_executor"]
 
 _LAZY = {
     "YadeUnitCellOracle": "oracle", "JobError": "errors", "DivergenceError": "errors",
     "CampaignError": "errors", "SpecError": "errors", "JobResult": "jobs",
-    "write_job": "jobs", "run_job": "jobs", "run_jobs": "campaign",
+    "write_job": "jobs", "run_job": "jobs", "finished_result": "jobs", "run_jobs": "campaign",
     "append_to_dataset": "campaign", "default_executor": "campaign",
 }
 

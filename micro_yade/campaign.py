@@ -49,16 +49,17 @@ def as_executor(executor: Any) -> Executor:
 
 
 def run_jobs(job_files: Sequence[str | os.PathLike], executor: Any = None,
-             timeout: float = 3600.0, retries: int = 1) -> list[JobResult]:
+             timeout: float = 3600.0, retries: int = 1, reuse: bool = False) -> list[JobResult]:
     """Run jobs on ``executor`` (default: a local pool, closed afterwards); the results come
-    back in the order of ``job_files``. Failed jobs are results with ``ok == False``."""
+    back in the order of ``job_files``. Failed jobs are results with ``ok == False``. With
+    ``reuse``, jobs that already finished well are read back instead of run again."""
     files = [str(Path(f).resolve()) for f in job_files]
     if not files:
         return []
     own = executor is None
     ex = default_executor(min(len(files), os.cpu_count() or 1)) if own else as_executor(executor)
     try:
-        futures = [ex.submit(run_job, f, timeout, retries) for f in files]
+        futures = [ex.submit(run_job, f, timeout, retries, reuse=reuse) for f in files]
         return [f.result() for f in futures]
     finally:
         if own:

@@ -20,6 +20,7 @@ Failures are returned as :class:`~micro_yade.errors.JobError` in a :class:`JobRe
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import re
@@ -256,6 +257,12 @@ def _attempt(job_file: Path, spec: dict[str, Any], paths: dict[str, Path], timeo
         return fail(kind, msg, DivergenceError if kind == "diverged" else JobError)
     if status.get("status") != "ok":
         return fail("crashed", "YADE exited normally but the job wrote no 'ok' status")
+    return _outputs(job_file, spec, paths, status, attempt, wall, fail)
+
+
+def _outputs(job_file: Path, spec: dict[str, Any], paths: dict[str, Path], status: dict[str, Any],
+             attempt: int, wall: float, fail: Callable[..., JobResult]) -> JobResult:
+    """The result of a job whose YADE run ended with an 'ok' status: its outputs, validated."""
     if spec["task"] == "prepare":
         try:
             info = json.loads(paths["cell_info"].read_text())
@@ -280,19 +287,57 @@ def _attempt(job_file: Path, spec: dict[str, Any], paths: dict[str, Path], timeo
                      attempts=attempt, wall_time_s=wall)
 
 
+def finished_result(job_file: str | os.PathLike) -> JobResult | None:
+    """The result of an earlier run of the job if it ended with an 'ok' status and its
+    outputs still pass validation (``attempts == 0``: nothing was run); None otherwise (never
+    run, interrupted, failed, or outputs missing or invalid)."""
+    job_file = Path(job_file).resolve()
+    spec = read_job(job_file)
+    paths = job_paths(job_file, spec)
+    try:
+        status = json.loads(paths["status"].read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if status.get("status") != "ok":
+        return None
+
+    def fail(kind: str, message: str, cls: type[JobError] = JobError) -> JobResult:
+        return JobResult(str(job_file), spec["task"], False, error=cls(message, kind, str(job_file)),
+                         status=status, attempts=0)
+
+    result = _outputs(job_file, spec, paths, status, 0, 0.0, fail)
+    return result if result.ok else None
+
+
 def run_job(job_file: str | os.PathLike, timeout: float = 3600.0, retries: int = 1,
             yade: str | None = None,
-            on_start: Callable[[int], None] | None = None) -> JobResult:
+            on_start: Callable[[int], None] | None = None, reuse: bool = False) -> JobResult:
     """Run one job to completion, retrying transient failures; never raises for a failed
     job (the error is in the result) but raises SpecError/FormatError for a bad job file.
 
-    ``on_start(pid)`` is called with the YADE process id of every attempt.
+    ``on_start(pid)`` is called with the YADE process id of every attempt. With ``reuse``, a
+    job that already finished well (see :func:`finished_result`) is not run again.
     """
     job_file = Path(job_file).resolve()
     spec = read_job(job_file)
     paths = job_paths(job_file, spec)
     if spec["task"] == "run_path" and not paths["loading_path"].exists():
         raise SpecError(f"job spec [files.loading_path]: {paths['loading_path']} does not exist")
+    if not reuse:
+        return _run(job_file, spec, paths, timeout, retries, yade, on_start)
+    with open(job_file.parent / ".run.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)          # one run of a request, whoever asks for it
+        try:
+            done = finished_result(job_file)
+            return done if done is not None else _run(job_file, spec, paths, timeout, retries,
+                                                      yade, on_start)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _run(job_file: Path, spec: dict[str, Any], paths: dict[str, Path], timeout: float,
+         retries: int, yade: str | None, on_start: Callable[[int], None] | None) -> JobResult:
+    """Attempts of a job until success, a non-retryable failure or ``retries`` exhausted."""
     t0 = time.time()
     attempt, result = 0, None
     raw = json.loads(job_file.read_text())

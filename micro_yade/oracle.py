@@ -4,18 +4,20 @@
 ``workdir/cells/<cell key>/`` and reuses it from then on, also across instances and
 processes: the key is a hash of the normalised cell spec, so the same spec always finds the
 same saved cell and every loading path starts from the same state of the same cell. Each
-loading path becomes one job folder under ``workdir/runs/`` and the jobs run on an
-executor (local process pool by default, or a Dask client).
+loading path becomes one job folder ``workdir/runs/<request key>/``, the key a hash of the
+cell key, the control, the stress unit and the loading path (with its metadata), and the
+jobs run on an executor (local process pool by default, or a Dask client). A request that
+already finished well in its folder is answered from there without running YADE again, so
+a campaign interrupted by a crash loses only its unfinished jobs.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
 import os
-import time
-import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -106,20 +108,31 @@ class YadeUnitCellOracle:
 
     # ------------------------------------------------------------------ experiments
     def job_files(self, paths: Sequence[LoadingPath]) -> list[Path]:
-        """Write one job folder per loading path (the cell must be prepared)."""
+        """Write one job folder per loading path (the cell must be prepared); the folder of
+        an earlier identical request is reused (its outputs, if any, are kept)."""
         self.prepare()
-        stamp = time.strftime("%Y%m%d-%H%M%S") + "-" + uuid.uuid4().hex[:8]
         files = []
-        for i, p in enumerate(paths):
-            folder = self.workdir / "runs" / f"{stamp}-{i:04d}"
+        for p in paths:
+            folder = self.workdir / "runs" / self.request_key(p)
             files.append(write_job(folder, "run_path", self.cell, self.control,
                                    self.stress_unit, files={"cell": str(self.cell_file)},
                                    loading_path=p, metadata={"oracle": self.name}))
         return files
 
+    def request_key(self, path: LoadingPath) -> str:
+        """Name of the job folder of ``path``: a hash of everything its response depends on."""
+        request = {"cell": self.key, "control": self.control, "stress_unit": self.stress_unit,
+                   "path": path.to_dict()}
+        blob = json.dumps(request, sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:20]
+
     def results(self, paths: Sequence[LoadingPath]) -> list[JobResult]:
-        """Run the paths; one :class:`JobResult` per path, in order (failures included)."""
-        return run_jobs(self.job_files(paths), self.executor, self.timeout, self.retries)
+        """Run the paths; one :class:`JobResult` per path, in order (failures included).
+        Requests that finished well before are read back; repeated paths run once."""
+        files = self.job_files(paths)
+        unique = list(dict.fromkeys(files))
+        done = dict(zip(unique, run_jobs(unique, self.executor, self.timeout, self.retries, reuse=True)))
+        return [done[f] for f in files]
 
     def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath | JobError]:
         """Responses to ``paths`` (order preserved), after all jobs finished; a failed job
@@ -140,4 +153,4 @@ class YadeUnitCellOracle:
         """Response of the cell to one path (runs in this process's subprocess)."""
         self.prepare()
         job = self.job_files([path])[0]
-        return run_job(job, timeout=self.timeout, retries=self.retries).unwrap()  # type: ignore[return-value]
+        return run_job(job, timeout=self.timeout, retries=self.retries, reuse=True).unwrap()  # type: ignore[return-value]

@@ -58,7 +58,8 @@ def test_dask_local_cluster_gives_the_same_responses(oracle, pool_results):
 
 
 def test_any_executor_and_partial_failure(oracle, pool_results):
-    ok, bad = oracle.job_files(paths()[:1] * 2)
+    twin = LoadingPath(paths()[0].increments, FREE, metadata={"k": "twin"})   # its own folder
+    ok, bad = oracle.job_files([paths()[0], twin])
     (bad.parent / "path.json").write_text("{not json")
     with ThreadPoolExecutor(2) as ex:
         res = run_jobs([ok, bad], ex, retries=0)

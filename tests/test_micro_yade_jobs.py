@@ -12,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import psutil
@@ -177,3 +178,22 @@ def test_good_results_are_appended_with_their_energies(oracle, tmp_path):
     assert len(ds) == 8 and ds.provenance[-1]["iteration"] == 1
     assert np.array_equal(ds.dissipation[1:4], results[0].response.dissipation)
     assert sorted(set(ds.path_id[1:].tolist())) == [1, 2]
+
+
+def test_finished_requests_are_read_back_not_rerun(oracle):
+    """Content-addressed job folders: an identical request (from any oracle of the same cell)
+    returns the earlier response without running YADE; an interrupted one runs again."""
+    path = triaxial(2, de=-0.0015)
+    first = oracle.results([path, path])           # a repeated path runs once
+    assert first[0].job_file == first[1].job_file and first[0].attempts == 1
+    again = YadeUnitCellOracle(CELL, workdir=oracle.workdir, retries=0).results([path])[0]
+    assert again.ok and again.attempts == 0 and again.job_file == first[0].job_file
+    assert np.array_equal(again.response.stress, first[0].response.stress)
+    log = (Path(again.job_file).parent / "stderr.log").read_text()
+    assert log.count("===== attempt") == 1
+    (Path(again.job_file).parent / "status.json").unlink()      # as after a crash mid-run
+    rerun = oracle.results([path])[0]
+    assert rerun.ok and rerun.attempts == 1
+    assert np.allclose(rerun.response.stress, first[0].response.stress, rtol=1e-6, atol=1e-3)
+    other = oracle.results([triaxial(2, de=-0.001)])[0]          # another request, another folder
+    assert other.job_file != first[0].job_file
