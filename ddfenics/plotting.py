@@ -129,20 +129,24 @@ def plot_error_vs_size(series: Mapping[str, tuple[np.ndarray, np.ndarray]], path
     return _save(fig, path)
 
 
-def plot_paths(paths_eps: np.ndarray, paths_sig: np.ndarray, labels: np.ndarray, path: str | os.PathLike) -> Path:
+def plot_paths(paths_eps: np.ndarray, paths_sig: np.ndarray, labels: np.ndarray, path: str | os.PathLike,
+               title: str = "") -> Path:
     """Fig. 10: clustered mechanical paths in p-q-eps_V and p-q-eps_S (one colour per cluster)."""
     fig = plt.figure(figsize=(10, 4.5))
     ax1 = fig.add_subplot(1, 2, 1, projection="3d")
     ax2 = fig.add_subplot(1, 2, 2, projection="3d")
-    for e, s, lab in zip(paths_eps, paths_sig, labels):
-        color = "0.7" if lab < 0 else f"C{lab % 10}"
+    for i in np.argsort(labels, kind="stable"):          # noise first, clusters drawn over it
+        e, s, lab = paths_eps[i], paths_sig[i], labels[i]
+        color, lw = ("0.75", 0.6) if lab < 0 else (f"C{lab % 10}", 1.4)
         p, q = pressure(s), deviatoric_stress(s)
-        ax1.plot(p, q, volumetric_strain(e), color=color, lw=0.8)
-        ax2.plot(p, q, deviatoric_strain(e), color=color, lw=0.8)
+        ax1.plot(p, q, volumetric_strain(e), color=color, lw=lw)
+        ax2.plot(p, q, deviatoric_strain(e), color=color, lw=lw)
     for ax, z in ((ax1, r"$\epsilon_V$"), (ax2, r"$\epsilon_S$")):
         ax.set_xlabel("p")
         ax.set_ylabel("q")
         ax.set_zlabel(z)
+    if title:
+        fig.suptitle(title, fontsize=9)
     return _save(fig, path)
 
 

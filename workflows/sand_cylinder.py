@@ -7,7 +7,8 @@ inside (0.41), each consolidated once to 100 kPa and reused by every experiment
 (:mod:`micro_yade`). The initial database: per cell, two loading histories from the
 consolidated state, drained triaxial compression (eps_zz controlled, other stresses held) and
 simple shear (eps_xz controlled, other stresses held) to 15 %, with their free energy and
-dissipation (about 260 points with the default sizes).
+dissipation (64 increments each: 2 x 2 x 65 = 260 points with the default and full sizes, 52
+with --smoke).
 
 Adaptive iterations (§4.2.4-4.2.6): history-dependent DD, path distances, DBSCAN with the path
 metric of eq. (25), one experiment per cluster (plus the most poorly covered noise paths) in
@@ -34,7 +35,8 @@ well under an hour on 2 cores), ``--full`` (1000-clump cells, the paper's mesh, 
 Outputs in --out: summary.json (per iteration database_size, global_distance, n_clusters,
 unit_cell_jobs, wall_time_s, the mechanical and material response curves), fig8b, fig10-13
 PNGs, calibration_*.png (the initial histories of the cells), iterations/NNN/ (data sets, DD
-results, ParaView files, unit-cell responses) and yade/ (cells and job folders).
+results, ParaView files, unit-cell responses) and yade/ (cells and job folders; see
+--yade-workdir).
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ P0_KPA, H, EPS_A = 100.0, 2.3, 0.15
 SIZES = {
     "smoke": dict(mesh=COARSE, n_steps=6, iterations=2, increments=12, max_experiments=2,
                   cell=dict(shape="spheres", n_particles=200), void_ratio={"outside": None, "inside": None}),
-    "default": dict(mesh=COARSE, n_steps=10, iterations=5, increments=32, max_experiments=4,
+    "default": dict(mesh=COARSE, n_steps=10, iterations=5, increments=64, max_experiments=4,
                     cell=dict(shape="clumps", n_particles=300), void_ratio={"outside": 0.43, "inside": 0.41}),
     "full": dict(mesh=PAPER, n_steps=15, iterations=7, increments=64, max_experiments=6,
                  cell=dict(shape="clumps", n_particles=1000), void_ratio={"outside": 0.43, "inside": 0.41}),
@@ -106,6 +108,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("out/sand_cylinder"))
     ap.add_argument("--iterations", type=int)
     ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
+    ap.add_argument("--yade-workdir", type=Path,
+                    help="folder of the saved cells and unit-cell job folders (default: OUT/yade); runs that "
+                         "share it share their cells and read back each other's finished experiments")
     ap.add_argument("--control-outside", default="zz")
     ap.add_argument("--control-inside", default="xz")
     ap.add_argument("--control-change", action="append", default=[], metavar="ITER:REGION=COMPONENT")
@@ -148,7 +153,8 @@ def main() -> None:
     oracles = {}
     for seed, region in enumerate(regions, start=1):
         cell = dict(cfg["cell"], p0_Pa=P0_KPA * 1e3, seed=seed, void_ratio=cfg["void_ratio"][region])
-        oracles[region] = YadeUnitCellOracle(cell, workdir=args.out / "yade", stress_unit="kPa", executor=executor,
+        oracles[region] = YadeUnitCellOracle(cell, workdir=args.yade_workdir or args.out / "yade",
+                                             stress_unit="kPa", executor=executor,
                                              name=f"yade:{region}")
         facts = oracles[region].prepare()
         log(f"unit cell {region}: {cell['n_particles']} {cell['shape']}, void ratio "

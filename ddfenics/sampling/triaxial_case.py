@@ -200,16 +200,23 @@ class TriaxialCase:
         dists = [np.load(loop.iteration_dir(k) / "analysis.npz")["coverage_distance"] for k in its]
         plotting.plot_distance_distributions(dists, out / "fig13a_path_distances.png", "element path distance")
         plotting.plot_global_distance(its, [r["global_distance"] for r in records], out / "fig13b_global_distance.png")
-        self._clustered_paths(loop, out / "fig10_clustered_paths.png")
+        self._clustered_paths(loop, its, out / "fig10_clustered_paths.png")
         last = DDResults(loop.iteration_dir(its[-1]) / "results.h5")
         cell_x = last.cell_average(last.x)
         es = deviatoric_strain(last.cell_mean("eps", last.n_steps - 1))
         plotting.plot_localisation(cell_x, es, out / "fig8b_localisation.png",
                                    f"deviatoric strain, iteration {its[-1] + 1}, eps_a = {ea[-1]:.0%}")
 
-    def _clustered_paths(self, loop: AdaptiveSampling, path: Path) -> None:
-        res = DDResults(loop.iteration_dir(0) / "results.h5")
-        a = np.load(loop.iteration_dir(0) / "analysis.npz")
+    def _clustered_paths(self, loop: AdaptiveSampling, its: list[int], path: Path) -> None:
+        """Fig. 10 for the first iteration whose analysis found clusters (else the first)."""
+        analyses = {k: np.load(loop.iteration_dir(k) / "analysis.npz") for k in its
+                    if (loop.iteration_dir(k) / "analysis.npz").exists()}
+        if not analyses:
+            return
+        with_clusters = [k for k, a in analyses.items()
+                         if any(a[f"{n}_labels"].max(initial=-1) >= 0 for n in self.regions if f"{n}_labels" in a)]
+        k = with_clusters[0] if with_clusters else min(analyses)
+        res, a = DDResults(loop.iteration_dir(k) / "results.h5"), analyses[k]
         eps, sig = res.cell_mean("eps"), res.cell_mean("sig")
         pe, ps, lab, offset = [], [], [], 0
         for name in self.regions:
@@ -222,4 +229,5 @@ class TriaxialCase:
             lab.append(np.where(labels >= 0, labels + offset, -1))
             offset += int(labels.max(initial=-1)) + 1
         if pe:
-            plotting.plot_paths(np.concatenate(pe), np.concatenate(ps), np.concatenate(lab), path)
+            plotting.plot_paths(np.concatenate(pe), np.concatenate(ps), np.concatenate(lab), path,
+                                f"poorly covered paths, iteration {k + 1}: {offset} cluster(s), noise in grey")
