@@ -181,14 +181,14 @@ def main() -> None:
     case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
                         Admissibility(energy_tolerance=args.energy_tolerance),
                         shared=lambda k: band and k >= shared_from)
-    reference = None
-    if not band:  # the consistency reference: the outside cell's own triaxial response (its
-        # initial history, the same realisation of the DEM response), at the DD steps
-        r = triaxial_responses["outside"]
-        ea = axial_strain(r.strain)
-        ratio = r.stress[:, 2] / (0.5 * (r.stress[:, 0] + r.stress[:, 1]))
-        reference = {"stress_ratio": np.interp(EPS_A * case.times, ea, ratio),
-                     "volumetric_strain": np.interp(EPS_A * case.times, ea, volumetric_strain(r.strain))}
+    # the outside cell's own triaxial response (its initial history) at the DD steps: the
+    # consistency reference of the homogeneous case, a curve to compare with in the band case
+    r = triaxial_responses["outside"]
+    ea = axial_strain(r.strain)
+    ratio = r.stress[:, 2] / (0.5 * (r.stress[:, 0] + r.stress[:, 1]))
+    cell_curve = {"stress_ratio": np.interp(EPS_A * case.times, ea, ratio),
+                  "volumetric_strain": np.interp(EPS_A * case.times, ea, volumetric_strain(r.strain))}
+    reference = None if band else cell_curve
 
     changes = parse_changes(args.control_change)
     base = {"outside": args.control_outside, "inside": args.control_inside}
@@ -216,9 +216,11 @@ def main() -> None:
                 "cells": {r: {"spec": oracles[r].cell, "facts": oracles[r].cell_info} for r in regions},
                 "metric": {"C": metric.C.tolist()}, "reference": None if reference is None else
                 {k: v.tolist() for k, v in reference.items()},
+                "outside_cell_triaxial": {k: v.tolist() for k, v in cell_curve.items()},
                 "axial_strain": (EPS_A * case.times).tolist(), "total_wall_time_s": time.perf_counter() - t_start}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
-    case.figures(args.out, loop, records, reference, "unit cell" if reference is not None else "reference")
+    case.figures(args.out, loop, records, cell_curve,
+                 "outside cell, homogeneous triaxial" if band else "unit cell (reference)")
     last = records[-1]
     msg = (f"sand cylinder ({name}, {args.case}): {len(records)} iterations, "
            f"{sum(r['n_experiments'] for r in records)} unit-cell jobs, database {records[0]['database_size']} -> "
