@@ -10,10 +10,11 @@ outside, 30° inside; consolidated at 100 kPa; 15 % axial strain in 15 steps), s
     ideal adaptive campaign would have sampled), thinned or completed with perturbed paths
     to N points per region, every path starting at the consolidated state.
 
-Both on the same mesh and load steps, in one process; prints the wall times, their ratio and
-the DD errors against (a).
+with the plain (eq. 9-14) and the accelerated update. Both on the same mesh and load steps,
+in one process; prints the wall times, their ratio and the DD errors against (a).
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
+        [--meshes paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ def path_data(model: DruckerPrager, strain_paths: np.ndarray, n_target: int, see
     return MaterialDataSet(eps, sig, A, D, pid, step)
 
 
-def bench(name: str, h_xy: float, h_z: float, sizes) -> dict:
+def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",)) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     V = fem.functionspace(msh, ("Lagrange", 1, (3,)))
     metric = Metric(MODELS[0].elastic_stiffness(6))
@@ -107,21 +108,21 @@ def bench(name: str, h_xy: float, h_z: float, sizes) -> dict:
            "steps": STEPS, "fe_time_s": t_fe, "fe_newton_iterations": newton, "fe_timings": fe.timings, "dd": []}
     print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
           f"({newton} iterations)", flush=True)
-    for N in sizes:
+    for N, update in ((N, u) for N in sizes for u in updates):
         sets = [path_data(MODELS[r], paths[region == r], N // 2, seed=r) for r in (0, 1)]
         t0 = time.perf_counter()
         pb = problem(sets)
-        solver = DDSolver(pb, max_iterations=100)
+        solver = DDSolver(pb, max_iterations=100, update=update)
         its = 0
         for t in times:
             its += solver.solve_step(t).iterations
         t_dd = time.perf_counter() - t0
         err = relative_l2_point_error(pb, solver.sig, fe_sig[-1])
-        row = {"N": sum(len(s) for s in sets), "dd_time_s": t_dd, "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe,
+        row = {"N": sum(len(s) for s in sets), "update": update, "dd_time_s": t_dd, "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe,
                "stress_error_final": err, "global_distance_final": solver.history[-1].global_distance,
                "timings": {k: sum(h.timings[k] for h in solver.history) for k in solver.history[0].timings}}
         out["dd"].append(row)
-        print(f"  DD N={row['N']:7d}: {t_dd:.2f} s ({its} iterations), DD/FE = {row['ratio_dd_over_fe']:.2f}, "
+        print(f"  DD N={row['N']:7d} {update:>11s}: {t_dd:.2f} s ({its} iterations), DD/FE = {row['ratio_dd_over_fe']:.2f}, "
               f"stress error vs FE {err:.3e}; search {row['timings']['search']:.2f} s, solves "
               f"{row['timings']['solve']:.2f} s", flush=True)
     return out
@@ -131,10 +132,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--quick", action="store_true", help="paper mesh, N = 1e4 only")
+    ap.add_argument("--meshes", default=",".join(MESHES), help=f"comma-separated, of {sorted(MESHES)}")
+    ap.add_argument("--sizes", default="1e4,1e5", help="data set sizes N (comma-separated)")
+    ap.add_argument("--updates", default="plain,accelerated", help="DD updates to run (comma-separated)")
     args = ap.parse_args()
-    meshes = {"paper": MESHES["paper"]} if args.quick else MESHES
-    sizes = [10**4] if args.quick else [10**4, 10**5]
-    res = [bench(n, *h, sizes) for n, h in meshes.items()]
+    names = ["paper"] if args.quick else args.meshes.split(",")
+    unknown = sorted(set(names) - set(MESHES))
+    if unknown:
+        raise SystemExit(f"unknown mesh(es) {unknown}; choose from {sorted(MESHES)}")
+    sizes = [10**4] if args.quick else [int(float(n)) for n in args.sizes.split(",")]
+    updates = tuple(args.updates.split(","))
+    res = [bench(n, *MESHES[n], sizes, updates) for n in names]
     if args.json:
         print(json.dumps({"benchmark": "dd_vs_fe", "results": res}, indent=1))
 

@@ -15,17 +15,19 @@ from .solver import DDSolver, StepInfo
 
 
 def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLike, *, seed: int = 0,
-           initial: str | np.ndarray = "random", max_iterations: int = 200, paraview: bool = True,
+           initial: str | np.ndarray = "random", max_iterations: int = 200, update: str = "plain",
+           paraview: bool = True,
            log: Callable[[str], None] | None = print, label: str = "", metadata: dict | None = None,
            writers: Iterable = ()) -> Path:
     """Solve ``problem`` over ``times``; write ``results.h5`` (and ``paraview.xdmf``) in ``out_dir``.
 
+    ``update``: the solver's update, "plain" (eq. 9-14) or "accelerated" (:class:`DDSolver`).
     ``writers``: more objects with ``write(solver, info)``, called after every step.
     Prints one line per load step (rank 0): step, time, DD iterations, global distance.
     Returns the path of the results file. The file is marked complete only if every step ran.
     """
     out = Path(out_dir)
-    solver = DDSolver(problem, max_iterations=max_iterations, seed=seed, initial=initial)
+    solver = DDSolver(problem, max_iterations=max_iterations, seed=seed, initial=initial, update=update)
     rank0 = problem.points.comm.rank == 0
     times = list(times)
 

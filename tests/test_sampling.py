@@ -104,6 +104,21 @@ def _small_run(tmp_path, data):
     return run_dd(pb, test.times(), tmp_path / "run", paraview=False, log=None)
 
 
+def test_run_dd_passes_the_update_on(tmp_path):
+    """run_dd's ``update`` reaches the solver: the accelerated run differs from the plain
+    one on sparse data, and an unknown update is refused before anything is written."""
+    data = MaterialDataSet(*_elastic(np.random.default_rng(5).uniform(-0.2, 0.05, (300, 6))))
+    V, ft, test, bcs, loads = _small_case()
+    pb = DDProblem(V, [Region(data, METRIC, name="m")], bcs, loads, facet_tags=ft)
+    runs = {u: DDResults(run_dd(pb, test.times(), tmp_path / u, update=u, paraview=False, log=None))
+            for u in ("plain", "accelerated")}
+    assert not np.array_equal(runs["plain"].iterations, runs["accelerated"].iterations) or \
+        not np.allclose(runs["plain"].global_distance, runs["accelerated"].global_distance)
+    with pytest.raises(ValueError, match="unknown update 'fast'"):
+        run_dd(pb, test.times(), tmp_path / "bad", update="fast", paraview=False, log=None)
+    assert not (tmp_path / "bad" / "results.h5").exists()
+
+
 def _loop(workdir, crash_at=None, iterations=6):
     V, ft, test, bcs, loads = _small_case()
     times = test.times()

@@ -90,6 +90,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("out/inelastic_cylinder"))
     ap.add_argument("--iterations", type=int)
     ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
+    ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
+                    help="DD update (docs/history.md: accelerated halves the iterations of history-dependent DD)")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
     ap.add_argument("--control-outside", default=CONTROL["outside"], help="strain-controlled component outside")
@@ -114,7 +116,7 @@ def main() -> None:
     mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
                                                   band=BandSpec() if band else None)
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(MATERIALS["outside"].elastic_stiffness(6)),
-                        P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility))
+                        P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update)
     oracles = {n: DruckerPragerOracle(MATERIALS[n], initial_stress=SIG0, substeps=4) for n in names}
     initial = {nm: initial_data(oracles[nm], cfg["data_increments"]) for nm in names}
     pb0 = case.problem(initial)

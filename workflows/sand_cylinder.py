@@ -122,6 +122,8 @@ def main() -> None:
                     help="tau_E of the admissible set (docs/history.md); DEM data need more than the 5 %% "
                          "default: adjacent increments of a cell's own path miss the mid-point balance by "
                          "7 %% (median) to 24 %% (max), the cells accounting the work over every DEM step")
+    ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
+                    help="DD update (docs/history.md: accelerated halves the iterations of history-dependent DD)")
     ap.add_argument("--dask", action="store_true", help="run the unit-cell jobs on a Dask LocalCluster")
     args = ap.parse_args()
     name = "smoke" if args.smoke else "full" if args.full else "default"
@@ -180,7 +182,7 @@ def main() -> None:
     metric = elastic_metric(initial["outside"])
     case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
                         Admissibility(energy_tolerance=args.energy_tolerance),
-                        shared=lambda k: band and k >= shared_from)
+                        shared=lambda k: band and k >= shared_from, update=args.update)
     # the outside cell's own triaxial response (its initial history) at the DD steps: the
     # consistency reference of the homogeneous case, a curve to compare with in the band case
     r = triaxial_responses["outside"]

@@ -93,6 +93,7 @@ class TriaxialCase:
     p0, eps_a, height, n_steps : cell pressure, final axial strain, height, load steps.
     admissibility : the admissible set (§2.2).
     shared : iteration -> whether all points may use all data sets (§4.2.6).
+    update : the DD update, "plain" (eq. 9-14) or "accelerated" (:class:`ddfenics.solver.DDSolver`).
     """
 
     mesh: dmesh.Mesh
@@ -106,6 +107,7 @@ class TriaxialCase:
     n_steps: int
     admissibility: Admissibility = field(default_factory=Admissibility)
     shared: Callable[[int], bool] = lambda iteration: False
+    update: str = "plain"
 
     def __post_init__(self) -> None:
         unknown = set(self.regions) - set(REGION_TAGS)
@@ -151,7 +153,8 @@ class TriaxialCase:
             shared = bool(self.shared(k))
             pb = self.problem(datasets, shared)
             extra = writers(pb, k, Path(out_dir)) if writers else []
-            path = run_dd(pb, self.times, out_dir, log=log, label=f"[it {k}{' shared' if shared else ''}] ",
+            path = run_dd(pb, self.times, out_dir, update=self.update, log=log,
+                          label=f"[it {k}{' shared' if shared else ''}] ",
                           metadata={"workflow": workflow, "iteration": k, "shared_data": shared}, writers=extra)
             if finish is not None:
                 finish(extra, Path(out_dir))
