@@ -91,7 +91,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int)
     ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
     ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
-                    help="DD update (docs/history.md: accelerated halves the iterations of history-dependent DD)")
+                    help="DD update; docs/history.md compares the two on history-dependent problems")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
     ap.add_argument("--control-outside", default=CONTROL["outside"], help="strain-controlled component outside")

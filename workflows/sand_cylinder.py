@@ -123,7 +123,7 @@ def main() -> None:
                          "default: adjacent increments of a cell's own path miss the mid-point balance by "
                          "7 %% (median) to 24 %% (max), the cells accounting the work over every DEM step")
     ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
-                    help="DD update (docs/history.md: accelerated halves the iterations of history-dependent DD)")
+                    help="DD update; docs/history.md compares the two on history-dependent problems")
     ap.add_argument("--dask", action="store_true", help="run the unit-cell jobs on a Dask LocalCluster")
     args = ap.parse_args()
     name = "smoke" if args.smoke else "full" if args.full else "default"
