@@ -42,7 +42,7 @@ from ddfenics.bcs import Dirichlet, Traction
 from ddfenics.convex import LocalConvex, LocalConvexProjection
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.fem_utils import tagged_area
-from ddfenics.metric import Metric, metric_from_data
+from ddfenics.metric import Metric, metric_from_data, transversely_isotropic_stiffness
 from ddfenics.problem import DDProblem
 from ddfenics.projection import DataProjection, Region
 from ddfenics.reference import ErrorHistory, LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
@@ -66,16 +66,6 @@ VARIANTS: dict[str, tuple[dict, dict, str | None]] = {
 }
 
 
-def transversely_isotropic(Ex: float = E, Ez: float = 2.5 * E, nu: float = NU, Gz: float = 30.0) -> np.ndarray:
-    """Mandel stiffness of a transversely isotropic law (axis z)."""
-    S = np.zeros((6, 6))
-    S[:3, :3] = [[1 / Ex, -nu / Ex, -nu / Ez], [-nu / Ex, 1 / Ex, -nu / Ez], [-nu / Ez, -nu / Ez, 1 / Ez]]
-    S[3, 3] = S[4, 4] = 1 / (2 * Gz)
-    S[5, 5] = (1 + nu) / Ex
-    C = np.linalg.inv(S)
-    return 0.5 * (C + C.T)
-
-
 def _solve(pb: DDProblem, solver_kw: dict, times) -> tuple[DDSolver, list, float]:
     solver = DDSolver(pb, max_iterations=500, **solver_kw)
     t0 = time.perf_counter()
@@ -90,7 +80,9 @@ def _variant_metric(method: str | None, data: MaterialDataSet, guess: Metric) ->
 
 
 # ---------------------------------------------------------------------- box
-def box_case(C_true: np.ndarray, N: int, seed: int, noise: float, variants) -> dict[str, dict]:
+def _box(C_true: np.ndarray, N: int, seed: int, noise: float):
+    """The shear-compression box, its FE solution under ``C_true``, and N random data of that
+    law over the FE strain box (+10 %), with ``noise`` x the stress spread of Gaussian noise."""
     msh, _, ft = create_box(MPI.COMM_WORLD, 1.0, 1.0, H, 3, 3, 6)
     V = fem.functionspace(msh, ("Lagrange", 1, (3,)))
     bcs = [Dirichlet(1, 0.0)]
@@ -104,7 +96,11 @@ def box_case(C_true: np.ndarray, N: int, seed: int, noise: float, variants) -> d
     e = rng.uniform(lo - pad, hi + pad, size=(N, 6))
     s = e @ C_true.T
     s = s + noise * s.std(axis=0) * rng.standard_normal(s.shape)
-    data = MaterialDataSet(e, s)
+    return V, ft, bcs, loads, fe, sig_fe, MaterialDataSet(e, s)
+
+
+def box_case(C_true: np.ndarray, N: int, seed: int, noise: float, variants) -> dict[str, dict]:
+    V, ft, bcs, loads, fe, sig_fe, data = _box(C_true, N, seed, noise)
     out = {}
     for name in variants:
         pkw, skw, method = VARIANTS[name]
@@ -121,19 +117,8 @@ def box_case(C_true: np.ndarray, N: int, seed: int, noise: float, variants) -> d
 def metric_study(N: int, seed: int) -> dict[str, dict]:
     """The box with transversely isotropic data (2 % noise): plain and accelerated updates with
     isotropic metrics of several moduli, the true law, and the two estimates from the data."""
-    C_ti = transversely_isotropic()
-    msh, _, ft = create_box(MPI.COMM_WORLD, 1.0, 1.0, H, 3, 3, 6)
-    V = fem.functionspace(msh, ("Lagrange", 1, (3,)))
-    bcs = [Dirichlet(1, 0.0)]
-    loads = [Traction(2, lambda t: t * np.array([3.0, 0.0, -5.0]))]
-    empty = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)))
-    fe = LinearElasticFE(DDProblem(V, [Region(empty, METRIC)], bcs, loads, facet_tags=ft), C_ti)
-    eps_fe, sig_fe = fe.solve(1.0)
-    lo, hi = eps_fe.min(axis=0), eps_fe.max(axis=0)
-    rng = np.random.default_rng(seed)
-    e = rng.uniform(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo), size=(N, 6))
-    s = e @ C_ti.T
-    data = MaterialDataSet(e, s + 0.02 * s.std(axis=0) * rng.standard_normal(s.shape))
+    C_ti = transversely_isotropic_stiffness(E, 2.5 * E, NU, 30.0)
+    V, ft, bcs, loads, fe, sig_fe, data = _box(C_ti, N, seed, 0.02)
     metrics = {f"isotropic E={Em:g}": Metric.isotropic(Em, NU) for Em in (50.0, 100.0, 200.0, 400.0)}
     metrics |= {"true law": Metric(C_ti), "lstsq": metric_from_data(data, "lstsq"),
                 "covariance": metric_from_data(data, "covariance")}
@@ -252,7 +237,7 @@ def main() -> None:
         rows = _mean_rows([box_case(METRIC.C, N, s, 0.0, list(VARIANTS)) for s in seeds])
         results["box"][N] = rows
         _print_table(f"box, random elastic data, N = {N} (mean of {len(seeds)} data seeds)", rows)
-    C_ti = transversely_isotropic()
+    C_ti = transversely_isotropic_stiffness(E, 2.5 * E, NU, 30.0)
     for N in sizes[1:]:
         rows = _mean_rows([box_case(C_ti, N, s, 0.02, ["plain", "accelerated", "metric-lstsq", "metric-covariance",
                                                         "convex-k8"]) for s in seeds])

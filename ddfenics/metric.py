@@ -60,6 +60,26 @@ def isotropic_stiffness(E: float, nu: float, gdim: int = 3) -> np.ndarray:
     return C
 
 
+def transversely_isotropic_stiffness(E_x: float, E_z: float, nu: float, G_z: float) -> np.ndarray:
+    """Transversely isotropic elasticity matrix (axis z) in Mandel notation, 3D.
+
+    ``E_x``: in-plane Young's modulus; ``E_z``: along the axis; ``nu``: both the in-plane
+    Poisson's ratio nu_xy and nu_zx (the lateral contraction under a load along z is
+    nu / E_z per unit stress); ``G_z``: shear modulus of the yz and xz planes (the xy plane
+    has E_x / (2 (1 + nu))). Raises ValueError unless the result is positive definite.
+    """
+    if not (E_x > 0 and E_z > 0 and G_z > 0):
+        raise ValueError(f"moduli must be positive, got E_x={E_x}, E_z={E_z}, G_z={G_z}")
+    S = np.zeros((6, 6))
+    S[:3, :3] = [[1 / E_x, -nu / E_x, -nu / E_z], [-nu / E_x, 1 / E_x, -nu / E_z], [-nu / E_z, -nu / E_z, 1 / E_z]]
+    S[3, 3] = S[4, 4] = 1 / (2 * G_z)
+    S[5, 5] = (1 + nu) / E_x
+    if np.linalg.eigvalsh(S).min() <= 0:
+        raise ValueError(f"nu={nu} with E_x={E_x}, E_z={E_z} gives a compliance that is not positive definite")
+    C = np.linalg.inv(S)
+    return 0.5 * (C + C.T)
+
+
 class Metric:
     """The metric tensor C of eq. (8), its inverse and the whitening map.
 

@@ -103,8 +103,8 @@ class DataProjection:
         self._members = [np.flatnonzero(self.point_region == r) for r in range(len(self.regions))]
         self._z = [r.metric.whiten(r.dataset.strain, r.dataset.stress) for r in self.regions]
         self._same = [1e-9 * float(np.sqrt((z**2).sum(axis=1).mean())) for z in self._z]
-        #: per region: the data indices of distinct states (duplicates are searched once)
-        #: per region: the group (first equal data point) of every data point, and the distinct ones
+        #: per region: the group (first equal data point) of every data point, and the data
+        #: indices of the distinct states (duplicates are searched once)
         self._group = [row_groups(self._key(r), self._same[r]) for r in range(len(self.regions))]
         self._rep = [np.unique(g) for g in self._group]
         self._index = [build_index(z[rep], backend, workers) for z, rep in zip(self._z, self._rep)]

@@ -230,9 +230,7 @@ class DDResults:
         if one:
             v = v[None]
         trailing = v.shape[2:]
-        v = v.reshape(v.shape[0], self.n_cells, self.nq, -1)
-        w = self.weight.reshape(self.n_cells, self.nq)
-        out = np.einsum("scqk,cq->sck", v, w) / self.cell_volume[None, :, None]
+        out = self.cell_average(v.reshape(v.shape[:2] + (-1,)))
         out = out.reshape(out.shape[:2] + trailing)
         return out[0] if one else out
 

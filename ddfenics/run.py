@@ -4,14 +4,27 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
+from mpi4py import MPI
 
 from .problem import DDProblem
 from .results import ParaViewWriter, ResultsWriter
 from .solver import DDSolver, StepInfo
+
+
+def prepare_output(out: str | os.PathLike, fresh: bool, comm: MPI.Comm = MPI.COMM_WORLD) -> Callable[..., None]:
+    """Start a workflow's output folder: with ``fresh`` delete it first (rank 0, then all ranks
+    wait), else keep it for resuming. Returns the progress logger: ``print`` on rank 0, a
+    no-op elsewhere."""
+    out = Path(out)
+    if fresh and comm.rank == 0 and out.exists():
+        shutil.rmtree(out)
+    comm.barrier()
+    return print if comm.rank == 0 else (lambda *a, **k: None)
 
 
 def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLike, *, seed: int = 0,

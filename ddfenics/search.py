@@ -3,9 +3,10 @@
 The search runs in the space where the local distance of eq. (8) is Euclidean
 (:meth:`ddfenics.metric.Metric.whiten`). Backends are well-kept k-d trees behind one small
 interface, all exact, and one approximate FAISS index (``"faiss-ivf"``) for comparison:
-at these dimensions it is no faster than the exact trees (bench/search.py). Warm start: a query can carry an upper bound on its nearest
-distance (the distance to the point it was assigned before), which prunes the tree walk;
-queries far from the data otherwise cost 10-50x more.
+at these dimensions it is no faster than the exact trees (bench/search.py). Warm start: a
+query can carry an upper bound on its nearest distance (the distance to the point it was
+assigned before), which prunes the tree walk; queries far from the data otherwise cost
+10-50x more.
 """
 
 from __future__ import annotations

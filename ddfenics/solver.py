@@ -120,14 +120,14 @@ class DDSolver:
     restarts : random starts of the first step (``initial="random"`` only); the lowest global
         distance wins.
     state_tolerance : local convex search only: relative change of the material states below
-        which the iteration has converged (module docstring).
+        which the iteration has converged (module docstring). The default 1e-4 leaves the
+        errors against FE unchanged to three digits against 1e-8 (bench/variants.py box),
+        with the iteration contracting by about 1/2 (plain) or 1/4 (accelerated) per step.
     predictor : history-dependent problems: "path" (default) starts every load step after the
         first from the next state of each point's own data path, the state a path-following
         material would reach; "none" from the last converged assignment (paper §2.1). The
         iteration then converges to the same kind of fixed point, in fewer iterations
-        (bench/dd_vs_fe.py). The default 1e-4 leaves the
-        errors against FE unchanged to three digits against 1e-8 (bench/variants.py box),
-        with the iteration contracting by about 1/2 (plain) or 1/4 (accelerated) per step.
+        (bench/dd_vs_fe.py).
 
     After a step: ``eps, sig`` (mechanical states), ``eps_star, sig_star`` (material states),
     ``distance`` (d_e), ``index`` (data indices; with a local convex search the neighbour of

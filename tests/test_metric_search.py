@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ddfenics.metric import Metric, isotropic_stiffness
+from ddfenics.metric import Metric, isotropic_stiffness, transversely_isotropic_stiffness
 from ddfenics.search import BACKENDS, build_index, nearest
 
 
@@ -17,6 +17,22 @@ def test_isotropic_stiffness_uniaxial_stress():
     assert C[5, 5] == pytest.approx(E / (1 + nu), rel=1e-14)
     C2 = isotropic_stiffness(E, nu, gdim=2)
     assert C2.shape == (3, 3) and np.allclose(C2, C[np.ix_([0, 1, 5], [0, 1, 5])])
+
+
+def test_transversely_isotropic_stiffness():
+    Ex, Ez, nu, Gz = 100.0, 250.0, 0.3, 30.0
+    C = transversely_isotropic_stiffness(Ex, Ez, nu, Gz)
+    eps = np.linalg.solve(C, np.array([0, 0, 1.0, 0, 0, 0]))     # uniaxial stress along the axis
+    assert np.allclose(eps[:3], [-nu / Ez, -nu / Ez, 1 / Ez], rtol=1e-12) and np.allclose(eps[3:], 0, atol=1e-15)
+    eps = np.linalg.solve(C, np.array([1.0, 0, 0, 0, 0, 0]))     # in-plane
+    assert np.allclose(eps[:3], [1 / Ex, -nu / Ex, -nu / Ez], rtol=1e-12)
+    assert C[3, 3] == pytest.approx(2 * Gz, rel=1e-12) and C[4, 4] == pytest.approx(2 * Gz, rel=1e-12)
+    iso = transversely_isotropic_stiffness(Ex, Ex, nu, Ex / (2 * (1 + nu)))
+    assert np.allclose(iso, isotropic_stiffness(Ex, nu), rtol=1e-12)
+    with pytest.raises(ValueError, match="not positive definite"):
+        transversely_isotropic_stiffness(Ex, Ez, 0.9, Gz)
+    with pytest.raises(ValueError, match="moduli must be positive"):
+        transversely_isotropic_stiffness(Ex, -Ez, nu, Gz)
 
 
 def test_eq8_equals_whitened_euclidean():

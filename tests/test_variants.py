@@ -24,7 +24,7 @@ from ddfenics.admissible import Admissibility
 from ddfenics.bcs import Dirichlet, Traction
 from ddfenics.convex import LocalConvex, LocalConvexProjection, simplex_least_squares
 from ddfenics.dataset import MaterialDataSet
-from ddfenics.metric import Metric, metric_from_data
+from ddfenics.metric import Metric, metric_from_data, transversely_isotropic_stiffness
 from ddfenics.problem import DDProblem
 from ddfenics.projection import DataProjection, Region
 from ddfenics.reference import LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
@@ -226,23 +226,13 @@ def test_metric_from_data_errors_are_clear():
         metric_from_data(MaterialDataSet(e, e), eigenvalue_floor=0.0)
 
 
-def _transversely_isotropic(Ex: float = E, Ez: float = 2.5 * E, nu: float = NU, Gz: float = 30.0) -> np.ndarray:
-    """Mandel stiffness of a transversely isotropic law (axis z), as in bench/variants.py."""
-    S = np.zeros((6, 6))
-    S[:3, :3] = [[1 / Ex, -nu / Ex, -nu / Ez], [-nu / Ex, 1 / Ex, -nu / Ez], [-nu / Ez, -nu / Ez, 1 / Ez]]
-    S[3, 3] = S[4, 4] = 1 / (2 * Gz)
-    S[5, 5] = (1 + nu) / Ex
-    C = np.linalg.inv(S)
-    return 0.5 * (C + C.T)
-
-
 def test_metric_from_data_beats_a_wrong_guess():
     """Data from a transversely isotropic law (E_z = 2.5 E_x) with 2 % stress noise, N = 3000;
     the plain scheme with the isotropic guess against the metrics estimated from the data:
     stress error at most 0.5x, global distance at most 0.7x, iterations no more (measured
     0.70 -> 0.23, 0.49 -> 0.28, 11 -> 7). The displacement error is not better here (0.008 ->
     0.05; see docs/benchmarks.md)."""
-    box = Box(_transversely_isotropic())
+    box = Box(transversely_isotropic_stiffness(E, 2.5 * E, NU, 30.0))
     data = box.data(3000, 0, noise=0.02)
     pb, s, guess = _run(box, data)
     ref = box.errors(pb, s)

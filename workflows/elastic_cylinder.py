@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from pathlib import Path
 
@@ -45,7 +44,7 @@ from ddfenics.problem import DDProblem
 from ddfenics.projection import Region
 from ddfenics.reference import ErrorHistory, LinearElasticFE
 from ddfenics.results import DDResults
-from ddfenics.run import run_dd
+from ddfenics.run import prepare_output, run_dd
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
@@ -127,10 +126,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = SIZES["full" if args.full else "quick"]
     comm = MPI.COMM_WORLD
-    if args.fresh and comm.rank == 0 and args.out.exists():
-        shutil.rmtree(args.out)
-    comm.barrier()
-    log = print if comm.rank == 0 else (lambda *a: None)
+    log = prepare_output(args.out, args.fresh, comm)
 
     mesh, _, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z)
     V = fem.functionspace(mesh, ("Lagrange", 1, (3,)))

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from pathlib import Path
 
@@ -58,6 +57,7 @@ from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.metric import Metric
 from ddfenics.reference import ErrorHistory
+from ddfenics.run import prepare_output
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
@@ -106,10 +106,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = SIZES["full" if args.full else "quick"]
     comm = MPI.COMM_WORLD
-    if args.fresh and comm.rank == 0 and args.out.exists():
-        shutil.rmtree(args.out)
-    comm.barrier()
-    log = print if comm.rank == 0 else (lambda *a: None)
+    log = prepare_output(args.out, args.fresh, comm)
 
     band = args.case == "band"
     names = ["outside", "inside"] if band else ["outside"]

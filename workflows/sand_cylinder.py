@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from pathlib import Path
 
@@ -56,6 +55,7 @@ from ddfenics.admissible import Admissibility
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.metric import Metric, isotropic_stiffness
 from ddfenics.notation import axial_strain, volumetric_strain
+from ddfenics.run import prepare_output
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
@@ -131,9 +131,7 @@ def main() -> None:
     comm = MPI.COMM_WORLD
     if comm.size > 1:
         raise SystemExit("sand_cylinder.py runs the unit cells from one process: start it without mpiexec")
-    if args.fresh and args.out.exists():
-        shutil.rmtree(args.out)
-    log = print
+    log = prepare_output(args.out, args.fresh, comm)
     iterations = args.iterations or cfg["iterations"]
     shared_from = args.shared_from if args.shared_from is not None else (
         iterations if args.smoke else max(iterations - 2, 1))

@@ -179,17 +179,16 @@ class AdaptiveSampling:
             stop = f"global distance {rec['global_distance']:.3e} <= tolerance {opt.global_distance_tol:.3e}"
         elif cov.n_poorly_covered == 0:
             stop = "no poorly covered element"
-        new_sets, n_clusters, n_exp, n_added, analysis = datasets, 0, 0, 0, {}
-        self._failed = []
+        new_sets, n_clusters, n_exp, n_added, analysis, failed = datasets, 0, 0, 0, {}, []
         if stop is None and not last:
-            new_sets, n_clusters, n_exp, n_added, analysis = self._expand(k, results, cov, datasets)
+            new_sets, n_clusters, n_exp, n_added, analysis, failed = self._expand(k, results, cov, datasets)
             if n_exp == 0:
                 stop = "no cluster: nothing to sample"
         elif stop is None:
             stop = f"iteration budget ({opt.max_iterations} DD simulations) reached"
         np.savez(d / "analysis.npz", coverage_distance=cov.distance, coverage_cell=cov.cell, coverage_step=cov.step,
                  coverage_region=cov.region, poorly_covered=cov.poorly_covered, **analysis)
-        rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, failed_experiments=self._failed,
+        rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, failed_experiments=failed,
                    stop=stop, wall_time_s=time.perf_counter() - t0)
         self.log(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
                  f"{cov.n_poorly_covered} poorly covered, {n_clusters} cluster(s), {n_added} point(s) added, "
@@ -204,6 +203,8 @@ class AdaptiveSampling:
         return rec
 
     def _expand(self, k: int, results: DDResults, cov: Coverage, datasets: dict[str, MaterialDataSet]):
+        """Cluster, run the experiments and expand the data sets of every sampled region.
+        Returns (data sets, clusters, experiments, points added, analysis arrays, failures)."""
         opt = self.options
         eps = results.cell_mean("eps")   # (steps, cells, ncomp)
         sig = results.cell_mean("sig")
@@ -244,12 +245,12 @@ class AdaptiveSampling:
                         "step": int(steps[rep])}
                 paths.append(state_path(e[rep], s[rep], rs.mask(k, int(steps[rep])), meta) if opt.mode == "state"
                              else mechanical_path(e[rep], s[rep], path_masks, meta))
+            outcomes = []
             if paths:
                 self.log(f"sampling: iteration {k}: {len(paths)} experiment(s) in region {name!r} "
                          f"({clusters.n_clusters} cluster(s), {clusters.n_noise} noise sample(s)) with {rs.oracle.name}")
-            t_exp = time.perf_counter()
-            outcomes = rs.oracle.run_many(paths) if paths else []
-            if paths:
+                t_exp = time.perf_counter()
+                outcomes = rs.oracle.run_many(paths)
                 self.log(f"sampling: iteration {k}: region {name!r}: experiments done in "
                          f"{time.perf_counter() - t_exp:.1f} s")
             responses = []
@@ -272,8 +273,7 @@ class AdaptiveSampling:
             analysis |= {f"{name}_samples": sel, f"{name}_labels": clusters.labels,
                          f"{name}_representatives": sel[reps] if len(reps) else np.zeros(0, np.int64),
                          f"{name}_radius": np.array(clusters.radius), f"{name}_min_samples": np.array(clusters.min_samples)}
-        self._failed = failed
-        return new_sets, n_clusters, n_exp, n_added, analysis
+        return new_sets, n_clusters, n_exp, n_added, analysis, failed
 
     def _write_summary(self, records: list[dict[str, Any]]) -> None:
         tmp = self.workdir / "summary.json.tmp"
