@@ -25,34 +25,22 @@ import time
 
 import ddfenics  # noqa: F401  (MPI before dolfinx)
 import numpy as np
-from dolfinx import fem
 from mpi4py import MPI
 
-from ddfenics.admissible import Admissibility
-from ddfenics.bcs import Dirichlet, Pressure
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.metric import Metric
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
 from ddfenics.reference import relative_l2_point_error
+from ddfenics.sampling.triaxial_case import TriaxialCase
 from ddfenics.solver import DDSolver
-from ddfenics.triaxial import BOTTOM, LATERAL, TOP
 from meshes import BandSpec, create_cylinder
 
 P0, H, EPS_A, STEPS = 100.0, 2.3, 0.15, 15
 MODELS = [DruckerPrager(friction_angle=35.0), DruckerPrager(friction_angle=30.0)]
 SIG0 = isotropic_stress(P0)
 MESHES = {"paper": (0.15, 0.14), "refined-2x": (0.075, 0.07)}
-
-
-def conditions():
-    return ([Dirichlet(BOTTOM, 0.0, component=2), Dirichlet(TOP, lambda t: -EPS_A * t * H, component=2),
-             Dirichlet(lambda x: (np.abs(x[0]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=0),
-             Dirichlet(lambda x: (np.abs(x[1]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=1)],
-            [Pressure(LATERAL, P0)])
 
 
 def path_data(model: DruckerPrager, strain_paths: np.ndarray, n_target: int, seed: int) -> MaterialDataSet:
@@ -80,15 +68,13 @@ def path_data(model: DruckerPrager, strain_paths: np.ndarray, n_target: int, see
 
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",)) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
-    V = fem.functionspace(msh, ("Lagrange", 1, (3,)))
-    metric = Metric(MODELS[0].elastic_stiffness(6))
-    times = np.arange(1, STEPS + 1) / STEPS
-    dirichlet, loads = conditions()
+    case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
+                        STEPS)
+    V, times = case.V, case.times
     dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))
 
     def problem(sets):
-        return DDProblem(V, [Region(sets[0], metric, tag=1, name="outside"), Region(sets[1], metric, tag=2, name="inside")],
-                         dirichlet, loads, facet_tags=ft, cell_tags=ct, history=Admissibility(), initial_state=[0, 0])
+        return case.problem(dict(zip(case.regions, sets)))
 
     pb0 = problem([dummy, dummy])
     # (a) conventional Newton FE

@@ -39,6 +39,7 @@ from ddfenics.errors import FormatError
 from ddfenics.loading_path import LoadingPath
 from ddfenics.response import ResponsePath
 
+from .cell.pathio import write_json
 from .cell.spec import FORMAT, FORMAT_VERSION, SpecError, normalise_job
 from .errors import DivergenceError, JobError
 
@@ -102,9 +103,7 @@ def write_job(folder: str | os.PathLike, task: str, cell: Mapping[str, Any] | No
         target = norm["files"]["loading_path"]
         loading_path.save(target if os.path.isabs(target) else folder / target)
     job_file = folder / "job.json"
-    tmp = folder / ".job.json.tmp"
-    tmp.write_text(json.dumps(spec, indent=1))
-    os.replace(tmp, job_file)
+    write_json(str(job_file), spec)
     return job_file
 
 
@@ -351,8 +350,6 @@ def _run(job_file: Path, spec: dict[str, Any], paths: dict[str, Path], timeout: 
             raw.setdefault("control", {})
             raw["control"]["dt_safety_factor"] = 0.5 * spec["control"]["dt_safety_factor"]
             spec = normalise_job(raw)
-            tmp = job_file.with_name(".job.json.tmp")
-            tmp.write_text(json.dumps(raw, indent=1))
-            os.replace(tmp, job_file)
+            write_json(str(job_file), raw)
     result.wall_time_s = time.time() - t0
     return result

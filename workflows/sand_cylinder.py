@@ -61,7 +61,7 @@ from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.sampling.triaxial_case import TriaxialCase, dataset_from_responses, history_path
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
-from micro_yade import YadeUnitCellOracle
+from micro_yade import YadeUnitCellOracle, default_executor
 
 P0_KPA, H, EPS_A = 100.0, 2.3, 0.15
 SIZES = {
@@ -136,16 +136,13 @@ def main() -> None:
     shared_from = args.shared_from if args.shared_from is not None else (
         iterations if args.smoke else max(iterations - 2, 1))
 
-    executor = None
     if args.dask:
         from distributed import Client, LocalCluster
         cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None)
         executor = Client(cluster)
     else:
-        from concurrent.futures import ProcessPoolExecutor
-        import multiprocessing as mp
-        executor = ProcessPoolExecutor(max_workers=args.workers, mp_context=mp.get_context("spawn"))
+        executor = default_executor(args.workers)
 
     band = args.case == "band"
     regions = ["outside", "inside"] if band else ["outside"]

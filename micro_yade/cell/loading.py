@@ -66,7 +66,7 @@ class Recorder:
                                      "void_ratio", "energy_residual", "unbalanced_force",
                                      "elastic_energy_check")}
         self.A0 = None
-        self._t = (0, 0.0)
+        self._time_prev = 0.0
         self._eps_prev = None
 
     def p_ref(self) -> float:
@@ -80,14 +80,14 @@ class Recorder:
         A = e_py / V
         if self.A0 is None:
             self.A0 = A
-        t = d.time - self._t[1]
+        t = d.time - self._time_prev
         eps = list(d.eps)
         if self._eps_prev is None or t <= 0:
             inertial = 0.0
         else:
             de = math.sqrt(sum((a - b) ** 2 for a, b in zip(eps, self._eps_prev)))
             inertial = de / t * self.d_mean * math.sqrt(self.rho / self.p_ref())
-        self._t, self._eps_prev = (d.steps, d.time), eps
+        self._time_prev, self._eps_prev = d.time, eps
         _, _, _, _, _, res, scale = d.balance()
         r = self.rows
         r["strain"].append(eps)
@@ -155,9 +155,8 @@ def run_path(job: dict, paths: dict, log) -> dict:
     inc[:, comps] = path.increments
     mask[:, comps] = path.stress_controlled
     inc[mask] *= unit                                   # stress increments to Pa
-    starts = np.zeros((n, 6), dtype=np.int64)
-    for k in range(1, n):
-        starts[k] = np.where(mask[k] != mask[k - 1], k, starts[k - 1])
+    starts = np.zeros((n, 6), dtype=np.int64)          # components outside the path: never change
+    starts[:, comps] = path.segment_starts()
 
     metadata = dict(path.metadata)
     metadata.update({
@@ -178,10 +177,13 @@ def run_path(job: dict, paths: dict, log) -> dict:
     partial = stem + ".partial.npz"
     last_save = [time.time()]
 
-    def checkpoint(status):
+    def stamp(status):
         metadata["status"] = status
         metadata["wall_time_s"] = time.time() - t_wall
         metadata["steps_per_s"] = driver.steps / max(metadata["wall_time_s"], 1e-9)
+
+    def checkpoint(status):
+        stamp(status)
         rec.write(partial, comps, unit, metadata)
         last_save[0] = time.time()
 
@@ -270,9 +272,7 @@ def run_path(job: dict, paths: dict, log) -> dict:
     except BaseException:
         checkpoint("failed")
         raise
-    metadata["status"] = "ok"
-    metadata["wall_time_s"] = time.time() - t_wall
-    metadata["steps_per_s"] = driver.steps / max(metadata["wall_time_s"], 1e-9)
+    stamp("ok")
     W, d_el, d_f, d_d, d_k, res, scale = driver.balance()
     metadata["energy_balance_J"] = {"external_work": W, "elastic_change": d_el,
                                     "frictional": d_f, "damping": d_d, "kinetic_change": d_k,
