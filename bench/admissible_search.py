@@ -83,10 +83,11 @@ def _measure(ds, metric, region, cur, z_eps, z_sig, repeat, rng, N, M, scenario,
     tp = ta = np.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
-        ip, _, _ = plain.project(z_eps, z_sig, cur)
+        ip = plain.project(z_eps, z_sig, plain.from_index(cur))[0].index
         tp = min(tp, time.perf_counter() - t0)
         t0 = time.perf_counter()
-        ia, da, _ = adm.project(z_eps, z_sig, cur)
+        ya, da, _ = adm.project(z_eps, z_sig, adm.from_index(cur))
+        ia = ya.index
         ta = min(ta, time.perf_counter() - t0)
     # correctness on a sample: brute force over all data, filtered by admissibility
     rule, sample = adm.rule, rng.choice(M, size=min(M, 200), replace=False)

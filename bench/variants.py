@@ -186,17 +186,17 @@ def search_cost(N: int = 100_000, M: int = 50_000, k: int = 8, seed: int = 0) ->
     plain = DataProjection([Region(data, METRIC)], region)
     out["nearest_build_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    idx = plain.project(q_eps, q_sig)[0]
+    nearest = plain.project(q_eps, q_sig)[0]
     out["nearest_cold_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    plain.project(*moved, idx)
+    plain.project(*moved, nearest)
     out["nearest_warm_s"] = time.perf_counter() - t0
     convex = LocalConvexProjection([Region(data, METRIC)], region, LocalConvex(k))
     t0 = time.perf_counter()
-    state, _ = convex.combine(q_eps, q_sig, convex.from_index(idx))
+    state = convex.project(q_eps, q_sig, nearest)[0]
     out["convex_cold_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    convex.combine(*moved, state)
+    convex.project(*moved, state)
     out["convex_warm_s"] = time.perf_counter() - t0
     out["unfinished"] = convex.stats["unfinished"]
     return out

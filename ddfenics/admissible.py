@@ -1,14 +1,14 @@
 """History-dependent data: the admissible set and the constrained projection (paper §2.2).
 
 Every data point carries its free energy A and dissipation D (eq. 15-16), and every material
-point keeps its *current material state* y_n = (eps_n, sig_n, A_n, D_n): the data point it
-was assigned at the last converged load step. At the next step only data states y' reachable
+point keeps its *current material state* y_n = (eps_n, sig_n, A_n, D_n): the state it was
+assigned at the last converged load step. At the next step only data states y' reachable
 from y_n are admissible (eq. 17). With
 
     d_eps = eps' - eps_n,   W = (sig_n + sig')/2 . d_eps   (mid-point stress power, eq. 16),
-    dA = A' - A_n,   dD = D' - D_n,   r = dD - (W - dA),   s = |W| + |dA| + |dD| + s_0,
+    dA = A' - A_n,   dD = D' - D_n,   r = dD - (W - dA),
 
-the rules implemented (:class:`Admissibility`) are
+and an energy scale s (below), the rules implemented (:class:`Admissibility`) are
 
 * ``mode="balance"`` (default): dD >= -tau_D s  and  |r| <= tau_E s. The second law
   (dissipation never decreases) and the discrete energy balance of eq. (16): the data
@@ -16,65 +16,94 @@ the rules implemented (:class:`Admissibility`) are
   what tells loading, unloading and reloading apart: unloading along a loading path would
   lower D; a jump to another path with a different history breaks the balance.
 * ``mode="second_law"`` (the relaxation of Fig. 2): dD >= -tau_D s  and  W - dA >= -tau_E s.
-  The energy balance is relaxed to its inequality: any state of any path that has dissipated
-  at least as much, and that the transition can reach without creating energy, is admitted:
-  states of other paths with an equivalent history.
 
+The energy scale. ``scale="state"`` (default): s = |W| + |dA| + |dD| + |A_n| + |D_n| + s_0,
+the energy the transition moves *and* the energy the current state holds; ``scale=
+"transition"``: s = |W| + |dA| + |dD| + s_0 only. The difference decides whether the DD
+solution converges as its data grow (docs/history.md): a DD assignment represents a point's
+history by a data history near it, and between two neighbouring histories A and D differ by
+the representation error, which grows with the energy accumulated. Measured on the band
+cylinder with every Gauss point's own path in the data (bench/dd_vs_fe.py, N = 1e5): for the
+points on a neighbour's path after six steps, the transition to their *own* path misses the
+balance by |r| = 0.8-1.0 x the transition scale (median) but by 0.5-0.8 % of the state
+scale; the transition scale locks every point on the path it took at the first step.
 s_0 = 1e-12 x the energy scale of the data set keeps the test meaningful for transitions
-that do not move. Staying at the current state (d_eps = dA = dD = 0) is always admissible,
-so the search never comes back empty. With ``follow_paths=True`` (default) the states further
-along the current state's own response path (same path id, later step), or along any path
-through a state equal to it (every path that starts at the consolidated state, for a point
-still there), are admissible too:
-the material passed through them, and eq. (16) holds along the path summed over its
+that do not move. Staying at the current state (d_eps = dA = dD = 0) is always admissible.
+
+Paths. With ``follow_paths=True`` (default) the states further along a path through the
+current state (the same path id at a later step, or any path through a state equal to it:
+every path that starts at the consolidated state, for a point still there) are admissible
+too: the material passed through them, and eq. (16) holds along the path summed over its
 increments, whereas the mid-point rule over several increments at once (a DD step coarser
 than the data, across the onset of yield) can miss the balance.
 
-The search (:class:`AdmissibleProjection`) is fast: staying and the next few states of the
-own path are tried first (always admissible); the k nearest candidates nearer than the best
-of them (farther ones cannot win) come from the k-d tree, are
-filtered by admissibility in one vectorised pass, and k is widened (x4) only for the points
-where no candidate qualified while closer candidates may remain. It is exact up to
-``k_max`` candidates: a point whose ``k_max`` nearest candidates are all inadmissible (its
-mechanical state lies among states it cannot reach, far from all it can) keeps its current
-state; ``stats["capped"]`` counts such points (bench/admissible_search.py measures both
-regimes).
+Two projections onto the admissible set (:class:`AdmissibleProjection`):
+
+* the nearest admissible data point (``interpolation=None``): eq. (14) over eq. (17).
+  Staying and the next few states of the own path are tried first (always admissible); the
+  k nearest candidates nearer than the best of them come from the k-d tree, are filtered by
+  admissibility in one vectorised pass, and k is widened (x4) only for the points where no
+  candidate qualified while closer candidates may remain. Exact up to ``k_max`` candidates:
+  ``stats["capped"]`` counts the points whose ``k_max`` nearest candidates were all
+  inadmissible (they keep their best state so far).
+* the nearest convex combination of admissible data points (``interpolation=LocalConvex(k)``,
+  the default of :class:`~ddfenics.problem.DDProblem`): the candidates are the k nearest
+  admissible data points, the successors along their paths of the points the current state
+  is made of, and the current iterate's support; the weights solve the simplex least-squares
+  problem of :mod:`ddfenics.convex`, and the material state carries the combined free energy
+  and dissipation. The next load step starts from the same combination of the successors
+  (:meth:`AdmissibleProjection.predict`): the interpolated path. With discrete path data a
+  nearest-point assignment can only follow data paths, so its error is the spacing of the
+  paths; interpolated states follow the path between them, and the error falls as the
+  paths refine (docs/history.md).
+
+The prediction of a load step (:meth:`AdmissibleProjection.predict`) is the next state of
+each point's path. A point at a state that several paths share (the consolidated state at the
+first step) has no history to choose among them: all such points of a region start from the
+same successor, the one nearest to their mean mechanical state, and the iteration then lets
+each point find its own. (Starting each from its own nearest successor, or staying, leaves
+the weaker band of the cylinder at the consolidated state: docs/history.md.)
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from .convex import LocalConvex, moved_beyond, simplex_least_squares
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
+from .states import MaterialStates, StateKey
 
 ADMISSIBILITY_MODES = ("balance", "second_law")
+ENERGY_SCALES = ("state", "transition")
 
 
 @dataclass(frozen=True)
 class Admissibility:
     """The admissible set of eq. (17); see the module docstring for the inequalities.
 
-    follow_paths : states later on the current state's own path are admissible.
-    energy_tolerance : tau_E, relative to the transition's energy scale s. The default 5 %
-        admits transitions that span several increments of a data path across a change of
-        regime (e.g. the onset of yield: the mid-point rule over two 0.05 % increments of the
-        Drucker-Prager oracle misses the balance by 1.4 %), and the balance residual of DEM
-        data (0.1-1 %); jumps between paths of different history miss it by O(1).
+    mode : "balance" (eq. 16 within tau_E) or "second_law" (its relaxation, Fig. 2).
+    follow_paths : states later on a path through the current state are admissible.
+    energy_tolerance : tau_E, relative to the energy scale s.
     dissipation_tolerance : tau_D, relative to s.
+    scale : "state" (default) or "transition": what s includes (module docstring).
     """
 
     mode: str = "balance"
     follow_paths: bool = True
     energy_tolerance: float = 5e-2
     dissipation_tolerance: float = 1e-9
+    scale: str = "state"
 
     def __post_init__(self) -> None:
         if self.mode not in ADMISSIBILITY_MODES:
             raise ValueError(f"admissibility mode must be one of {ADMISSIBILITY_MODES}, got {self.mode!r}")
+        if self.scale not in ENERGY_SCALES:
+            raise ValueError(f"admissibility scale must be one of {ENERGY_SCALES}, got {self.scale!r}")
         if not (self.energy_tolerance >= 0 and self.dissipation_tolerance >= 0):
             raise ValueError("admissibility tolerances must be non-negative")
 
@@ -85,6 +114,8 @@ class Admissibility:
         dA = A - A_n
         dD = D - D_n
         s = np.abs(W) + np.abs(dA) + np.abs(dD) + s0
+        if self.scale == "state":
+            s = s + np.abs(A_n) + np.abs(D_n)
         ok = dD >= -self.dissipation_tolerance * s
         if self.mode == "balance":
             return ok & (np.abs(dD - (W - dA)) <= self.energy_tolerance * s)
@@ -120,26 +151,33 @@ class AdmissibleProjection(DataProjection):
 
     Parameters
     ----------
-    regions, point_region, backend, workers, tie_tolerance : as :class:`DataProjection`.
+    regions, point_region : as :class:`DataProjection`.
     initial_state : (M,) region-local data indices of the initial material state of every
         point (e.g. the consolidated state every response path starts from).
     rule : the :class:`Admissibility` rule.
-    k0 : candidates of the first round.
-    k_max : the widest candidate list (see the module docstring).
-    lookahead : with ``follow_paths``, the next ``lookahead`` states of each point's own path
-        are tried first; the nearest of them (or staying) bounds the tree search.
+    interpolation : None (the nearest admissible data point) or a
+        :class:`~ddfenics.convex.LocalConvex` (the nearest convex combination of admissible
+        data points; module docstring).
+    backend, workers, tie_tolerance : as :class:`DataProjection`.
+    k0 : candidates of the first round of the nearest-point search.
+    k_max : the widest candidate list.
+    lookahead : the next ``lookahead`` states of the own path are tried first (nearest-point
+        search); the nearest of them (or staying) bounds the tree search.
     """
 
     def __init__(self, regions: Sequence[Region], point_region: np.ndarray, initial_state: np.ndarray,
-                 rule: Admissibility | None = None, backend: str = DEFAULT_BACKEND, workers: int = 1,
-                 tie_tolerance: float = 1e-8, k0: int = 16, k_max: int = 1024, lookahead: int = 4) -> None:
+                 rule: Admissibility | None = None, interpolation: LocalConvex | None = None, *,
+                 backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8, k0: int = 16,
+                 k_max: int = 1024, lookahead: int = 4) -> None:
         for r in regions:
             if not r.dataset.has_history:
                 raise ValueError(f"region {r.name!r}: history-dependent DD needs data with free energy and "
                                  "dissipation (MaterialDataSet.free_energy / .dissipation)")
-        super().__init__(regions, point_region, backend, workers, tie_tolerance)
-        self._key_cache = [self._key(r) for r in range(len(self.regions))]
+        if interpolation is not None and not isinstance(interpolation, LocalConvex):
+            raise TypeError(f"interpolation must be None or a ddfenics.LocalConvex, got {type(interpolation).__name__}")
+        super().__init__(regions, point_region, backend=backend, workers=workers, tie_tolerance=tie_tolerance)
         self.rule = rule or Admissibility()
+        self.interpolation = interpolation
         if not 2 <= k0 <= k_max:
             raise ValueError(f"need 2 <= k0 <= k_max, got k0={k0}, k_max={k_max}")
         self.k0, self.k_max = int(k0), int(k_max)
@@ -148,21 +186,23 @@ class AdmissibleProjection(DataProjection):
         self.lookahead = int(lookahead)
         self._next = [_successors(r.dataset) for r in self.regions]
         self._entries = [_path_entries(r.dataset, g) for r, g in zip(self.regions, self._group)]
-        self.current = self._checked_index(initial_state)
         self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), np.abs(r.dataset.dissipation).max(), 1e-300)
                     for r in self.regions]
+        #: the committed material states (the initial state until the first advance)
+        self.current = self.from_index(self._checked_index(initial_state))
         #: counters of the last projection: candidate rounds, widened and capped points
         self.stats = {"rounds": 0, "widened": 0, "capped": 0}
 
-    def _key(self, r: int) -> np.ndarray:
+    # ------------------------------------------------------------------ states and paths
+    def _key_of(self, region: Region) -> StateKey:
         """Two data points are the same material state if (eps, sig, A, D) agree."""
-        ds = self.regions[r].dataset
-        scale = np.sqrt(max(np.abs(ds.free_energy).max(), np.abs(ds.dissipation).max(), 1e-300))
-        return np.column_stack([self._z[r], ds.free_energy / scale, ds.dissipation / scale])
+        return StateKey.of(region.dataset, region.metric)
 
-    def distinct(self, r: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        key = self._key_cache[r]
-        return ((key[a] - key[b]) ** 2).sum(axis=-1) > self._same[r] ** 2
+    def _key_distance_sq(self, r: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        ds, e = self.regions[r].dataset, self._state_key[r].energy_scale
+        dA = ds.free_energy[a] - ds.free_energy[b]
+        dD = ds.dissipation[a] - ds.dissipation[b]
+        return super()._key_distance_sq(r, a, b) + (dA**2 + dD**2) / e
 
     def _checked_index(self, index: np.ndarray) -> np.ndarray:
         idx = np.asarray(index, dtype=np.int64)
@@ -173,9 +213,14 @@ class AdmissibleProjection(DataProjection):
                 raise ValueError(f"initial_state out of range for region {r.name!r}")
         return idx.copy()
 
-    def advance(self, index: np.ndarray) -> None:
-        """Commit the assignment of a converged load step as the current material states."""
-        self.current = np.asarray(index, dtype=np.int64).copy()
+    def energies(self, states: MaterialStates) -> tuple[np.ndarray, np.ndarray]:
+        """Free energy and dissipation of material states (combined with their weights)."""
+        M = states.eps.shape[0]
+        A, D = np.empty(M), np.empty(M)
+        for r, sel in zip(self.regions, self._members):
+            A[sel] = states.combine(r.dataset.free_energy, sel)
+            D[sel] = states.combine(r.dataset.dissipation, sel)
+        return A, D
 
     def _on_a_path_from(self, r: int, c: np.ndarray, j: np.ndarray) -> np.ndarray:
         """Whether data point ``j`` lies further along a path that passes through (a state
@@ -190,6 +235,27 @@ class AdmissibleProjection(DataProjection):
             out |= (keys[pos] == key) & (ds.step[j] >= first_step[pos])
         return out
 
+    def _reachable(self, r: int, committed: MaterialStates, sel: np.ndarray, cand: np.ndarray) -> np.ndarray:
+        """(n, k) admissibility of candidate data points ``cand`` from the committed states of
+        the points ``sel`` of region ``r`` (eq. 17, and the paths through their support)."""
+        ds = self.regions[r].dataset
+        e_n, s_n = committed.eps[sel][:, None], committed.sig[sel][:, None]
+        A_n = committed.combine(ds.free_energy, sel)[:, None]
+        D_n = committed.combine(ds.dissipation, sel)[:, None]
+        ok = self.rule.admissible(e_n, s_n, A_n, D_n, ds.strain[cand], ds.stress[cand], ds.free_energy[cand],
+                                  ds.dissipation[cand], self._s0[r])
+        if self.rule.follow_paths:
+            nb, w = committed.neighbours[sel], committed.weights[sel]
+            for col in range(nb.shape[1]):
+                ok |= self._on_a_path_from(r, nb[:, col][:, None], cand) & (w[:, col][:, None] > 0)
+        return ok
+
+    # ------------------------------------------------------------------ the interface
+    def advance(self, states: MaterialStates) -> None:
+        """Commit the material states of a converged load step as the current states."""
+        self.current = MaterialStates(states.neighbours.copy(), states.weights.copy(), states.eps.copy(),
+                                      states.sig.copy())
+
     def successor(self, index: np.ndarray) -> np.ndarray:
         """The next state on each point's own data path (the same state at a path's end)."""
         out = np.asarray(index, dtype=np.int64).copy()
@@ -197,30 +263,81 @@ class AdmissibleProjection(DataProjection):
             out[sel] = self._next[r][out[sel]]
         return out
 
-    def energies(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Free energy and dissipation of the assigned data points."""
-        A = np.empty(index.shape)
-        D = np.empty(index.shape)
+    def predict(self, states: MaterialStates,
+                mechanical: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None) -> MaterialStates:
+        """The start of the next load step: every data point of the committed ``states`` moved
+        on to the next state of its path, with the same weights (the interpolated path). Points
+        at a state that several paths share start, per region, from the successor nearest to
+        their mean mechanical state ``mechanical()`` (module docstring)."""
+        nb = states.neighbours.copy()
+        for r, sel in enumerate(self._members):
+            nb[sel] = self._next[r][nb[sel]]
+        shared = self._shared_starts(states, mechanical)
+        for rows, j in shared:
+            nb[rows] = j
+        eps = np.empty_like(states.eps)
+        sig = np.empty_like(states.sig)
+        out = MaterialStates(nb, states.weights.copy(), eps, sig)
         for r, sel in zip(self.regions, self._members):
-            A[sel] = r.dataset.free_energy[index[sel]]
-            D[sel] = r.dataset.dissipation[index[sel]]
-        return A, D
+            eps[sel] = out.combine(r.dataset.strain, sel)
+            sig[sel] = out.combine(r.dataset.stress, sel)
+        return out
 
-    def project(self, eps: np.ndarray, sig: np.ndarray, previous: np.ndarray | None = None,
-                warm_start: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Nearest *admissible* data point of every material point (eq. 14 on eq. 17)."""
+    def _shared_starts(self, states: MaterialStates, mechanical) -> list[tuple[np.ndarray, int]]:
+        """(rows, successor) for the points whose state is one data point that several paths
+        share: all of them, per region and state, start from one successor of that state."""
+        if not states.single or mechanical is None:
+            return []
+        out, z_mech = [], None
+        for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
+            g = self._group[r]
+            counts = np.bincount(g, minlength=g.size)
+            gc = g[states.neighbours[sel, 0]]
+            shared = counts[gc] > 1
+            for grp in np.unique(gc[shared]):
+                succ = np.unique(self._next[r][np.flatnonzero(g == grp)])
+                succ = succ[self.distinct(r, succ, np.full(succ.size, grp))]
+                if succ.size < 2:
+                    continue
+                if z_mech is None:
+                    z_mech = mechanical()
+                rows = sel[shared & (gc == grp)]
+                zbar = reg.metric.whiten(z_mech[0][rows], z_mech[1][rows]).mean(axis=0)
+                out.append((rows, int(succ[cKDTree(self._z[r][succ]).query(zbar)[1]])))
+        return out
+
+    def moved(self, new: MaterialStates, old: MaterialStates, scale: float) -> np.ndarray:
+        if self.interpolation is None:
+            return self.changed(new.index, old.index)
+        return moved_beyond(self.regions, self._members, new, old, self.interpolation.tolerance * scale)
+
+    def project(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None = None,
+                warm_start: bool = True) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
+        """Nearest *admissible* material state of every material point (eq. 14 on eq. 17):
+        a data point, or with ``interpolation`` a convex combination of admissible data
+        points. ``current``: the current iterate (its data points lose ties, and with
+        interpolation they are candidates and the start of the weights)."""
+        if self.interpolation is None:
+            idx, dist, tie = self._nearest_point(eps, sig, None if current is None else current.index)
+            return self.from_index(idx), dist, tie
+        return self._nearest_combination(eps, sig, self.current if current is None else current)
+
+    # ------------------------------------------------------------------ nearest admissible point
+    def _nearest_point(self, eps: np.ndarray, sig: np.ndarray, previous: np.ndarray | None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         M = eps.shape[0]
-        idx = self.current.copy()
+        cur_all = self.current.index
+        idx = cur_all.copy()
         dist = np.empty(M)
         tie_move = np.zeros(M, dtype=bool)
         rounds = widened = capped = 0
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
-            ds, N = reg.dataset, len(reg.dataset)
+            N = len(reg.dataset)
             n_distinct = self._rep[r].size
             z = reg.metric.whiten(eps[sel], sig[sel])
-            cur = self.current[sel]
+            cur = cur_all[sel]
             # staying, or moving on along the own path: always admissible; the nearest of these
             # bounds the tree search (only nearer candidates can win)
             own = [cur]
@@ -243,13 +360,7 @@ class AdmissibleProjection(DataProjection):
                 d, i = d.reshape(todo.size, -1), i.reshape(todo.size, -1)
                 valid = (i < N) & (d <= bound[:, None])
                 ic = np.minimum(i, N - 1)
-                c = cur[todo][:, None]
-                adm = self.rule.admissible(
-                    ds.strain[c], ds.stress[c], ds.free_energy[c], ds.dissipation[c],
-                    ds.strain[ic], ds.stress[ic], ds.free_energy[ic], ds.dissipation[ic], self._s0[r])
-                if self.rule.follow_paths:
-                    adm |= self._on_a_path_from(r, c, ic)
-                adm &= valid
+                adm = self._reachable(r, self.current, sel[todo], ic) & valid
                 has = adm.any(axis=1)
                 rows = np.flatnonzero(has)
                 first = np.argmax(adm, axis=1)[rows]
@@ -275,3 +386,83 @@ class AdmissibleProjection(DataProjection):
                 k = min(4 * k, n_distinct, self.k_max)
         self.stats = {"rounds": rounds, "widened": widened, "capped": capped}
         return idx, dist, tie_move
+
+    # ------------------------------------------------------------------ nearest admissible combination
+    def _nearest_combination(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates
+                             ) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
+        k = self.interpolation.k
+        M = eps.shape[0]
+        committed = self.current
+        blocks, dist = [], np.empty(M)
+        e_out, s_out = np.empty_like(eps), np.empty_like(sig)
+        rounds = widened = capped = unfinished = 0
+        for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
+            if sel.size == 0:
+                continue
+            ds, N = reg.dataset, len(reg.dataset)
+            n_distinct = self._rep[r].size
+            z = reg.metric.whiten(eps[sel], sig[sel])
+            # the k nearest admissible data points (widened where fewer qualified)
+            chosen = np.full((sel.size, k), -1, dtype=np.int64)
+            todo, kk = np.arange(sel.size), min(4 * k, n_distinct)
+            while todo.size:
+                rounds += 1
+                _, i = self._nearest(r, z[todo], None, k=kk)
+                i = i.reshape(todo.size, -1)
+                valid = i < N
+                ic = np.minimum(i, N - 1)
+                adm = self._reachable(r, committed, sel[todo], ic) & valid
+                order = np.argsort(~adm, axis=1, kind="stable")[:, :k]
+                chosen[todo] = np.where(np.take_along_axis(adm, order, axis=1), np.take_along_axis(ic, order, axis=1), -1)
+                more = (adm.sum(axis=1) < k) & valid[:, -1] & (kk < n_distinct)
+                if kk >= self.k_max:
+                    capped += int(more.sum())
+                    break
+                todo = todo[more]
+                widened += todo.size
+                kk = min(4 * kk, n_distinct, self.k_max)
+            # candidates: the iterate's support (the start), the successors of the committed
+            # support, the admissible nearest; duplicates enter once
+            inb, iw = current.neighbours[sel], current.weights[sel]
+            succ = self._next[r][committed.neighbours[sel]]
+            cand = np.concatenate([inb, succ, np.where(chosen >= 0, chosen, inb[:, :1])], axis=1)
+            valid = np.concatenate([iw > 0, committed.weights[sel] > 0, chosen >= 0], axis=1)
+            labels = np.where(valid, self._group[r][cand], -1 - np.arange(cand.shape[1]))
+            valid &= ~_repeated(labels)
+            start = np.concatenate([iw, np.zeros(succ.shape), np.zeros(chosen.shape)], axis=1)
+            start = np.where(valid, start, 0.0)
+            lost = start.sum(axis=1) <= 0.0   # an iterate support fully repeated: restart at its first point
+            start[lost, 0] = 1.0
+            valid[lost, 0] = True
+            start /= start.sum(axis=1, keepdims=True)
+            A = self._z[r][cand] - z[:, None, :]
+            w, cut = simplex_least_squares(A, valid, start, self.interpolation.max_rounds)
+            unfinished += int(cut.sum())
+            keep = np.argsort(-w, axis=1, kind="stable")[:, :2 * k]
+            nb, ww = np.take_along_axis(cand, keep, axis=1), np.take_along_axis(w, keep, axis=1)
+            ww /= ww.sum(axis=1, keepdims=True)
+            part = MaterialStates(nb, ww, np.einsum("mk,mkc->mc", ww, ds.strain[nb]),
+                                  np.einsum("mk,mkc->mc", ww, ds.stress[nb]))
+            e_out[sel], s_out[sel] = part.eps, part.sig
+            dist[sel] = np.sqrt(((reg.metric.whiten(part.eps, part.sig) - z) ** 2).sum(axis=1))
+            blocks.append((sel, nb, ww))
+        width = max(b[1].shape[1] for b in blocks)
+        nb_all = np.zeros((M, width), dtype=np.int64)
+        w_all = np.zeros((M, width))
+        for sel, nb, ww in blocks:
+            nb_all[sel, :nb.shape[1]] = nb
+            nb_all[sel, nb.shape[1]:] = nb[:, :1]
+            w_all[sel, :nb.shape[1]] = ww
+        self.stats = {"rounds": rounds, "widened": widened, "capped": capped, "unfinished": unfinished}
+        return MaterialStates(nb_all, w_all, e_out, s_out), dist, np.zeros(M, dtype=bool)
+
+
+def _repeated(labels: np.ndarray) -> np.ndarray:
+    """(n, m) True where a row's label already appeared in an earlier column."""
+    order = np.argsort(labels, axis=1, kind="stable")
+    s = np.take_along_axis(labels, order, axis=1)
+    dup_sorted = np.zeros(s.shape, dtype=bool)
+    dup_sorted[:, 1:] = s[:, 1:] == s[:, :-1]
+    out = np.zeros(s.shape, dtype=bool)
+    np.put_along_axis(out, order, dup_sorted, axis=1)
+    return out

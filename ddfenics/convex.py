@@ -26,11 +26,12 @@ as elastic data are: they span a 6-D subspace of the 12-D phase space) and vecto
 round is one batched solve of the points still working, in cache-sized blocks.
 
 The material state of a point is then no data point: it is carried as candidates and weights
-(:class:`ConvexState`); the solver tests convergence on the change of these states
-(:class:`~ddfenics.solver.DDSolver`, ``state_tolerance``). Warm start: the k-th nearest
+(:class:`~ddfenics.states.MaterialStates`); a state has moved when it changes by more than
+``LocalConvex.tolerance`` times the RMS state norm, and the iteration stops when none moves. Warm start: the k-th nearest
 distance of a query is at most its largest distance to the previous k nearest, which bounds
-the k-NN tree walk exactly. Convex combinations carry no free energy or dissipation, so this
-search is for history-independent data (§2.1) only.
+the k-NN tree walk exactly. This projection is for history-independent data (§2.1); the
+history-dependent one interpolates admissible states the same way
+(:class:`~ddfenics.admissible.AdmissibleProjection` with ``interpolation=LocalConvex(k)``).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ import numpy as np
 
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
+from .states import MaterialStates
 
 
 @dataclass(frozen=True)
@@ -51,37 +53,23 @@ class LocalConvex:
     k : nearest neighbours per material point (2 <= k <= 32). Elastic-like data fill a 6-D
         manifold in 3D: about 7 points are needed to surround a state, 8-12 is a good range.
     max_rounds : active-set rounds of :func:`simplex_least_squares` (default 4 x candidates).
+    tolerance : a material state has moved when it changes by more than ``tolerance`` times
+        the RMS norm of the material states (both in the metric of eq. 8); the staggered
+        iteration stops when no state moves. The default 1e-4 leaves the errors against FE
+        unchanged to three digits against 1e-8 (bench/variants.py box).
     """
 
     k: int = 8
     max_rounds: int | None = None
+    tolerance: float = 1e-4
 
     def __post_init__(self) -> None:
         if not 2 <= self.k <= 32:
             raise ValueError(f"LocalConvex: k must lie in [2, 32], got {self.k}")
         if self.max_rounds is not None and self.max_rounds < 1:
             raise ValueError(f"LocalConvex: max_rounds must be >= 1, got {self.max_rounds}")
-
-
-@dataclass
-class ConvexState:
-    """Material states that are convex combinations of data points.
-
-    neighbours, weights : (M, m) region-local data indices and weights (rows sum to 1; zero
-        weights allowed). After a search the first k columns are the k nearest data points of
-        the query (what bounds the next search).
-    eps, sig : (M, ncomp) the combined states sum_i w_i (eps_i, sig_i).
-    """
-
-    neighbours: np.ndarray
-    weights: np.ndarray
-    eps: np.ndarray
-    sig: np.ndarray
-
-    @property
-    def index(self) -> np.ndarray:
-        """(M,) the data point of largest weight of every material point."""
-        return np.take_along_axis(self.neighbours, np.argmax(self.weights, axis=1)[:, None], axis=1)[:, 0]
+        if not 0.0 < self.tolerance < 1.0:
+            raise ValueError(f"LocalConvex: tolerance must lie in (0, 1), got {self.tolerance}")
 
 
 def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start: np.ndarray | None = None,
@@ -175,24 +163,24 @@ class LocalConvexProjection(DataProjection):
     options : the :class:`LocalConvex` options.
     """
 
-    def __init__(self, regions: Sequence[Region], point_region: np.ndarray, options: LocalConvex | None = None,
+    def __init__(self, regions: Sequence[Region], point_region: np.ndarray, options: LocalConvex | None = None, *,
                  backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8) -> None:
-        super().__init__(regions, point_region, backend, workers, tie_tolerance)
+        super().__init__(regions, point_region, backend=backend, workers=workers, tie_tolerance=tie_tolerance)
         self.options = options or LocalConvex()
         #: counters of the last search: points whose active set was cut at max_rounds
         self.stats = {"unfinished": 0}
 
-    def from_index(self, index: np.ndarray) -> ConvexState:
-        """The material states of data indices, as one-point combinations."""
-        index = np.asarray(index, dtype=np.int64)
-        eps, sig = self.states(index)
-        return ConvexState(index[:, None].copy(), np.ones((index.size, 1)), eps, sig)
+    def moved(self, new: MaterialStates, old: MaterialStates, scale: float) -> np.ndarray:
+        """Points whose state changed by more than ``tolerance x scale`` (eq. 8 metric)."""
+        return moved_beyond(self.regions, self._members, new, old, self.options.tolerance * scale)
 
-    def combine(self, eps: np.ndarray, sig: np.ndarray, current: ConvexState, warm_start: bool = True,
-                block: int = 2048) -> tuple[ConvexState, np.ndarray]:
+    def project(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None = None,
+                warm_start: bool = True, block: int = 2048) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
         """The nearest convex combination, to each (eps, sig), of its k nearest data points and
-        the support of the ``current`` state (module docstring). Returns (state, distance from
-        (eps, sig) to it). ``block``: rows processed together (cache-sized temporaries)."""
+        the support of the ``current`` state (module docstring). Returns (states, distance from
+        (eps, sig) to them, no tie moves). ``block``: rows processed together."""
+        if current is None:
+            current = self.from_index(self.project_point(eps, sig))
         M, k = eps.shape[0], self.options.k
         # the current support, heaviest first, at most k points: candidates and the start
         order = np.argsort(-current.weights, axis=1, kind="stable")[:, :k]
@@ -225,7 +213,11 @@ class LocalConvexProjection(DataProjection):
                 sig_s[rows] = np.einsum("mk,mkc->mc", w, reg.dataset.stress[c])
                 unfinished += int(cut.sum())
         self.stats = {"unfinished": unfinished}
-        return ConvexState(nb, wt, eps_s, sig_s), dist
+        return MaterialStates(nb, wt, eps_s, sig_s), dist, np.zeros(M, dtype=bool)
+
+    def project_point(self, eps: np.ndarray, sig: np.ndarray) -> np.ndarray:
+        """The nearest data point of every (eps, sig) (eq. 14), as data indices."""
+        return DataProjection.project(self, eps, sig)[0].index
 
     def _weights(self, zr: np.ndarray, n: int, z: np.ndarray, near: np.ndarray, sup: np.ndarray, sup_w: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -242,3 +234,13 @@ class LocalConvexProjection(DataProjection):
         w, cut = simplex_least_squares(A, valid, start, self.options.max_rounds, block=cand.shape[0])
         d = np.sqrt((np.einsum("mk,mkd->md", w, A) ** 2).sum(axis=1))
         return cand, w, d, cut
+
+
+def moved_beyond(regions: Sequence[Region], members: Sequence[np.ndarray], new: MaterialStates, old: MaterialStates,
+                 radius: float) -> np.ndarray:
+    """Points whose material state moved farther than ``radius`` in the metric of eq. (8)."""
+    out = np.zeros(new.eps.shape[0], dtype=bool)
+    for reg, sel in zip(regions, members):
+        d2 = reg.metric.local_distance_sq(new.eps[sel], new.sig[sel], old.eps[sel], old.sig[sel])
+        out[sel] = d2 > radius**2
+    return out

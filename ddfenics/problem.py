@@ -51,12 +51,13 @@ class DDProblem:
     initial_state : history only: the initial material state, as one data index per region
         (e.g. the consolidated state) or an (M,) array of region-local indices.
     local_convex : a :class:`~ddfenics.convex.LocalConvex` replaces the nearest data point of
-        eq. (14) by the nearest convex combination of the k nearest (history-independent
-        data only); default None: the plain nearest-point projection.
+        eq. (14) by the nearest convex combination of the k nearest (with ``history``: of the
+        k nearest admissible ones, :mod:`ddfenics.admissible`); default None: the plain
+        nearest-point projection.
     """
 
     def __init__(self, V: fem.FunctionSpace, regions: Sequence[Region],
-                 dirichlet: Sequence[Dirichlet] = (), loads: Sequence[Traction | Pressure | BodyForce] = (),
+                 dirichlet: Sequence[Dirichlet] = (), loads: Sequence[Traction | Pressure | BodyForce] = (), *,
                  facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
                  quadrature_degree: int | None = None, linear_solver: str = "mumps-lu",
                  search_backend: str = DEFAULT_BACKEND, search_workers: int = 1,
@@ -77,9 +78,6 @@ class DDProblem:
                                  f"got {r.metric.ncomp}")
         if local_convex is not None and not isinstance(local_convex, LocalConvex):
             raise TypeError(f"local_convex must be a ddfenics.convex.LocalConvex, got {type(local_convex).__name__}")
-        if local_convex is not None and history is not None:
-            raise ValueError("local_convex is for history-independent data: convex combinations of data "
-                             "points carry no free energy or dissipation (history=... was given)")
         self.V = V
         self.mesh = msh
         self.regions = regions
@@ -94,11 +92,12 @@ class DDProblem:
             if initial_state is not None:
                 raise ValueError("initial_state is only meaningful with history=Admissibility(...)")
             if local_convex is None:
-                self.projection = DataProjection(regions, self.points.region, search_backend, search_workers,
-                                                 tie_tolerance)
+                self.projection = DataProjection(regions, self.points.region, backend=search_backend,
+                                                 workers=search_workers, tie_tolerance=tie_tolerance)
             else:
-                self.projection = LocalConvexProjection(regions, self.points.region, local_convex, search_backend,
-                                                        search_workers, tie_tolerance)
+                self.projection = LocalConvexProjection(regions, self.points.region, local_convex,
+                                                        backend=search_backend, workers=search_workers,
+                                                        tie_tolerance=tie_tolerance)
         else:
             if initial_state is None:
                 raise ValueError("a history-dependent problem needs initial_state: the data index of the "
@@ -106,8 +105,9 @@ class DDProblem:
             state = np.asarray(initial_state, dtype=np.int64)
             if state.shape == (len(regions),):
                 state = state[self.points.region]
-            self.projection = AdmissibleProjection(regions, self.points.region, state, history, search_backend,
-                                                   search_workers, tie_tolerance)
+            self.projection = AdmissibleProjection(regions, self.points.region, state, history, local_convex,
+                                                   backend=search_backend, workers=search_workers,
+                                                   tie_tolerance=tie_tolerance)
         self.history = history
 
 

@@ -16,13 +16,21 @@ distance no longer falls (two data points tied for good would otherwise alternat
 need the second neighbour (a k = 2 query, about 1.5x the cost of k = 1); they arise not only
 when the loads change but inside the iterations too (a random start passes through nearly
 homogeneous states), so every search checks them; ``tie_tolerance = 0`` turns this off.
-Duplicate data points (states within 1e-9 of the data set's RMS norm in the whitened space,
-different indices) are never a change of assignment, and never a tie to move to.
+Duplicate data points (the same state, :mod:`ddfenics.states`, at different indices) are
+never a change of assignment, and never a tie to move to.
+
+Every projection of the package (this one, :class:`~ddfenics.convex.LocalConvexProjection`,
+:class:`~ddfenics.admissible.AdmissibleProjection`) has the interface of
+:class:`DataProjection`: :meth:`~DataProjection.project` maps mechanical states and the current
+:class:`~ddfenics.states.MaterialStates` to new ones, :meth:`~DataProjection.moved` tells which
+points changed, :meth:`~DataProjection.predict` gives the start of a load step and
+:meth:`~DataProjection.advance` commits a converged one; :class:`~ddfenics.solver.DDSolver`
+runs one iteration loop over all of them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,6 +38,7 @@ import numpy as np
 from .dataset import MaterialDataSet
 from .metric import Metric
 from .search import DEFAULT_BACKEND, build_index, nearest
+from .states import MaterialStates, StateKey, same_state_radius
 
 
 @dataclass
@@ -92,7 +101,7 @@ class DataProjection:
     tie_tolerance : relative distance within which two data points count as equally near.
     """
 
-    def __init__(self, regions: Sequence[Region], point_region: np.ndarray,
+    def __init__(self, regions: Sequence[Region], point_region: np.ndarray, *,
                  backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8) -> None:
         if not 0.0 <= tie_tolerance < 1e-2:
             raise ValueError(f"tie_tolerance must lie in [0, 0.01), got {tie_tolerance}")
@@ -102,17 +111,45 @@ class DataProjection:
         self.ncomp = self.regions[0].metric.ncomp
         self._members = [np.flatnonzero(self.point_region == r) for r in range(len(self.regions))]
         self._z = [r.metric.whiten(r.dataset.strain, r.dataset.stress) for r in self.regions]
-        self._same = [1e-9 * float(np.sqrt((z**2).sum(axis=1).mean())) for z in self._z]
-        #: per region: the group (first equal data point) of every data point, and the data
-        #: indices of the distinct states (duplicates are searched once)
-        self._group = [row_groups(self._key(r), self._same[r]) for r in range(len(self.regions))]
+        self._state_key = [self._key_of(r) for r in self.regions]
+        #: per region: the same-state radius, the group (first equal data point) of every data
+        #: point, and the data indices of the distinct states (duplicates are searched once)
+        self._same, self._group = [], []
+        for r in range(len(self.regions)):
+            key = self._keys(r)
+            self._same.append(same_state_radius(key))
+            self._group.append(row_groups(key, self._same[-1]))
         self._rep = [np.unique(g) for g in self._group]
         self._index = [build_index(z[rep], backend, workers) for z, rep in zip(self._z, self._rep)]
 
-    def _key(self, r: int) -> np.ndarray:
-        """What makes two data points the same state: (eps, sig) in the whitened space."""
-        return self._z[r]
+    # ------------------------------------------------------------------ same states
+    def _key_of(self, region: Region) -> StateKey:
+        """What makes two data points the same state: (eps, sig) (:mod:`ddfenics.states`)."""
+        return StateKey(region.metric)
 
+    def _keys(self, r: int) -> np.ndarray:
+        """The state keys of region ``r``'s data points."""
+        return self._state_key[r].of_dataset(self.regions[r].dataset)
+
+    def _key_distance_sq(self, r: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Squared key distance between data points ``a`` and ``b`` of region ``r``."""
+        return ((self._z[r][a] - self._z[r][b]) ** 2).sum(axis=-1)
+
+    def distinct(self, r: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Whether data points ``a`` and ``b`` of region ``r`` hold different states."""
+        return self._key_distance_sq(r, a, b) > self._same[r] ** 2
+
+    def changed(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Points whose assigned material state differs between data indices ``a`` and ``b``
+        (a different index holding the same state is no change)."""
+        out = a != b
+        for r, sel in enumerate(self._members):
+            s = sel[out[sel]]
+            if s.size:
+                out[s] = self.distinct(r, a[s], b[s])
+        return out
+
+    # ------------------------------------------------------------------ states
     def _nearest(self, r: int, z: np.ndarray, upper: np.ndarray | None = None, k: int = 1
                  ) -> tuple[np.ndarray, np.ndarray]:
         """k nearest distinct data points (data indices; ``len(dataset)`` where missing)."""
@@ -136,19 +173,11 @@ class DataProjection:
             sig[sel] = r.dataset.stress[index[sel]]
         return eps, sig
 
-    def distinct(self, r: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Whether data points ``a`` and ``b`` of region ``r`` hold different states."""
-        return ((self._z[r][a] - self._z[r][b]) ** 2).sum(axis=-1) > self._same[r] ** 2
-
-    def changed(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Points whose assigned material state differs between assignments ``a`` and ``b``
-        (a different index holding the same state is no change)."""
-        out = a != b
-        for r, sel in enumerate(self._members):
-            s = sel[out[sel]]
-            if s.size:
-                out[s] = self.distinct(r, a[s], b[s])
-        return out
+    def from_index(self, index: np.ndarray) -> MaterialStates:
+        """The material states of per-point data indices (one data point each)."""
+        index = np.asarray(index, dtype=np.int64)
+        eps, sig = self.states(index)
+        return MaterialStates(index[:, None].copy(), np.ones((index.size, 1)), eps, sig)
 
     def random_assignment(self, global_index: np.ndarray, n_global: int, seed: int) -> np.ndarray:
         """Seeded random data indices (paper §2.1, first step), independent of the partition:
@@ -159,19 +188,21 @@ class DataProjection:
             idx[sel] = np.minimum((u[sel] * len(r.dataset)).astype(np.int64), len(r.dataset) - 1)
         return idx
 
-    def project(self, eps: np.ndarray, sig: np.ndarray, previous: np.ndarray | None = None,
-                warm_start: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Eq. (14): per-point nearest data index and local distance d_e (eq. 8).
+    # ------------------------------------------------------------------ the interface
+    def project(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None = None,
+                warm_start: bool = True) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
+        """Eq. (14): per-point nearest data point and local distance d_e (eq. 8).
 
-        ``previous`` (optional): the current assignment; it bounds the search (if
-        ``warm_start``) and loses ties (see the module docstring).
-        Returns (index, d_e, tie_move), ``tie_move`` marking points that left a tied
+        ``current`` (optional): the current material states; their data points bound the
+        search (if ``warm_start``) and lose ties (see the module docstring).
+        Returns (states, d_e, tie_move), ``tie_move`` marking points that left a tied
         current assignment.
         """
         M = eps.shape[0]
         idx = np.empty(M, dtype=np.int64)
         dist = np.empty(M)
         tie_move = np.zeros(M, dtype=bool)
+        previous = None if current is None else current.index
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
@@ -195,4 +226,19 @@ class DataProjection:
             rows = np.arange(sel.size)
             dist[sel], idx[sel] = d[rows, col], i[rows, col]
             tie_move[sel] = pick_second
-        return idx, dist, tie_move
+        return self.from_index(idx), dist, tie_move
+
+    def moved(self, new: MaterialStates, old: MaterialStates, scale: float) -> np.ndarray:
+        """Points whose material state changed: here, to another data state (exact; ``scale``,
+        the RMS norm of the states in the metric of eq. 8, is for continuous projections)."""
+        return self.changed(new.index, old.index)
+
+    def predict(self, states: MaterialStates,
+                mechanical: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None) -> MaterialStates:
+        """The start of the next load step from the converged ``states`` of the last: the
+        same states (history-dependent projections follow the data paths instead, and may
+        ask for the mechanical state P_C(states) through ``mechanical``)."""
+        return states
+
+    def advance(self, states: MaterialStates) -> None:
+        """Commit the states of a converged load step (nothing to keep without history)."""

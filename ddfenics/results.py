@@ -83,8 +83,8 @@ class ResultsWriter:
         }
         initial = None
         if problem.history is not None:  # the initial material states: where every path starts
-            e0, s0 = problem.projection.states(problem.projection.current)
-            initial = pts.gather_points(e0), pts.gather_points(s0)
+            current = problem.projection.current
+            initial = pts.gather_points(current.eps), pts.gather_points(current.sig)
         self._f: h5py.File | None = None
         if self.comm.rank == 0:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -134,7 +134,7 @@ class ResultsWriter:
         data = {name: pts.gather_points(getattr(solver, name)) for name in _POINT_FIELDS}
         data["index"] = pts.gather_points(solver.index)
         if self.problem.history is not None:
-            A, D = self.problem.projection.energies(solver.index)
+            A, D = self.problem.projection.energies(solver.state)
             data["free_energy"], data["dissipation"] = pts.gather_points(A), pts.gather_points(D)
         data["distance"] = pts.gather_points(solver.distance)
         data["cell_distance"] = pts.gather_cells(pts.cell_rms(solver.distance))

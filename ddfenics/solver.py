@@ -14,10 +14,16 @@ bench/variants.py):
 * ``restarts=n``: solve the first step from n seeded random assignments (seeds ``seed`` ...
   ``seed + n - 1``) and keep the one of lowest global distance (eq. 7); the choice is made on
   rank 0 and broadcast, the distances being reductions over all ranks.
-* a problem with ``local_convex`` (:mod:`ddfenics.convex`): the material states are convex
-  combinations of data points, carried as :class:`~ddfenics.convex.ConvexState`; the
-  iteration stops when they change by less than ``state_tolerance``: sqrt(sum_e w_e d_e^2(
-  y_new, y)) <= state_tolerance * sqrt(sum_e w_e |y_e|^2), in the metric of eq. (8).
+* a problem with a local convex projection (:mod:`ddfenics.convex`; the default of
+  history-dependent problems, :mod:`ddfenics.admissible`): the material states are convex
+  combinations of data points; a state has moved when it changes by more than the
+  projection's tolerance times the RMS state norm (eq. 8 metric).
+
+One iteration loop serves every projection (:class:`~ddfenics.projection.DataProjection` and
+its variants): the material states are :class:`~ddfenics.states.MaterialStates` throughout,
+and the iteration stops when no state moves (:meth:`~ddfenics.projection.DataProjection.moved`).
+History-dependent problems start every load step from the projection's prediction (the next
+state along the data paths, ``predictor="path"``) and commit the states of converged steps.
 
 Whatever the variant, a step ends with a consistent pair: z = P_C(y) and the material state y
 it came from, and the distance reported is d(z, y).
@@ -36,12 +42,13 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from .accelerated import PATIENCE, UPDATES, shifted_state
-from .convex import ConvexState, LocalConvexProjection
 from .problem import DDProblem
+from .states import MaterialStates
 
 log = logging.getLogger("ddfenics")
 
 INITIAL_ASSIGNMENTS = ("random", "elastic", "current")
+PREDICTORS = ("path", "none")
 
 
 class ConvergenceWarning(UserWarning):
@@ -80,8 +87,7 @@ class _Pass:
     eps_star: np.ndarray
     sig_star: np.ndarray
     distance: np.ndarray
-    index: np.ndarray
-    state: ConvexState | None
+    state: MaterialStates
     global_distance: float
     search_time: float
 
@@ -103,6 +109,7 @@ class _Safeguard:
         self.accelerate = self.accelerate and self._stalled < PATIENCE
 
 
+
 class DDSolver:
     """Staggered fixed-point solver of a :class:`~ddfenics.problem.DDProblem`.
 
@@ -112,27 +119,23 @@ class DDSolver:
     max_iterations : iteration limit per step (a :class:`ConvergenceWarning` when reached).
     seed : seed of the random first assignment.
     warm_start : bound each search by the distance to the current assignment.
-    initial : first assignment: "random" (seeded, paper §2.1), "elastic" (the data points
-        nearest to the linear elastic solution whose stiffness is the metric C), "current"
+    initial : first assignment: "random" (seeded, paper §2.1), "elastic" (the projection of
+        the linear elastic solution whose stiffness is the metric C), "current"
         (history-dependent problems: the initial material states), or an (M,) array of
         region-local data indices (an informed assignment, §4.2.5-4.2.6). Default: "current"
         for history-dependent problems, "random" otherwise.
     update : "plain" (eq. 9-14, default) or "accelerated" (:mod:`ddfenics.accelerated`).
     restarts : random starts of the first step (``initial="random"`` only); the lowest global
         distance wins.
-    state_tolerance : local convex search only: relative change of the material states below
-        which the iteration has converged (module docstring). The default 1e-4 leaves the
-        errors against FE unchanged to three digits against 1e-8 (bench/variants.py box),
-        with the iteration contracting by about 1/2 (plain) or 1/4 (accelerated) per step.
-    predictor : history-dependent problems: "path" (default) starts every load step after the
-        first from the next state of each point's own data path, the state a path-following
-        material would reach; "none" from the last converged assignment (paper §2.1). The
-        iteration then converges to the same kind of fixed point, in fewer iterations
-        (bench/dd_vs_fe.py).
+    predictor : history-dependent problems: "path" (default) starts every load step, the first
+        included, from the projection's prediction: the next state along the data paths of
+        each point's current state (:meth:`~ddfenics.admissible.AdmissibleProjection.predict`);
+        "none" from the current states (the last converged assignment, paper §2.1). Without
+        history both start from the last converged states.
 
     After a step: ``eps, sig`` (mechanical states), ``eps_star, sig_star`` (material states),
-    ``distance`` (d_e), ``index`` (data indices; with a local convex search the neighbour of
-    largest weight) and, with a local convex search, ``state`` (the :class:`ConvexState`).
+    ``distance`` (d_e), ``state`` (the :class:`~ddfenics.states.MaterialStates`) and ``index``
+    (data indices; with a local convex projection the data point of largest weight).
     ``eps, sig, eps_star, sig_star`` are (M, ncomp) arrays in Mandel notation
     (:mod:`ddfenics.notation`; ncomp = 6 in 3D, 3 in plane strain), ``distance`` and
     ``index`` (M,) arrays, with one row per material point of this rank in the order of
@@ -142,32 +145,28 @@ class DDSolver:
     time: :meth:`solve` is the load step t = 1.
     """
 
-    def __init__(self, problem: DDProblem, max_iterations: int = 200, seed: int = 0,
-                 warm_start: bool = True, initial: str | np.ndarray | None = None, update: str = "plain",
-                 restarts: int = 1, state_tolerance: float = 1e-4, predictor: str = "path") -> None:
+    def __init__(self, problem: DDProblem, *, max_iterations: int = 200, seed: int = 0, warm_start: bool = True,
+                 initial: str | np.ndarray | None = None, update: str = "plain", restarts: int = 1,
+                 predictor: str = "path") -> None:
         if max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
-        if predictor not in ("path", "none"):
-            raise ValueError(f"predictor must be 'path' or 'none', got {predictor!r}")
-        self.predictor = predictor
+        if predictor not in PREDICTORS:
+            raise ValueError(f"predictor must be one of {PREDICTORS}, got {predictor!r}")
         if update not in UPDATES:
             raise ValueError(f"unknown update {update!r}; choose one of {UPDATES}")
         if int(restarts) != restarts or restarts < 1:
             raise ValueError(f"restarts must be an integer >= 1, got {restarts}")
-        if not 0.0 < state_tolerance < 1.0:
-            raise ValueError(f"state_tolerance must lie in (0, 1), got {state_tolerance}")
         self.problem = problem
         self.max_iterations = int(max_iterations)
         self.seed = int(seed)
         self.warm_start = bool(warm_start)
         self.update = update
         self.restarts = int(restarts)
-        self.state_tolerance = float(state_tolerance)
+        self.predictor = predictor
         pts = problem.points
         self.comm: MPI.Comm = pts.comm
-        self.index: np.ndarray | None = None
-        self.state: ConvexState | None = None
-        self._convex = isinstance(problem.projection, LocalConvexProjection)
+        self.state: MaterialStates | None = None
+        self._given: np.ndarray | None = None
         history = problem.history is not None
         if initial is None:
             initial = "current" if history else "random"
@@ -178,8 +177,8 @@ class DDSolver:
                 raise ValueError(f"unknown initial assignment {initial!r}; choose one of {INITIAL_ASSIGNMENTS} "
                                  "or give an array of data indices")
         else:
-            self.index = np.asarray(initial, dtype=np.int64)
-            self._check_index(self.index)
+            self._given = np.asarray(initial, dtype=np.int64)
+            self._check_index(self._given)
         self.initial = initial if isinstance(initial, str) else "given"
         if self.restarts > 1 and self.initial != "random":
             raise ValueError(f"restarts={self.restarts} needs initial='random' (a {self.initial!r} first "
@@ -191,6 +190,7 @@ class DDSolver:
         self.sig_star = np.zeros((M, n))
         self.distance = np.zeros(M)
         self.history: list[StepInfo] = []
+        self._volume = pts.integral(np.ones(M))
 
     def _check_index(self, index: np.ndarray) -> None:
         pts = self.problem.points
@@ -201,9 +201,14 @@ class DDSolver:
             if sel.size and (sel.min() < 0 or sel.max() >= len(reg.dataset)):
                 raise ValueError(f"initial assignment out of range for region {reg.name!r} ({len(reg.dataset)} points)")
 
+    @property
+    def index(self) -> np.ndarray | None:
+        """(M,) the data index of every material state (the heaviest of a combination)."""
+        return None if self.state is None else self.state.index
+
     # ------------------------------------------------------------------ one step
     def solve_step(self, t: float) -> StepInfo:
-        """Solve the load step at time ``t`` (eq. 9-14 until the assignment is stable)."""
+        """Solve the load step at time ``t`` (eq. 9-14 until no material state moves)."""
         pb = self.problem
         cs, proj = pb.constraint, pb.projection
         cs.set_time(t)
@@ -215,13 +220,12 @@ class DDSolver:
         if best != len(passes) - 1:
             cs.project(p.eps_star, p.sig_star)   # u, eta and the platens of the pass kept
         if not p.converged:
-            warnings.warn(f"load step t={t:g}: the assignment still changed at {p.changed[-1]} point(s) after "
+            warnings.warn(f"load step t={t:g}: {p.changed[-1]} material state(s) still moved after "
                           f"{self.max_iterations} iterations; the step is not converged", ConvergenceWarning,
                           stacklevel=2)
-        self.index, self.state = p.index, p.state
+        self.state = p.state
         cs.advance()
-        if pb.history is not None:
-            proj.advance(p.index)   # history advances only here, at the end of a load step
+        proj.advance(p.state)   # history advances only here, at the end of a load step
         self.eps, self.sig, self.eps_star, self.sig_star, self.distance = p.eps, p.sig, p.eps_star, p.sig_star, \
             p.distance
         timings = {k: cs.timings[k] - tm0[k] for k in cs.timings} | {"search": sum(q.search_time for q in passes)}
@@ -231,27 +235,23 @@ class DDSolver:
         self.history.append(info)
         return info
 
-    def _starts(self) -> list[np.ndarray | ConvexState]:
+    def _starts(self) -> list[MaterialStates]:
         """The material states the step's iteration(s) start from."""
         pts, cs, proj = self.problem.points, self.problem.constraint, self.problem.projection
-        if self.state is not None:
-            return [self.state]
-        if self.index is not None:
-            starts = [self.index]
-            if self.problem.history is not None and self.predictor == "path" and self.history:
-                # each point's own path goes on: start the step from the next state of it
-                starts = [proj.successor(self.index)]
-        elif self.initial == "random":
-            starts = [proj.random_assignment(pts.global_index, pts.n_global, self.seed + i)
-                      for i in range(self.restarts)]
-        elif self.initial == "current":
-            starts = [proj.current.copy()]
+        if self.state is None:
+            if self.initial == "given":
+                return [proj.from_index(self._given)]
+            if self.initial == "random":
+                return [proj.from_index(proj.random_assignment(pts.global_index, pts.n_global, self.seed + i))
+                        for i in range(self.restarts)]
+            if self.initial == "elastic":
+                return [proj.project(*cs.elastic_state())[0]]
+            current = proj.current
         else:
-            starts = [proj.project(*cs.elastic_state())[0]]
-        return [proj.from_index(s) for s in starts] if self._convex else starts
-
-    def _iterate(self, start: np.ndarray | ConvexState) -> _Pass:
-        return self._iterate_convex(start) if self._convex else self._iterate_index(start)
+            current = self.state
+        if self.predictor == "none":
+            return [current]
+        return [proj.predict(current, lambda: cs.project(current.eps, current.sig))]
 
     def _query(self, eps: np.ndarray, sig: np.ndarray, eps_star: np.ndarray, sig_star: np.ndarray,
                accelerate: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -261,8 +261,8 @@ class DDSolver:
         return shifted_state(eps, sig, eps_star, sig_star, [r.metric for r in self.problem.regions],
                              self.problem.points.region)
 
-    def _iterate_index(self, idx: np.ndarray) -> _Pass:
-        """Staggered iteration over data indices until the assignment no longer changes."""
+    def _iterate(self, state: MaterialStates) -> _Pass:
+        """The staggered iteration from ``state`` until no material state moves."""
         pts, cs, proj = self.problem.points, self.problem.constraint, self.problem.projection
         t_search = 0.0
         changed: list[int] = []
@@ -270,13 +270,14 @@ class DDSolver:
         gd_prev = np.inf
         guard = _Safeguard(self.update == "accelerated")
         for it in range(1, self.max_iterations + 1):
-            eps_star, sig_star = proj.states(idx)
-            eps, sig = cs.project(eps_star, sig_star)
+            y = state
+            eps, sig = cs.project(y.eps, y.sig)
             ts = perf_counter()
-            query = self._query(eps, sig, eps_star, sig_star, guard.accelerate)
-            new_idx, dist, tie_move = proj.project(*query, idx, self.warm_start)
+            query = self._query(eps, sig, y.eps, y.sig, guard.accelerate)
+            new, dist, tie_move = proj.project(*query, y, self.warm_start)
             t_search += perf_counter() - ts
-            moved = proj.changed(new_idx, idx)
+            scale = np.sqrt(max(pts.integral(self._local_distance_sq(y.eps, y.sig, 0.0, 0.0)), 0.0) / self._volume)
+            moved = proj.moved(new, y, scale)
             n_changed, n_strict = self.comm.allreduce(
                 np.array([np.count_nonzero(moved), np.count_nonzero(moved & ~tie_move)]), op=MPI.SUM).tolist()
             changed.append(n_changed)
@@ -284,7 +285,7 @@ class DDSolver:
                 converged = True
                 break
             if guard.accelerate:   # the search distance is from z~: the true one is d(z, y_new)
-                dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, *proj.states(new_idx)), 0.0))
+                dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, new.eps, new.sig), 0.0))
             gd = float(np.sqrt(pts.integral(dist**2)))
             guard.update(gd)
             if n_strict == 0 and gd >= gd_prev * (1.0 - 1e-12):
@@ -292,45 +293,11 @@ class DDSolver:
                 converged = True
                 break
             gd_prev = gd
-            idx = new_idx
-        # the consistent pair: z = P_C(y) with y the assignment it came from
-        return self._pass(it, converged, changed, eps, sig, eps_star, sig_star, idx, None, t_search)
-
-    def _iterate_convex(self, state: ConvexState) -> _Pass:
-        """Staggered iteration over convex combinations until the material states settle."""
-        pts, cs, proj = self.problem.points, self.problem.constraint, self.problem.projection
-        t_search = 0.0
-        changed: list[int] = []
-        converged = False
-        tol = self.state_tolerance
-        volume = pts.integral(np.ones(pts.M))
-        guard = _Safeguard(self.update == "accelerated")
-        for it in range(1, self.max_iterations + 1):
-            eps, sig = cs.project(state.eps, state.sig)
-            ts = perf_counter()
-            new, _ = proj.combine(*self._query(eps, sig, state.eps, state.sig, guard.accelerate), state,
-                                  self.warm_start)
-            t_search += perf_counter() - ts
-            if guard.accelerate:
-                guard.update(np.sqrt(pts.integral(self._local_distance_sq(eps, sig, new.eps, new.sig))))
-            step_sq = np.maximum(self._local_distance_sq(new.eps, new.sig, state.eps, state.sig), 0.0)
-            norm_sq = np.maximum(self._local_distance_sq(state.eps, state.sig, 0.0, 0.0), 0.0)
-            step, norm = np.sqrt(pts.integral(step_sq)), np.sqrt(pts.integral(norm_sq))
-            moved = np.count_nonzero(step_sq * volume > (tol * norm) ** 2)   # by more than tol x RMS norm
-            changed.append(int(self.comm.allreduce(moved, op=MPI.SUM)))
-            if step <= tol * norm:
-                converged = True
-                break
             state = new
-        return self._pass(it, converged, changed, eps, sig, state.eps, state.sig, state.index, state, t_search)
-
-    def _pass(self, iterations: int, converged: bool, changed: list[int], eps: np.ndarray, sig: np.ndarray,
-              eps_star: np.ndarray, sig_star: np.ndarray, index: np.ndarray, state: ConvexState | None,
-              search_time: float) -> _Pass:
-        dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, eps_star, sig_star), 0.0))
-        gd = float(np.sqrt(self.problem.points.integral(dist**2)))
-        return _Pass(iterations, converged, changed, eps, sig, eps_star, sig_star, dist, index, state, gd,
-                     search_time)
+        # the consistent pair: z = P_C(y) with y the state it came from
+        dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, y.eps, y.sig), 0.0))
+        gd = float(np.sqrt(pts.integral(dist**2)))
+        return _Pass(it, converged, changed, eps, sig, y.eps, y.sig, dist, y, gd, t_search)
 
     def _local_distance_sq(self, eps, sig, eps_star, sig_star) -> np.ndarray:
         pts = self.problem.points

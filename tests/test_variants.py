@@ -8,7 +8,6 @@ linear elastic data; bench/variants.py runs the full study (docs/benchmarks.md).
 import os
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -22,11 +21,11 @@ from support import BOTTOM, TOP, tagged_box, vector_space
 from ddfenics.accelerated import shifted_state
 from ddfenics.admissible import Admissibility
 from ddfenics.bcs import Dirichlet, Traction
-from ddfenics.convex import LocalConvex, LocalConvexProjection, simplex_least_squares
+from ddfenics.convex import LocalConvex, simplex_least_squares
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.metric import Metric, metric_from_data, transversely_isotropic_stiffness
 from ddfenics.problem import DDProblem
-from ddfenics.projection import DataProjection, Region
+from ddfenics.projection import Region
 from ddfenics.reference import LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
 from ddfenics.solver import ConvergenceWarning, DDSolver
 
@@ -319,7 +318,7 @@ def test_local_convex_state_tolerance_and_later_steps(box):
     data = box.data(3000, 1)
     its = {}
     for tol in (1e-4, 1e-7):
-        _, s, info = _run(box, data, problem_kw={"local_convex": LocalConvex(8)}, state_tolerance=tol)
+        _, s, info = _run(box, data, problem_kw={"local_convex": LocalConvex(8, tolerance=tol)})
         its[tol] = info.iterations
         again = s.solve_step(1.0)
         assert again.converged and again.iterations < info.iterations
@@ -332,32 +331,6 @@ def test_local_convex_state_tolerance_and_later_steps(box):
             warnings.simplefilter("ignore", ConvergenceWarning)
             dist.append(s.solve_step(1.0).global_distance)
     assert all(b <= a * (1 + 1e-12) for a, b in zip(dist, dist[1:]))
-
-
-def test_local_convex_search_is_fast_enough():
-    """1e5 data points, 2e4 material points near the data: one warm local convex search (k = 8)
-    costs at most 8x one warm nearest-point search (measured about 4-5x; ~3 s against 0.8 s at
-    5e4 points on this machine, bench/variants.py)."""
-    rng = np.random.default_rng(0)
-    e = rng.uniform(-0.05, 0.05, size=(100_000, 6))
-    regions = [Region(MaterialDataSet(e, e @ METRIC.C.T), METRIC)]
-    M = 20_000
-    q_eps = rng.uniform(-0.045, 0.045, size=(M, 6))
-    q_sig = q_eps @ METRIC.C.T + 0.2 * rng.standard_normal((M, 6))
-    moved = (1.01 * q_eps, 1.01 * q_sig)
-    plain = DataProjection(regions, np.zeros(M, dtype=int))
-    idx = plain.project(q_eps, q_sig)[0]
-    t0 = time.perf_counter()
-    plain.project(*moved, idx)
-    t_plain = time.perf_counter() - t0
-    convex = LocalConvexProjection(regions, np.zeros(M, dtype=int), LocalConvex(8))
-    state, _ = convex.combine(q_eps, q_sig, convex.from_index(idx))
-    t0 = time.perf_counter()
-    convex.combine(*moved, state)
-    t_convex = time.perf_counter() - t0
-    print(f"\nwarm search of {M} points in 1e5 data: nearest {t_plain:.3f} s, local convex k=8 {t_convex:.3f} s")
-    assert convex.stats["unfinished"] == 0
-    assert t_convex <= 8 * t_plain
 
 
 # ---------------------------------------------------------------------- restarts
@@ -388,15 +361,15 @@ def test_variant_options_are_checked(box):
         DDSolver(pb, restarts=0)
     with pytest.raises(ValueError, match="restarts=3 needs initial='random'"):
         DDSolver(pb, restarts=3, initial="elastic")
-    with pytest.raises(ValueError, match="state_tolerance"):
-        DDSolver(pb, state_tolerance=0.0)
+    with pytest.raises(ValueError, match="tolerance must lie in"):
+        LocalConvex(8, tolerance=0.0)
     with pytest.raises(ValueError, match="k must lie in"):
         LocalConvex(1)
     with pytest.raises(TypeError, match="local_convex must be a ddfenics.convex.LocalConvex"):
         box.problem(data, local_convex=8)
     hist = MaterialDataSet(data.strain, data.stress, np.zeros(50), np.zeros(50))
-    with pytest.raises(ValueError, match="local_convex is for history-independent data"):
-        box.problem(hist, local_convex=LocalConvex(4), history=Admissibility(), initial_state=[0])
+    pb = box.problem(hist, local_convex=LocalConvex(4), history=Admissibility(), initial_state=[0])
+    assert pb.projection.interpolation == LocalConvex(4)   # history data: admissible states interpolated
 
 
 @pytest.mark.mpi

@@ -28,6 +28,7 @@ from dolfinx import fem, mesh as dmesh
 from .. import plotting
 from ..admissible import Admissibility
 from ..bcs import Dirichlet, Pressure
+from ..convex import LocalConvex
 from ..dataset import MaterialDataSet
 from ..loading_path import LoadingPath
 from ..metric import Metric
@@ -94,6 +95,8 @@ class TriaxialCase:
     admissibility : the admissible set (§2.2).
     shared : iteration -> whether all points may use all data sets (§4.2.6).
     update : the DD update, "plain" (eq. 9-14) or "accelerated" (:class:`ddfenics.solver.DDSolver`).
+    interpolation : None (nearest admissible data points) or a :class:`~ddfenics.convex.LocalConvex`
+        (interpolated admissible states, :mod:`ddfenics.admissible`).
     """
 
     mesh: dmesh.Mesh
@@ -108,6 +111,7 @@ class TriaxialCase:
     admissibility: Admissibility = field(default_factory=Admissibility)
     shared: Callable[[int], bool] = lambda iteration: False
     update: str = "plain"
+    interpolation: LocalConvex | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.regions) - set(REGION_TAGS)
@@ -142,6 +146,7 @@ class TriaxialCase:
         dirichlet, loads = self.conditions()
         return DDProblem(self.V, regions, dirichlet, loads, facet_tags=self.facet_tags,
                          cell_tags=self.cell_tags if two else None, history=self.admissibility,
+                         local_convex=self.interpolation,
                          initial_state=initial)
 
     def simulation(self, log: Callable[[str], None], workflow: str,
