@@ -6,8 +6,8 @@ import contextlib
 import os
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
-import numpy as np
 from mpi4py import MPI
 
 from .errors import RunFolderError
@@ -34,20 +34,20 @@ def prepare_output(out: str | os.PathLike, fresh: bool, comm: MPI.Comm = MPI.COM
     return print if comm.rank == 0 else (lambda *a, **k: None)
 
 
-def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLike, *, seed: int = 0,
-           initial: str | np.ndarray = "random", max_iterations: int = 200, update: str = "plain",
-           paraview: bool = True,
+def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLike, *, paraview: bool = True,
            log: Callable[[str], None] | None = print, label: str = "", metadata: dict | None = None,
-           writers: Iterable = ()) -> Path:
+           writers: Iterable = (), **solver_options: Any) -> Path:
     """Solve ``problem`` over ``times``; write ``results.h5`` (and ``paraview.xdmf``) in ``out_dir``.
 
-    ``update``: the solver's update, "plain" (eq. 9-14) or "accelerated" (:class:`DDSolver`).
+    ``solver_options``: every keyword of :class:`DDSolver` (``max_iterations, seed, warm_start,
+    initial, update, restarts, predictor``), forwarded unchanged, so the defaults are the
+    solver's own (a history-dependent problem starts from its initial material states).
     ``writers``: more objects with ``write(solver, info)``, called after every step.
     Prints one line per load step (rank 0): step, time, DD iterations, global distance.
     Returns the path of the results file. The file is marked complete only if every step ran.
     """
     out = Path(out_dir)
-    solver = DDSolver(problem, max_iterations=max_iterations, seed=seed, initial=initial, update=update)
+    solver = DDSolver(problem, **solver_options)
     rank0 = problem.points.comm.rank == 0
     times = list(times)
 

@@ -5,7 +5,7 @@ import pytest
 
 from support import BOTTOM, LATERAL, TOP, tagged_box, vector_space
 
-from ddfenics.admissible import Admissibility
+from ddfenics.admissible import Admissibility, AdmissibleProjection
 from ddfenics.bcs import Dirichlet, Pressure
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.loading_path import LoadingPath
@@ -14,6 +14,10 @@ from ddfenics.materials.driver import isotropic_stress
 from ddfenics.metric import Metric
 from ddfenics.problem import DDProblem
 from ddfenics.projection import Region
+from ddfenics.response import ResponsePath
+from ddfenics.results import DDResults
+from ddfenics.run import run_dd
+from ddfenics.sampling.expansion import expand
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.solver import DDSolver
 
@@ -116,12 +120,11 @@ def test_own_path_is_followed_across_several_data_increments():
     cur, nxt = 8, 10  # 0.4 % -> 0.5 % on the monotonic path, yield in between
     args = (ds.strain[cur], ds.stress[cur], ds.free_energy[cur], ds.dissipation[cur],
             ds.strain[nxt], ds.stress[nxt], ds.free_energy[nxt], ds.dissipation[nxt], 1e-12)
-    assert not Admissibility(energy_tolerance=1e-2).admissible(*args)
-    from ddfenics.admissible import AdmissibleProjection
+    assert not Admissibility(energy_tolerance=1e-2, scale="transition").admissible(*args)
     M = 3
     for follow in (True, False):
         proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), np.full(M, cur),
-                                    Admissibility(follow_paths=follow, energy_tolerance=1e-2))
+                                    Admissibility(follow_paths=follow, energy_tolerance=1e-2, scale="transition"))
         idx, d, _ = proj.project(np.tile(ds.strain[nxt], (M, 1)), np.tile(ds.stress[nxt], (M, 1)))
         # the target itself (distance 0) only when the own path may be followed
         assert np.all(d < 1e-12) == follow
@@ -130,16 +133,89 @@ def test_own_path_is_followed_across_several_data_increments():
 def test_every_path_from_a_shared_state_is_followed():
     """Paths that start at the same (consolidated) state: a point at that state may follow
     any of them, however coarse its first step (the balance rule alone would refuse)."""
-    from ddfenics.admissible import AdmissibleProjection
 
     ds = _data()
     starts = np.flatnonzero(ds.step == 0)           # every path's consolidated state
     assert len(starts) == 4 and np.allclose(ds.stress[starts], ds.stress[starts[0]])
     target = np.flatnonzero((ds.path_id == ds.path_id[starts[2]]) & (ds.step == 45))[0]  # 2.25 % on path 2
-    rule = Admissibility(energy_tolerance=1e-3)
+    rule = Admissibility(energy_tolerance=1e-3, scale="transition")
     args = [a[starts[0]] for a in (ds.strain, ds.stress, ds.free_energy, ds.dissipation)]
     assert not rule.admissible(*args, ds.strain[target], ds.stress[target], ds.free_energy[target],
                                ds.dissipation[target], 1e-12)
     proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(2, dtype=int), np.full(2, starts[0]), rule)
     _, d, _ = proj.project(np.tile(ds.strain[target], (2, 1)), np.tile(ds.stress[target], (2, 1)))
     assert np.all(d < 1e-12)
+
+
+def test_run_dd_starts_history_problems_from_their_initial_states(tmp_path):
+    """Suspect (b) of the convergence issue: ``run_dd`` forwards every solver option and
+    keeps the solver's defaults, so a history-dependent problem starts from its initial
+    (consolidated) material states, as :class:`DDSolver` does, not from a random assignment."""
+    msh, ft = tagged_box((2, 2, 2), (1.0, 1.0, H))
+    ds = _data()
+    ea = np.arange(1, 4) * 1e-3
+    bcs = [Dirichlet(BOTTOM, 0.0, 2), Dirichlet(TOP, lambda t: -ea[int(round(t)) - 1] * H, 2),
+           Dirichlet(lambda x: np.isclose(x[0], 0) & np.isclose(x[2], 0), 0.0, 0),
+           Dirichlet(lambda x: np.isclose(x[1], 0) & np.isclose(x[2], 0), 0.0, 1)]
+    pb = DDProblem(vector_space(msh), [Region(ds, METRIC)], bcs, [Pressure(LATERAL, P0)], facet_tags=ft,
+                   history=Admissibility(), initial_state=[0])
+    direct = DDSolver(pb)
+    expected = [direct.solve_step(float(t)) and direct.index.copy() for t in (1, 2, 3)]
+    res = DDResults(run_dd(pb, [1.0, 2.0, 3.0], tmp_path / "run", paraview=False, log=None))
+    for k, idx in enumerate(expected):
+        assert np.array_equal(res.field("index", k), idx)
+    with pytest.raises(TypeError):
+        run_dd(pb, [1.0], tmp_path / "bad", paraview=False, log=None, tolerance=1.0)
+
+
+def _expanded_with_a_new_path():
+    """The data of :func:`_data` and a new lower-scale path from the consolidated state (data
+    point 0) whose recorded energies do not balance its work (as DEM energies need not at the
+    data's resolution): only the path itself can make its states reachable."""
+
+    ds = _data()
+    de = np.array([0.0, 0.0, -2e-3, 0.0, 0.0, 0.0])
+    steps = np.arange(4)[:, None]
+    eps = ds.strain[0] + steps * de
+    sig = ds.stress[0] + steps * (0.5 * METRIC.C @ de)
+    A = ds.free_energy[0] + 0.1 * steps[:, 0]
+    D = np.array([0.0, 40.0, 80.0, 120.0])
+    new, report = expand(ds, [ResponsePath(eps, sig, A, D)], METRIC, which="all", iteration=1)
+    return ds, new, report, (eps, sig)
+
+
+def test_a_new_path_is_added_whole_and_followed_from_the_consolidated_state():
+    """Suspect (a) of the convergence issue: the start of a new path is the consolidated
+    state, already data point 0. It must stay in the path, or a point at the consolidated
+    state cannot follow the new path (the balance of eq. 16 rejects its first transition)."""
+    ds, new, report, (eps, sig) = _expanded_with_a_new_path()
+    assert report.n_added == 4 and len(new) == len(ds) + 4
+    assert np.array_equal(new.step[len(ds):], np.arange(4))
+    rerun = ResponsePath(new.strain[len(ds):], new.stress[len(ds):], new.free_energy[len(ds):],
+                         new.dissipation[len(ds):])
+    again, rep2 = expand(new, [rerun], METRIC, which="all")
+    assert (rep2.n_added, rep2.n_duplicates, len(again)) == (0, 4, len(new))   # the same path again: skipped
+    proj = AdmissibleProjection([Region(new, METRIC)], np.zeros(1, int), np.zeros(1, int),
+                                Admissibility(energy_tolerance=1e-3))
+    states, dist, _ = proj.project(eps[1:2], sig[1:2])
+    assert states.index[0] == len(ds) + 1 and dist[0] < 1e-9
+    strict = AdmissibleProjection([Region(new, METRIC)], np.zeros(1, int), np.zeros(1, int),
+                                  Admissibility(energy_tolerance=1e-3, follow_paths=False))
+    assert strict.project(eps[1:2], sig[1:2])[0].index[0] != len(ds) + 1    # the balance alone rejects it
+
+
+def test_expansion_and_search_agree_on_the_same_state():
+    """Suspect (c): one definition of "the same material state" (ddfenics.states). A state
+    equal to the consolidated one up to round-off in its dissipation is a duplicate for the
+    expansion exactly when the search groups it with data point 0."""
+    ds = _data()
+    e = max(np.abs(ds.free_energy).max(), np.abs(ds.dissipation).max())
+    for dD, same in ((1e-14 * e, True), (1e-6 * e, False)):
+        start = (ds.strain[:1], ds.stress[:1], ds.free_energy[:1])
+        r = ResponsePath(np.repeat(start[0], 2, 0), np.repeat(start[1], 2, 0), np.repeat(start[2], 2),
+                         np.array([0.0, dD]))
+        new, rep = expand(ds, [r], METRIC, which="last")
+        assert rep.n_duplicates == int(same)
+        probe = ds.appended(r.strain[1:], r.stress[1:], r.free_energy[1:], r.dissipation[1:], [99], [1])
+        proj = AdmissibleProjection([Region(probe, METRIC)], np.zeros(1, int), np.zeros(1, int))
+        assert (proj._group[0][len(ds)] == proj._group[0][0]) == same

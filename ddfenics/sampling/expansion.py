@@ -2,9 +2,16 @@
 
 The states of each response become new data points with provenance (iteration, cluster,
 oracle); a response path keeps its path identity and step order, so history-dependent data
-stay organised in paths (§2.2). Points that duplicate existing ones (or each other) within a
-tolerance of the whitened phase space (and, for history-dependent data, with the same free
-energy and dissipation) are not added twice.
+stay organised in paths (§2.2). What a duplicate is comes from :mod:`ddfenics.states` (the
+one definition the search uses too):
+
+- ``which="last"`` (state experiments): an end state equal to an existing point, or to an
+  earlier new one, is not added twice.
+- ``which="all"`` (paths): a path is added whole or not at all. Its start is usually the
+  consolidated state, already a data point, but it must stay: the admissible search lets a
+  point at a state follow only the paths that pass through it (:mod:`ddfenics.admissible`).
+  A path every state of which is already in the data (the same experiment run again) is
+  skipped.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from scipy.spatial import cKDTree
 from ..dataset import MaterialDataSet
 from ..metric import Metric
 from ..response import ResponsePath
+from ..states import RELATIVE_TOLERANCE, StateKey, same_state_radius
 
 
 @dataclass
@@ -26,12 +34,13 @@ class ExpansionReport:
     """What an expansion did."""
 
     n_added: int
+    #: points not added: duplicate end states ("last") or the states of skipped paths ("all")
     n_duplicates: int
     n_responses: int
 
 
 def expand(dataset: MaterialDataSet, responses: Sequence[ResponsePath], metric: Metric,
-           which: str = "all", duplicate_tolerance: float = 1e-9, **provenance: Any
+           which: str = "all", duplicate_tolerance: float = RELATIVE_TOLERANCE, **provenance: Any
            ) -> tuple[MaterialDataSet, ExpansionReport]:
     """Append the states of ``responses`` to ``dataset`` as one batch.
 
@@ -39,8 +48,8 @@ def expand(dataset: MaterialDataSet, responses: Sequence[ResponsePath], metric: 
     ----------
     which : "all" states of each response (paths, history-dependent data) or "last" only
         (the end state of a one-increment state experiment).
-    duplicate_tolerance : points within this distance (eq. 8, whitened) of an existing point
-        or of an earlier new point are skipped, relative to the data set's RMS norm.
+    duplicate_tolerance : states whose keys (:class:`~ddfenics.states.StateKey` of ``dataset``)
+        lie within this fraction of the data set's RMS key norm are the same state.
     provenance : recorded with the batch (iteration, source, produced_by, ...).
     """
     if which not in ("all", "last"):
@@ -57,8 +66,14 @@ def expand(dataset: MaterialDataSet, responses: Sequence[ResponsePath], metric: 
         raise ValueError("the data set carries free energy and dissipation but a response does not")
     A = np.concatenate([r.free_energy[s] for r, s in zip(responses, rows)]) if hist else None
     D = np.concatenate([r.dissipation[s] for r, s in zip(responses, rows)]) if hist else None
-    keep = _new_points(_key(dataset.strain, dataset.stress, dataset.free_energy, dataset.dissipation, metric),
-                       _key(eps, sig, A, D, metric), duplicate_tolerance)
+    key = StateKey.of(dataset, metric)
+    existing = key.of_dataset(dataset)
+    candidates = key(eps, sig, A, D) if hist else key(eps, sig)
+    radius = same_state_radius(existing if len(existing) else candidates, duplicate_tolerance)
+    if which == "last":
+        keep = _new_points(existing, candidates, radius)
+    else:
+        keep = _new_paths(existing, candidates, pid, radius)
     n_dup = int((~keep).sum())
     if not keep.any():
         return dataset, ExpansionReport(0, n_dup, len(responses))
@@ -67,25 +82,26 @@ def expand(dataset: MaterialDataSet, responses: Sequence[ResponsePath], metric: 
     return new, ExpansionReport(int(keep.sum()), n_dup, len(responses))
 
 
-def _key(eps, sig, A, D, metric: Metric) -> np.ndarray:
-    """The coordinates in which two points are the same: whitened (eps, sig), and for
-    history-dependent data also A and D (the same strain and stress reached with another
-    dissipation is another material state)."""
-    z = metric.whiten(eps, sig)
-    if A is None:
-        return z
-    return np.column_stack([z, np.sqrt(np.abs(A)), np.sqrt(np.abs(D))])
-
-
-def _new_points(existing: np.ndarray, candidates: np.ndarray, tol: float) -> np.ndarray:
-    scale = float(np.sqrt((existing**2).sum(axis=1).mean())) if len(existing) else 1.0
-    radius = tol * max(scale, 1e-300)
+def _new_points(existing: np.ndarray, candidates: np.ndarray, radius: float) -> np.ndarray:
+    """Candidates farther than ``radius`` from every existing key and every earlier candidate."""
     keep = np.ones(len(candidates), dtype=bool)
     if len(existing):
         d, _ = cKDTree(existing).query(candidates)
         keep &= d > radius
-    # duplicates among the new points: keep the first of each group
     for i, j in sorted(cKDTree(candidates).query_pairs(radius)):
         if keep[i]:
             keep[j] = False
+    return keep
+
+
+def _new_paths(existing: np.ndarray, candidates: np.ndarray, path: np.ndarray, radius: float) -> np.ndarray:
+    """Whole paths: False for every state of a path all of whose states exist already (in the
+    data set or in an earlier added path of this batch), True for every state of the others."""
+    known = cKDTree(existing).query(candidates)[0] <= radius if len(existing) else np.zeros(len(candidates), bool)
+    near = cKDTree(candidates).query_ball_point(candidates, radius)
+    keep = np.zeros(len(candidates), dtype=bool)
+    for p in np.unique(path):
+        rows = np.flatnonzero(path == p)
+        if not all(known[i] or keep[near[i]].any() for i in rows):
+            keep[rows] = True
     return keep
