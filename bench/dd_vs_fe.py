@@ -25,6 +25,7 @@ import time
 
 import ddfenics  # noqa: F401  (MPI before dolfinx)
 import numpy as np
+from dolfinx import fem
 from mpi4py import MPI
 
 from ddfenics.dataset import MaterialDataSet
@@ -32,7 +33,8 @@ from ddfenics.materials import DruckerPrager
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.metric import Metric
-from ddfenics.reference import relative_l2_point_error
+from ddfenics.convex import LocalConvex
+from ddfenics.reference import relative_l2_displacement_error, relative_l2_point_error
 from ddfenics.sampling.triaxial_case import TriaxialCase
 from ddfenics.solver import DDSolver
 from meshes import BandSpec, create_cylinder
@@ -66,7 +68,7 @@ def path_data(model: DruckerPrager, strain_paths: np.ndarray, n_target: int, see
     return MaterialDataSet(eps, sig, A, D, pid, step)
 
 
-def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",)) -> dict:
+def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(4,)) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
                         STEPS)
@@ -87,6 +89,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",)) -> dict
         newton += step.iterations
         fe_eps.append(fe.strain - eps0)
         fe_sig.append(fe.stress.copy())
+    u_fe = fe.u.x.array.copy()
     t_fe = time.perf_counter() - t0
     paths = np.array(fe_eps).transpose(1, 0, 2)          # (points, steps, 6)
     region = pb0.points.region
@@ -94,8 +97,9 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",)) -> dict
            "steps": STEPS, "fe_time_s": t_fe, "fe_newton_iterations": newton, "fe_timings": fe.timings, "dd": []}
     print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
           f"({newton} iterations)", flush=True)
-    for N, update in ((N, u) for N in sizes for u in updates):
+    for N, update, k in ((N, u, k) for N in sizes for u in updates for k in interpolations):
         sets = [path_data(MODELS[r], paths[region == r], N // 2, seed=r) for r in (0, 1)]
+        case.interpolation = LocalConvex(k) if k else None
         t0 = time.perf_counter()
         pb = problem(sets)
         solver = DDSolver(pb, max_iterations=100, update=update)
@@ -104,13 +108,17 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",)) -> dict
             its += solver.solve_step(t).iterations
         t_dd = time.perf_counter() - t0
         err = relative_l2_point_error(pb, solver.sig, fe_sig[-1])
-        row = {"N": sum(len(s) for s in sets), "update": update, "dd_time_s": t_dd, "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe,
-               "stress_error_final": err, "global_distance_final": solver.history[-1].global_distance,
+        u_ref = fem.Function(V)
+        u_ref.x.array[:] = u_fe
+        u_err = relative_l2_displacement_error(pb.constraint.u, u_ref)
+        row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k, "dd_time_s": t_dd,
+               "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe, "stress_error_final": err,
+               "displacement_error_final": u_err, "global_distance_final": solver.history[-1].global_distance,
                "timings": {k: sum(h.timings[k] for h in solver.history) for k in solver.history[0].timings}}
         out["dd"].append(row)
-        print(f"  DD N={row['N']:7d} {update:>11s}: {t_dd:.2f} s ({its} iterations), DD/FE = {row['ratio_dd_over_fe']:.2f}, "
-              f"stress error vs FE {err:.3e}; search {row['timings']['search']:.2f} s, solves "
-              f"{row['timings']['solve']:.2f} s", flush=True)
+        print(f"  DD N={row['N']:7d} {update:>11s} k={k}: {t_dd:.2f} s ({its} iterations), DD/FE = "
+              f"{row['ratio_dd_over_fe']:.2f}, stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
+              f"search {row['timings']['search']:.2f} s, solves {row['timings']['solve']:.2f} s", flush=True)
     return out
 
 
@@ -121,6 +129,8 @@ def main() -> None:
     ap.add_argument("--meshes", default=",".join(MESHES), help=f"comma-separated, of {sorted(MESHES)}")
     ap.add_argument("--sizes", default="1e4,1e5", help="data set sizes N (comma-separated)")
     ap.add_argument("--updates", default="plain,accelerated", help="DD updates to run (comma-separated)")
+    ap.add_argument("--interpolation", default="4", help="k of the interpolated admissible states "
+                    "(comma-separated; 0: nearest admissible data points)")
     args = ap.parse_args()
     names = ["paper"] if args.quick else args.meshes.split(",")
     unknown = sorted(set(names) - set(MESHES))
@@ -128,7 +138,8 @@ def main() -> None:
         raise SystemExit(f"unknown mesh(es) {unknown}; choose from {sorted(MESHES)}")
     sizes = [10**4] if args.quick else [int(float(n)) for n in args.sizes.split(",")]
     updates = tuple(args.updates.split(","))
-    res = [bench(n, *MESHES[n], sizes, updates) for n in names]
+    ks = tuple(int(k) for k in args.interpolation.split(","))
+    res = [bench(n, *MESHES[n], sizes, updates, ks) for n in names]
     if args.json:
         print(json.dumps({"benchmark": "dd_vs_fe", "results": res}, indent=1))
 
