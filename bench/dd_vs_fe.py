@@ -32,6 +32,7 @@ from ddfenics.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
+from ddfenics.materials.ideal_data import strain_path_data
 from ddfenics.metric import Metric
 from ddfenics.convex import LocalConvex
 from ddfenics.reference import relative_l2_displacement_error, relative_l2_point_error
@@ -43,29 +44,6 @@ P0, H, EPS_A, STEPS = 100.0, 2.3, 0.15, 15
 MODELS = [DruckerPrager(friction_angle=35.0), DruckerPrager(friction_angle=30.0)]
 SIG0 = isotropic_stress(P0)
 MESHES = {"paper": (0.15, 0.14), "refined-2x": (0.075, 0.07)}
-
-
-def path_data(model: DruckerPrager, strain_paths: np.ndarray, n_target: int, seed: int) -> MaterialDataSet:
-    """Strain-controlled responses along (paths, steps, 6) strain histories (relative to the
-    consolidated state), thinned or completed with perturbed copies to about n_target points."""
-    rng = np.random.default_rng(seed)
-    n_paths, steps = strain_paths.shape[0], strain_paths.shape[1] + 1
-    want = max(1, n_target // steps)
-    if want <= n_paths:
-        paths = strain_paths[rng.choice(n_paths, want, replace=False)]
-    else:
-        extra = strain_paths[rng.integers(0, n_paths, want - n_paths)]
-        paths = np.concatenate([strain_paths, extra * rng.uniform(0.9, 1.1, (want - n_paths, 1, 6))])
-    state = model.initial_state(len(paths), SIG0)
-    eps0 = state.strain.copy()
-    rows = [(np.zeros_like(eps0), state.stress, state.free_energy, state.dissipation)]
-    for k in range(paths.shape[1]):
-        _, _, state = model.update(eps0 + paths[:, k], state)
-        rows.append((state.strain - eps0, state.stress, state.free_energy, state.dissipation))
-    eps, sig, A, D = (np.concatenate([r[i] for r in rows]) for i in range(4))
-    pid = np.tile(np.arange(len(paths)), steps)
-    step = np.repeat(np.arange(steps), len(paths))
-    return MaterialDataSet(eps, sig, A, D, pid, step)
 
 
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(4,)) -> dict:
@@ -98,7 +76,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
           f"({newton} iterations)", flush=True)
     for N, update, k in ((N, u, k) for N in sizes for u in updates for k in interpolations):
-        sets = [path_data(MODELS[r], paths[region == r], N // 2, seed=r) for r in (0, 1)]
+        sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
         case.interpolation = LocalConvex(k) if k else None
         t0 = time.perf_counter()
         pb = problem(sets)

@@ -47,7 +47,8 @@ Two projections onto the admissible set (:class:`AdmissibleProjection`):
   ``stats["capped"]`` counts the points whose ``k_max`` nearest candidates were all
   inadmissible (they keep their best state so far).
 * the nearest convex combination of admissible data points (``interpolation=LocalConvex(k)``,
-  the default of :class:`~ddfenics.problem.DDProblem`): the candidates are the k nearest
+  ``DDProblem(..., local_convex=LocalConvex(k))``; with the accelerated update it is the
+  configuration whose error falls as the data grow, docs/history.md): the candidates are the k nearest
   admissible data points, the successors along their paths of the points the current state
   is made of, and the current iterate's support; the weights solve the simplex least-squares
   problem of :mod:`ddfenics.convex`, and the material state carries the combined free energy
@@ -412,8 +413,8 @@ class AdmissibleProjection(DataProjection):
                 valid = i < N
                 ic = np.minimum(i, N - 1)
                 adm = self._reachable(r, committed, sel[todo], ic) & valid
-                order = np.argsort(~adm, axis=1, kind="stable")[:, :k]
-                chosen[todo] = np.where(np.take_along_axis(adm, order, axis=1), np.take_along_axis(ic, order, axis=1), -1)
+                order = np.argsort(~adm, axis=1, kind="stable")[:, :k]   # fewer than k if the set is small
+                chosen[todo, :order.shape[1]] = np.where(np.take_along_axis(adm, order, axis=1), np.take_along_axis(ic, order, axis=1), -1)
                 more = (adm.sum(axis=1) < k) & valid[:, -1] & (kk < n_distinct)
                 if kk >= self.k_max:
                     capped += int(more.sum())
