@@ -34,7 +34,7 @@ from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
 from ddfenics.metric import Metric
-from ddfenics.convex import LocalConvex
+from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex
 from ddfenics.reference import relative_l2_displacement_error, relative_l2_point_error
 from ddfenics.sampling.triaxial_case import TriaxialCase
 from ddfenics.solver import DDSolver
@@ -77,7 +77,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
           f"({newton} iterations)", flush=True)
     for N, update, k in ((N, u, k) for N in sizes for u in updates for k in interpolations):
         sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
-        case.interpolation = LocalConvex(k) if k else None
+        case.interpolation = LocalConvex(k, tolerance=HISTORY_TOLERANCE) if k else None
         t0 = time.perf_counter()
         pb = problem(sets)
         solver = DDSolver(pb, max_iterations=100, update=update)

@@ -46,6 +46,13 @@ from .search import DEFAULT_BACKEND
 from .states import MaterialStates
 
 
+#: the ``tolerance`` for history-dependent problems (interpolated admissible states). Measured
+#: on the band cylinder (coarse mesh, N = 1e4, accelerated, steps 2-5): 35, 8, 10, 7 DD
+#: iterations and stress errors against FE 0.027-0.032, against 100, 52, 100, 45 iterations
+#: and 0.028-0.034 with 1e-4 (a tail of a few points keeps moving by less than 1e-3).
+HISTORY_TOLERANCE = 1e-3
+
+
 @dataclass(frozen=True)
 class LocalConvex:
     """Options of the local convex-combination search.

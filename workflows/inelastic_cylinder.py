@@ -69,6 +69,7 @@ import numpy as np
 from mpi4py import MPI
 
 from ddfenics.admissible import Admissibility
+from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager, DruckerPragerOracle
 from ddfenics.materials.driver import isotropic_stress
@@ -118,6 +119,9 @@ def main() -> None:
     ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
     ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
                     help="DD update; docs/history.md compares the two on history-dependent problems")
+    ap.add_argument("--interpolation", type=int, default=0, metavar="K",
+                    help="interpolated admissible states from K data points (0: the nearest admissible "
+                         "data point); docs/history.md: with --update accelerated the error falls with N")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
     ap.add_argument("--control-outside", default=CONTROL["outside"], help="strain-controlled component outside")
@@ -141,7 +145,9 @@ def main() -> None:
     mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
                                                   band=BandSpec() if band else None)
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(materials["outside"].elastic_stiffness(6)),
-                        P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update)
+                        P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
+                        interpolation=LocalConvex(args.interpolation, tolerance=HISTORY_TOLERANCE)
+                        if args.interpolation else None)
     oracles = {n: DruckerPragerOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
     initial = {nm: initial_data(oracles[nm], cfg["data_increments"]) for nm in names}
     pb0 = case.problem(initial)
