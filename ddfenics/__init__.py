@@ -35,7 +35,7 @@ _LAZY = {
     "DDProblem": "problem", "DDSolver": "solver", "StepInfo": "solver", "ConvergenceWarning": "solver",
     "LinearElasticFE": "reference", "relative_l2_displacement_error": "reference",
     "relative_l2_point_error": "reference",
-    "ResultsWriter": "results", "ParaViewWriter": "results", "DDResults": "results",
+    "ResultsWriter": "results_writer", "ParaViewWriter": "results_writer", "DDResults": "results",
 }
 
 __all__ = sorted(_LAZY)

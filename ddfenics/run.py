@@ -12,7 +12,7 @@ from mpi4py import MPI
 
 from .errors import RunFolderError
 from .problem import DDProblem
-from .results import ParaViewWriter, ResultsWriter
+from .results_writer import ParaViewWriter, ResultsWriter
 from .runfolder import claim
 from .solver import DDSolver, StepInfo
 

@@ -11,7 +11,7 @@ import ddfenics  # noqa: F401
 
 from support import two_region_case, vector_space
 
-from ddfenics.results import ResultsWriter
+from ddfenics.results_writer import ResultsWriter
 from ddfenics.problem import DDProblem
 from ddfenics.solver import DDSolver
 

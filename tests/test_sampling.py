@@ -19,6 +19,7 @@ from ddfenics.reference import ErrorHistory, LinearElasticFE
 from ddfenics.response import ResponsePath
 from ddfenics.results import DDResults
 from ddfenics.run import run_dd
+from ddfenics.sampling.analysis import Analysis
 from ddfenics.sampling.clustering import Clustering, path_distance_matrix
 from ddfenics.sampling.coverage import Coverage
 from ddfenics.sampling.experiments import control_mask, state_path
@@ -169,10 +170,10 @@ def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
     assert eu[-1] < eu[0] / 3 and es[-1] < es[0] / 1.8
     assert rec[-1]["database_size"] > rec[0]["database_size"]
     # representatives come from poorly covered samples and are cluster members nearest the mean
-    a = np.load(loop.iteration_dir(0) / "analysis.npz")
-    reps, samples = a["m_representatives"], a["m_samples"]
+    a = Analysis.load(loop.iteration_dir(0) / "analysis.npz")
+    reps, samples = a.regions["m"].representatives, a.regions["m"].samples
     assert len(reps) == rec[0]["n_experiments"] > 0
-    assert np.all(a["poorly_covered"][reps]) and np.all(np.isin(reps, samples))
+    assert np.all(a.poorly_covered[reps]) and np.all(np.isin(reps, samples))
     # the experiments' responses were appended with provenance of iteration 0
     ds1 = load_datasets(loop.iteration_dir(1) / "datasets.h5")["m"]
     assert ds1.provenance[-1]["iteration"] == 0 and ds1.provenance[-1]["source"] == "oracle:linear_elastic"

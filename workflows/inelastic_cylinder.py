@@ -80,7 +80,7 @@ from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.sampling.triaxial_case import TriaxialCase, dataset_from_responses, history_path
+from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, history_path
 from ddfenics import plotting
 from ddfenics.notation import deviatoric_strain
 from ddfenics.results import DDResults

@@ -60,7 +60,7 @@ from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.sampling.triaxial_case import TriaxialCase, dataset_from_responses, history_path
+from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, history_path
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
 from micro_yade import YadeUnitCellOracle
 from micro_yade.cluster import add_arguments, close_executor, executor_from_args

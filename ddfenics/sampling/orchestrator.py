@@ -8,7 +8,7 @@ or when there is nothing left to sample (no poorly covered sample, or no cluster
 
 Everything an iteration produces is kept under ``workdir/iterations/NNN/``:
 ``datasets.h5`` (the data sets the DD simulation used), the DD results and ParaView files,
-``analysis.npz`` (coverage, labels, representatives), ``responses/`` (the lower-scale
+``analysis.npz`` (coverage, labels, representatives: :mod:`.analysis`), ``responses/`` (the lower-scale
 results) and, written last and atomically, ``record.json``. An interrupted run resumes after
 its last iteration with a record and ends with the same result as an uninterrupted one
 (the DD solver, the clustering and the oracles are deterministic for given seeds).
@@ -40,6 +40,7 @@ from ..metric import Metric
 from ..oracle import Oracle
 from ..results import DDResults
 from ..runfolder import check_options
+from .analysis import FILENAME as ANALYSIS_FILE, Analysis, RegionAnalysis
 from .clustering import Clustering
 from .coverage import Coverage
 from .experiments import mechanical_path, state_path
@@ -56,7 +57,10 @@ class RegionSampling:
     """How the data set of one region grows.
 
     oracle : its lower-scale model.
-    metric : the metric of the region (whitening for the clustering, duplicates).
+    metric : the metric of eq. (8) the DD simulation uses in the region. The loop whitens the
+        samples for the clustering and finds duplicates with the metric stored in the DD
+        results file (the one the run used: :meth:`DDResults.metric`) and refuses a
+        simulation whose metric differs from this one.
     control : the stress-control mask of the experiments (ncomp bools, True = stress
         controlled), or a callable ``(iteration, step) -> mask``: the control type may change
         per iteration (§4.2.6) and along the loading (e.g. stress control in an isotropic
@@ -224,8 +228,7 @@ class AdaptiveSampling:
                 stop = "no cluster: nothing to sample"
         elif stop is None:
             stop = f"iteration budget ({opt.max_iterations} DD simulations) reached"
-        np.savez(d / "analysis.npz", coverage_distance=cov.distance, coverage_cell=cov.cell, coverage_step=cov.step,
-                 coverage_region=cov.region, poorly_covered=cov.poorly_covered, **analysis)
+        Analysis(cov.distance, cov.cell, cov.step, cov.region, cov.poorly_covered, analysis).save(d / ANALYSIS_FILE)
         rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, failed_experiments=failed,
                    stop=stop, wall_time_s=time.perf_counter() - t0)
         self.log(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
@@ -246,23 +249,28 @@ class AdaptiveSampling:
         sig = results.cell_mean("sig")
         new_sets = dict(datasets)
         n_clusters = n_exp = n_added = 0
-        analysis: dict[str, np.ndarray] = {}
+        analysis: dict[str, RegionAnalysis] = {}
         failed: list[dict[str, Any]] = []
         (self.iteration_dir(k) / "responses").mkdir(exist_ok=True)
         for r, name in enumerate(results.regions):
             if name not in self.regions:
                 raise ValueError(f"the DD results have a region {name!r} without a RegionSampling")
             rs = self.regions[name]
+            metric = results.metric(name)
+            if not np.allclose(metric.C, rs.metric.C, rtol=1e-12, atol=0.0):
+                raise ValueError(f"iteration {k}: the DD run {results.path} used another metric in region "
+                                 f"{name!r} than its RegionSampling declares (C = {metric.C.tolist()} "
+                                 f"against {rs.metric.C.tolist()})")
             sel = np.flatnonzero(cov.poorly_covered & (cov.region == r))
             if sel.size == 0:
                 continue
             cells, steps = cov.cell[sel], cov.step[sel]
             if opt.mode == "state":
                 e, s = eps[steps, cells], sig[steps, cells]
-                samples = rs.metric.whiten(e, s)
+                samples = metric.whiten(e, s)
             else:
                 e, s = eps[:, cells].transpose(1, 0, 2), sig[:, cells].transpose(1, 0, 2)
-                samples = rs.metric.whiten(e, s)
+                samples = metric.whiten(e, s)
                 if results.initial_eps is not None:   # paths start at the initial material state
                     e0 = results.cell_average(results.initial_eps)[cells]
                     s0 = results.cell_average(results.initial_sig)[cells]
@@ -298,7 +306,7 @@ class AdaptiveSampling:
                     continue
                 resp.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}.npz")
                 responses.append(resp)
-            new_sets[name], report = expand(datasets[name], responses, rs.metric,
+            new_sets[name], report = expand(datasets[name], responses, metric,
                                             which="last" if opt.mode == "state" else "all",
                                             duplicate_tolerance=opt.duplicate_tolerance, iteration=k,
                                             source=f"oracle:{rs.oracle.name}", produced_by="AdaptiveSampling",
@@ -306,9 +314,8 @@ class AdaptiveSampling:
             n_clusters += clusters.n_clusters
             n_exp += len(paths)
             n_added += report.n_added
-            analysis |= {f"{name}_samples": sel, f"{name}_labels": clusters.labels,
-                         f"{name}_representatives": sel[reps] if len(reps) else np.zeros(0, np.int64),
-                         f"{name}_radius": np.array(clusters.radius), f"{name}_min_samples": np.array(clusters.min_samples)}
+            analysis[name] = RegionAnalysis(sel, clusters.labels, sel[reps] if len(reps) else np.zeros(0, np.int64),
+                                            clusters.radius, clusters.min_samples)
         return new_sets, n_clusters, n_exp, n_added, analysis, failed
 
     def write_summary(self, records: list[dict[str, Any]] | None = None, **extra: Any) -> dict[str, Any]:

@@ -38,9 +38,10 @@ from ..projection import Region
 from ..response import ResponsePath
 from ..results import DDResults
 from ..run import run_dd
+from ..sampling.analysis import FILENAME as ANALYSIS_FILE, Analysis
+from ..sampling.experiments import control_mask
+from ..sampling.orchestrator import AdaptiveSampling
 from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, macroscopic_response
-from .experiments import control_mask
-from .orchestrator import AdaptiveSampling
 
 REGION_TAGS = {"outside": 1, "inside": 2}
 
@@ -205,7 +206,7 @@ class TriaxialCase:
                 ref = None if reference is None else (ea, np.asarray(reference[quantity]))
                 plotting.plot_curves(curves, out / f"{fig}_{quantity}.png", r"$\epsilon_a$", label, ref,
                                      reference_label=reference_label)
-        dists = [np.load(loop.iteration_dir(k) / "analysis.npz")["coverage_distance"] for k in its]
+        dists = [Analysis.load(loop.iteration_dir(k) / ANALYSIS_FILE).distance for k in its]
         plotting.plot_distance_distributions(dists, out / "fig13a_path_distances.png", "element path distance")
         plotting.plot_global_distance(its, [r["global_distance"] for r in records], out / "fig13b_global_distance.png")
         self._clustered_paths(loop, its, out / "fig10_clustered_paths.png")
@@ -217,25 +218,25 @@ class TriaxialCase:
 
     def _clustered_paths(self, loop: AdaptiveSampling, its: list[int], path: Path) -> None:
         """Fig. 10 for the first iteration whose analysis found clusters (else the first)."""
-        analyses = {k: np.load(loop.iteration_dir(k) / "analysis.npz") for k in its
-                    if (loop.iteration_dir(k) / "analysis.npz").exists()}
+        analyses = {k: Analysis.load(loop.iteration_dir(k) / ANALYSIS_FILE) for k in its
+                    if (loop.iteration_dir(k) / ANALYSIS_FILE).exists()}
         if not analyses:
             return
         with_clusters = [k for k, a in analyses.items()
-                         if any(a[f"{n}_labels"].max(initial=-1) >= 0 for n in self.regions if f"{n}_labels" in a)]
+                         if any(a.regions[n].n_clusters > 0 for n in self.regions if n in a.regions)]
         k = with_clusters[0] if with_clusters else min(analyses)
         res, a = DDResults(loop.iteration_dir(k) / "results.h5"), analyses[k]
         eps, sig = res.cell_mean("eps"), res.cell_mean("sig")
         pe, ps, lab, offset = [], [], [], 0
         for name in self.regions:
-            if f"{name}_samples" not in a:
+            if name not in a.regions:
                 continue
-            cells = a["coverage_cell"][a[f"{name}_samples"]]
+            cells = a.cell[a.regions[name].samples]
             pe.append(eps[:, cells].transpose(1, 0, 2))
             ps.append(sig[:, cells].transpose(1, 0, 2))
-            labels = a[f"{name}_labels"]
+            labels = a.regions[name].labels
             lab.append(np.where(labels >= 0, labels + offset, -1))
-            offset += int(labels.max(initial=-1)) + 1
+            offset += a.regions[name].n_clusters
         if pe:
             plotting.plot_paths(np.concatenate(pe), np.concatenate(ps), np.concatenate(lab), path,
                                 f"poorly covered paths, iteration {k + 1}: {offset} cluster(s), noise in grey")
