@@ -15,13 +15,23 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from meshes.tags import BOTTOM, LATERAL, TOP
 
 from .bcs import Dirichlet, Platen, Pressure
 from .metric import isotropic_stiffness
 from .notation import deviatoric_strain
 
-#: facet tags of the meshes in ``meshes/``
-BOTTOM, TOP, LATERAL = 1, 2, 3
+#: distance from the planes x = 0, y = 0 and z = 0 of the nodes :func:`rigid_body_pins` holds
+PIN_TOLERANCE = 1e-8
+
+
+def rigid_body_pins(tolerance: float = PIN_TOLERANCE) -> list[Dirichlet]:
+    """The supports that remove the rigid-body modes a frictionless bottom platen leaves
+    (translations in x, y and the rotation about z): u_x = 0 on the bottom nodes of the plane
+    x = 0 and u_y = 0 on those of y = 0 (``|x_i| < tolerance``). A specimen centred on the z
+    axis deforming homogeneously satisfies them, so they add no reaction."""
+    return [Dirichlet(lambda x: (np.abs(x[0]) < tolerance) & (np.abs(x[2]) < tolerance), 0.0, component=0),
+            Dirichlet(lambda x: (np.abs(x[1]) < tolerance) & (np.abs(x[2]) < tolerance), 0.0, component=1)]
 
 
 @dataclass(frozen=True)
@@ -47,7 +57,7 @@ class TriaxialTest:
     bottom: int = BOTTOM
     top: int = TOP
     lateral: int = LATERAL
-    axis_tolerance: float = 1e-8
+    axis_tolerance: float = PIN_TOLERANCE
 
     def __post_init__(self) -> None:
         if not (self.height > 0 and self.top_area > 0):
@@ -71,14 +81,12 @@ class TriaxialTest:
 
     def conditions(self) -> tuple[list, list]:
         """(dirichlet, loads) for :class:`~ddfenics.problem.DDProblem`."""
-        tol = self.axis_tolerance
         dirichlet = [
             Dirichlet(self.bottom, 0.0, component=2),
             Platen(self.top, 2,
                    value=lambda t: -self.pressure(t) * self.top_area if t <= 1.0 else -self.axial_strain(t) * self.height,
                    mode=lambda t: "force" if t <= 1.0 else "displacement"),
-            Dirichlet(lambda x: (np.abs(x[0]) < tol) & (np.abs(x[2]) < tol), 0.0, component=0),
-            Dirichlet(lambda x: (np.abs(x[1]) < tol) & (np.abs(x[2]) < tol), 0.0, component=1),
+            *rigid_body_pins(self.axis_tolerance),
         ]
         return dirichlet, [Pressure(self.lateral, self.pressure)]
 

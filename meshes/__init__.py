@@ -6,7 +6,7 @@
   (``python -m meshes.cylinder --help``).
 - :mod:`meshes.box`: a structured hexahedral box with the same facet tags, for quick tests.
 
-Tag convention shared by every mesh here: cells 1 (2 = inside the band, when there is one);
+Tag convention shared by every mesh here (:mod:`meshes.tags`): cells 1 (2 = inside the band, when there is one);
 facets bottom = 1 (z = 0), top = 2 (z = height), lateral = 3.
 
 Nothing heavy is imported here: gmsh and dolfinx load only when a function needs them.
@@ -23,8 +23,8 @@ _LAZY = {
     "band_map": "cylinder", "create_cylinder": "cylinder", "write_msh": "cylinder",
     "write_xdmf": "cylinder", "load_mesh": "cylinder", "hex_quality": "cylinder",
     "COARSE": "cylinder", "PAPER": "cylinder", "PAPER_BAND": "cylinder",
-    "BOTTOM": "cylinder", "TOP": "cylinder", "LATERAL": "cylinder",
-    "OUTSIDE": "cylinder", "BAND": "cylinder", "MeshError": "cylinder",
+    "BOTTOM": "tags", "TOP": "tags", "LATERAL": "tags",
+    "OUTSIDE": "tags", "BAND": "tags", "MeshError": "cylinder",
     "create_box": "box",
 }
 

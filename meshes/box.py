@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cylinder import BOTTOM, LATERAL, OUTSIDE, TOP
+from .tags import BOTTOM, LATERAL, OUTSIDE, TOP
 
 
 def create_box(comm, lx: float = 1.0, ly: float = 1.0, lz: float = 2.3,

@@ -54,8 +54,7 @@ from typing import Any
 
 import numpy as np
 
-BOTTOM, TOP, LATERAL = 1, 2, 3
-OUTSIDE, BAND = 1, 2
+from .tags import BAND, BOTTOM, LATERAL, OUTSIDE, TOP
 
 # Largest vertical squeeze tan(θ) R / L accepted in the ramps of the band map (1 = degenerate).
 MAX_SQUEEZE = 0.9

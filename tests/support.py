@@ -9,8 +9,8 @@ from mpi4py import MPI
 
 from ddfenics.bcs import Dirichlet, Pressure
 from ddfenics.metric import isotropic_stiffness
-
-BOTTOM, TOP, LATERAL = 1, 2, 3
+from ddfenics.triaxial import rigid_body_pins
+from meshes.tags import BOTTOM, LATERAL, TOP
 
 
 def tagged_box(n=(3, 3, 6), size=(1.0, 1.0, 2.3), cell=mesh.CellType.hexahedron, comm=MPI.COMM_WORLD):
@@ -53,8 +53,7 @@ def triaxial_bcs(height: float, axial_strain, pressure: float):
     dirichlet = [
         Dirichlet(BOTTOM, 0.0, component=2),
         Dirichlet(TOP, lambda t: -axial_strain(t) * height, component=2),
-        Dirichlet(lambda x: np.isclose(x[0], 0.0) & np.isclose(x[2], 0.0), 0.0, component=0),
-        Dirichlet(lambda x: np.isclose(x[1], 0.0) & np.isclose(x[2], 0.0), 0.0, component=1),
+        *rigid_body_pins(),
     ]
     return dirichlet, [Pressure(LATERAL, pressure)]
 

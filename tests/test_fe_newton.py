@@ -17,7 +17,7 @@ import pytest
 from dolfinx import mesh
 from mpi4py import MPI
 
-from support import BOTTOM, LATERAL, TOP, tagged_box, vector_space
+from support import BOTTOM, LATERAL, TOP, tagged_box, triaxial_bcs, vector_space
 
 from ddfenics.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
 from ddfenics.dataset import MaterialDataSet
@@ -34,16 +34,6 @@ from ddfenics.triaxial import TriaxialTest
 P0 = 100.0                                    # kPa, isotropic consolidation
 SIG0 = isotropic_stress(P0)
 TRIAXIAL = np.array([1, 1, 0, 1, 1, 1], bool)  # eps_zz controlled, the other stresses held
-
-
-def triaxial_conditions(height: float, eps_a, tol: float = 1e-8):
-    """Bottom u_z = 0, pins on the bottom lines x = 0 (u_x) and y = 0 (u_y), top u_z =
-    -eps_a(t) H, constant lateral pressure P0 (which, with the supports, equilibrates -P0 I)."""
-    dirichlet = [Dirichlet(BOTTOM, 0.0, component=2),
-                 Dirichlet(TOP, lambda t: -eps_a(t) * height, component=2),
-                 Dirichlet(lambda x: (np.abs(x[0]) < tol) & (np.abs(x[2]) < tol), 0.0, component=0),
-                 Dirichlet(lambda x: (np.abs(x[1]) < tol) & (np.abs(x[2]) < tol), 0.0, component=1)]
-    return dirichlet, [Pressure(LATERAL, P0)]
 
 
 # ---------------------------------------------------------------------------- (a) elastic range
@@ -93,7 +83,7 @@ def test_homogeneous_triaxial_equals_the_material_driver():
     H, n, deps = 2.0, 10, 0.005
     msh, ct, ft = create_box(MPI.COMM_WORLD, 1.0, 1.0, H, 2, 2, 4)
     model = DruckerPrager()
-    dirichlet, loads = triaxial_conditions(H, lambda t: deps * t)
+    dirichlet, loads = triaxial_bcs(H, lambda t: deps * t, P0)
     fe = ConstitutiveFE(vector_space(msh), model, dirichlet, loads, ft, ct, initial_stress=SIG0)
     assert np.abs(fe.residual()).max() <= 1e-12 * P0    # -P0 I is equilibrated at t = 0
     inc = np.zeros((n, 6))
@@ -125,7 +115,7 @@ def band_run():
     from meshes import COARSE, BAND, OUTSIDE, BandSpec, create_cylinder
 
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
-    dirichlet, loads = triaxial_conditions(H_CYL, lambda t: EPS_MAX * t)
+    dirichlet, loads = triaxial_bcs(H_CYL, lambda t: EPS_MAX * t, P0)
     fe = ConstitutiveFE(vector_space(msh), [DruckerPrager(), DruckerPrager(friction_angle=30.0)],
                         dirichlet, loads, ft, ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0)
     history = [(0.0, fe.reactions.copy(), fe.u.x.petsc_vec.copy())]
@@ -182,7 +172,7 @@ def _band_cylinder_fe(**options):
     from meshes import COARSE, BAND, OUTSIDE, BandSpec, create_cylinder
 
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
-    dirichlet, loads = triaxial_conditions(H_CYL, lambda t: 0.01 * t)
+    dirichlet, loads = triaxial_bcs(H_CYL, lambda t: 0.01 * t, P0)
     return ConstitutiveFE(vector_space(msh), [DruckerPrager(), DruckerPrager(friction_angle=30.0)],
                           dirichlet, loads, ft, ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0,
                           **options)
@@ -280,7 +270,7 @@ def test_softening_band_localises_in_the_direct_fe_solution():
 
     materials = _workflow_materials("localise")
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
-    dirichlet, loads = triaxial_conditions(H_CYL, lambda t: 0.15 * t)
+    dirichlet, loads = triaxial_bcs(H_CYL, lambda t: 0.15 * t, P0)
     fe = ConstitutiveFE(vector_space(msh), [materials["outside"], materials["inside"]], dirichlet, loads, ft, ct,
                         region_tags=[OUTSIDE, BAND], initial_stress=SIG0, max_halvings=8)
     eps0, inside, w = fe.strain.copy(), fe.points.region == 1, fe.points.weights

@@ -20,6 +20,7 @@ from ddfenics.run import run_dd
 from ddfenics.sampling.expansion import expand
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.solver import DDSolver
+from ddfenics.triaxial import rigid_body_pins
 
 P0, H = 100.0, 2.3
 MODEL = DruckerPrager()
@@ -77,8 +78,7 @@ def _run(history):
     # axial strain schedule: load to 2 %, unload to 1.5 %, reload to 3 % (steps of 0.1 %)
     ea = np.concatenate([np.arange(1, 21), 20 - np.arange(1, 6), 15 + np.arange(1, 16)]) * 1e-3
     bcs = [Dirichlet(BOTTOM, 0.0, 2), Dirichlet(TOP, lambda t: -ea[int(round(t)) - 1] * H, 2),
-           Dirichlet(lambda x: np.isclose(x[0], 0) & np.isclose(x[2], 0), 0.0, 0),
-           Dirichlet(lambda x: np.isclose(x[1], 0) & np.isclose(x[2], 0), 0.0, 1)]
+           *rigid_body_pins()]
     kw = dict(history=Admissibility(), initial_state=[0]) if history else {}
     pb = DDProblem(vector_space(msh), [Region(ds, METRIC)], bcs, [Pressure(LATERAL, P0)], facet_tags=ft, **kw)
     s = DDSolver(pb, initial="current" if history else np.zeros(pb.points.M, dtype=int))
@@ -155,8 +155,7 @@ def test_run_dd_starts_history_problems_from_their_initial_states(tmp_path):
     ds = _data()
     ea = np.arange(1, 4) * 1e-3
     bcs = [Dirichlet(BOTTOM, 0.0, 2), Dirichlet(TOP, lambda t: -ea[int(round(t)) - 1] * H, 2),
-           Dirichlet(lambda x: np.isclose(x[0], 0) & np.isclose(x[2], 0), 0.0, 0),
-           Dirichlet(lambda x: np.isclose(x[1], 0) & np.isclose(x[2], 0), 0.0, 1)]
+           *rigid_body_pins()]
     pb = DDProblem(vector_space(msh), [Region(ds, METRIC)], bcs, [Pressure(LATERAL, P0)], facet_tags=ft,
                    history=Admissibility(), initial_state=[0])
     direct = DDSolver(pb)

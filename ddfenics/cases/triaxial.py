@@ -24,6 +24,7 @@ from typing import Any
 from .. import fem_utils  # noqa: F401,I001  (dolfinx_solver first)
 import numpy as np
 from dolfinx import fem, mesh as dmesh
+from meshes.tags import BAND, OUTSIDE
 
 from .. import plotting
 from ..admissible import Admissibility
@@ -41,9 +42,10 @@ from ..run import run_dd
 from ..sampling.analysis import FILENAME as ANALYSIS_FILE, Analysis
 from ..sampling.experiments import control_mask
 from ..sampling.orchestrator import AdaptiveSampling
-from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, macroscopic_response
+from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, macroscopic_response, rigid_body_pins
 
-REGION_TAGS = {"outside": 1, "inside": 2}
+#: region name -> cell tag of the band mesh (:mod:`meshes.tags`)
+REGION_TAGS = {"outside": OUTSIDE, "inside": BAND}
 
 
 def history_path(component: str, n: int, total: float) -> LoadingPath:
@@ -128,8 +130,7 @@ class TriaxialCase:
         consolidated state sigma = -p0 I is the initial material state)."""
         return ([Dirichlet(BOTTOM, 0.0, component=2),
                  Dirichlet(TOP, lambda t: -self.eps_a * t * self.height, component=2),
-                 Dirichlet(lambda x: (np.abs(x[0]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=0),
-                 Dirichlet(lambda x: (np.abs(x[1]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=1)],
+                 *rigid_body_pins()],
                 [Pressure(LATERAL, self.p0)])
 
     def problem(self, datasets: Mapping[str, MaterialDataSet], shared: bool = False) -> DDProblem:
