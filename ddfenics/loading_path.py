@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from micro_yade.cell.control import SegmentTargets, segment_starts
+
 from .atomic import write_json
 from .errors import FormatError
 from .notation import COMPONENTS
@@ -92,12 +94,12 @@ class LoadingPath:
 
     def segment_starts(self) -> np.ndarray:
         """(n, ncomp) int: for each increment and component, where its control segment began."""
-        n, m = self.increments.shape
-        starts = np.zeros((n, m), dtype=np.int64)
-        for k in range(1, n):
-            changed = self.stress_controlled[k] != self.stress_controlled[k - 1]
-            starts[k] = np.where(changed, k, starts[k - 1])
-        return starts
+        return segment_starts(self.stress_controlled)
+
+    def targets(self) -> SegmentTargets:
+        """The mixed-control target rule of this path (:mod:`micro_yade.cell.control`, shared
+        with the unit cells): ``targets().target(k, strain_rows, stress_rows)``."""
+        return SegmentTargets(self.increments, self.stress_controlled)
 
     @classmethod
     def from_states(cls, strain: npt.ArrayLike, stress: npt.ArrayLike,

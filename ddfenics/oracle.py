@@ -91,15 +91,10 @@ class LinearElasticOracle:
             eps[0] = path.initial_strain
         sig = np.zeros_like(eps)
         sig[0] = self.C @ eps[0]
-        starts = path.segment_starts()
-        cols = np.arange(path.ncomp)
-        cum = np.zeros(path.ncomp)
+        targets = path.targets()
         for k in range(n):
-            mask = path.stress_controlled[k]
-            base = np.where(mask, sig[starts[k] , cols], eps[starts[k], cols])
-            cum = np.where(starts[k] == k, 0.0, cum) + path.increments[k]
-            target = base + cum
-            eps[k + 1], sig[k + 1] = mixed_control_solve(self.C, target, target, mask)
+            target = targets.target(k, eps, sig)
+            eps[k + 1], sig[k + 1] = mixed_control_solve(self.C, target, target, path.stress_controlled[k])
         A = 0.5 * np.einsum("ki,ki->k", eps, sig)
         return ResponsePath(eps, sig, A, np.zeros(n + 1), metadata={"model": self.name, **path.metadata})
 

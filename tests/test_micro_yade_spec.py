@@ -13,6 +13,7 @@ from ddfenics.oracle import Oracle
 from ddfenics.response import ResponsePath
 from micro_yade import DivergenceError, JobError, SpecError, YadeUnitCellOracle, write_job
 from micro_yade.cell import pathio
+from micro_yade.cell.control import SegmentTargets
 from micro_yade.cell.spec import cell_key, normalise_job
 from micro_yade.jobs import check_response, read_job, yade_command
 
@@ -117,8 +118,6 @@ def test_cell_side_path_reader_agrees_with_ddfenics(tmp_path):
     p = pathio.read_loading_path(tmp_path / "p.json")
     assert np.array_equal(p.increments, inc) and np.array_equal(p.stress_controlled, mask)
     assert p.metadata == {"cluster": 3}
-    ref = LoadingPath(inc, mask)
-    assert np.array_equal(p.segment_starts(), ref.segment_starts())
 
 
 @pytest.mark.parametrize("edit, words", [
@@ -183,3 +182,23 @@ def test_job_errors_survive_pickling():
     f = pickle.loads(pickle.dumps(e))
     assert (f.kind, f.returncode, f.stderr_tail, f.attempts) == ("killed", -9, "tail", 2)
     assert "signal" not in str(f) and "boom" in str(f) and "tail" in str(f)
+
+
+def test_mixed_control_targets_are_cumulative_within_a_segment():
+    """docs/formats.md: target[k, i] = x[s, i] + sum_{j=s..k} increments[j, i], with x the
+    achieved stress or strain at row s, the start of the segment (values by hand)."""
+    inc = np.array([[1.0, 10.0], [2.0, 20.0], [4.0, 40.0]])
+    mask = np.array([[False, True], [False, True], [True, True]])   # component 0 switches at k = 2
+    t = SegmentTargets(inc, mask)
+    assert t.starts.tolist() == [[0, 0], [0, 0], [2, 0]]
+    strain = np.array([[0.5, 0.0], [1.4, 0.0], [3.6, 0.0]])        # achieved rows 0..2 (off target)
+    stress = np.array([[-1.0, -100.0], [0.0, -91.0], [7.0, -69.0]])
+    assert t.target(0, strain, stress).tolist() == [0.5 + 1.0, -100.0 + 10.0]
+    assert t.target(1, strain, stress).tolist() == [0.5 + 3.0, -100.0 + 30.0]     # not 1.4 + 2.0
+    assert t.target(2, strain, stress).tolist() == [7.0 + 4.0, -100.0 + 70.0]     # stress at row 2
+    assert t.new_segment(2).tolist() == [True, False]
+    # lists of rows (the unit cell's recorder) and the host's LoadingPath give the same targets
+    assert t.target(2, strain.tolist(), stress.tolist()).tolist() == [11.0, -30.0]
+    pad = lambda a: np.pad(a, ((0, 0), (0, 1)))                     # a 3-component path
+    host = LoadingPath(pad(inc), pad(mask)).targets()
+    assert host.target(1, pad(strain), pad(stress)).tolist() == [3.5, -70.0, 0.0]

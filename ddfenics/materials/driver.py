@@ -164,14 +164,10 @@ def drive(model: MaterialModel, path: LoadingPath, initial_stress: npt.ArrayLike
     eps[0], sig[0] = _components(state, ncomp)
     A[0] = state.free_energy[0]
     D_model[0] = state.dissipation[0]
-    starts = path.segment_starts()
-    cols = np.arange(ncomp)
-    cum = np.zeros(ncomp)
+    targets = path.targets()
     for k in range(n):
         mask = path.stress_controlled[k]
-        base = np.where(mask, sig[starts[k], cols], eps[starts[k], cols])
-        cum = np.where(starts[k] == k, 0.0, cum) + path.increments[k]
-        target = base + cum
+        target = targets.target(k, eps, sig)
         x_start = np.where(mask, sig[k], eps[k])
         row_start = state
         fractions = np.arange(substeps + 1) / substeps

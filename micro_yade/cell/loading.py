@@ -15,9 +15,10 @@ strain reference). Increment k is applied in two phases:
   keeps straining (``max_hold_strain``) or does not converge in ``max_hold_steps`` cannot
   carry the requested stress: the job fails with the rows done so far saved.
 
-Targets are cumulative within a control segment (docs/formats.md): if the control of
-component i last changed at increment s, its target at the end of increment k is the value
-achieved at row s plus the sum of the increments s..k, so errors never accumulate.
+Targets are cumulative within a control segment (docs/formats.md; the rule of
+:mod:`.control`, shared with the host): if the control of component i last changed at
+increment s, its target at the end of increment k is the value achieved at row s plus the
+sum of the increments s..k, so errors never accumulate.
 
 Per row the Love-Weber stress (eq. 21), the strain, the free energy A (eq. 22), the
 Hill-Mandel dissipation D = int sig:deps - (A - A_0) (eq. 23), the frictional dissipation
@@ -37,6 +38,7 @@ from .driver import Driver, asymmetry, contact_free_energy, energy_value
 from .packing import engines
 from .pathio import read_loading_path, write_response
 from .prepare import Infeasible, void_ratio
+from .control import SegmentTargets
 from .spec import STRESS_UNITS, cell_key, file_sha256
 
 #: Mandel indices of the components of a 3-component (plane strain) path.
@@ -219,8 +221,7 @@ def run_path(job: dict, paths: dict, log) -> dict:
     inc[:, comps] = path.increments
     mask[:, comps] = path.stress_controlled
     inc[mask] *= unit                                   # stress increments to Pa
-    starts = np.zeros((n, 6), dtype=np.int64)          # components outside the path: never change
-    starts[:, comps] = path.segment_starts()
+    targets = SegmentTargets(inc, mask)                 # components outside the path: never change
 
     metadata = dict(path.metadata)
     metadata.update({
@@ -252,7 +253,6 @@ def run_path(job: dict, paths: dict, log) -> dict:
         last_save[0] = time.time()
 
     rec.record(0.0)
-    cum = np.zeros(6)
     prev_target = np.zeros(6)
     dt = O.dt
     tangent_period = control["tangent_period"]
@@ -269,12 +269,9 @@ def run_path(job: dict, paths: dict, log) -> dict:
     try:
         for k in range(n):
             mk = mask[k].tolist()
-            new_seg = starts[k] == k
-            cum = np.where(new_seg, 0.0, cum) + inc[k]
-            eps_rows, sig_rows = rec.rows["strain"], rec.rows["stress"]
-            base = np.array([sig_rows[starts[k, i]][i] if mk[i] else eps_rows[starts[k, i]][i]
-                             for i in range(6)])
-            target = base + cum
+            new_seg = targets.new_segment(k)
+            sig_rows = rec.rows["stress"]
+            target = targets.target(k, rec.rows["strain"], sig_rows)
             p_ref = rec.p_ref()
             rate = control["inertial_number"] * math.sqrt(p_ref / rho) / d_mean
             eps_cmd = [driver.eps[i] + driver.D[i] * dt for i in range(6)]

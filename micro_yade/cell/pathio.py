@@ -40,15 +40,6 @@ class LoadingPath:
     def ncomp(self) -> int:
         return self.increments.shape[1]
 
-    def segment_starts(self) -> np.ndarray:
-        """(n, ncomp): the increment at which each component's control segment began."""
-        n, m = self.increments.shape
-        starts = np.zeros((n, m), dtype=np.int64)
-        for k in range(1, n):
-            changed = self.stress_controlled[k] != self.stress_controlled[k - 1]
-            starts[k] = np.where(changed, k, starts[k - 1])
-        return starts
-
 
 def read_loading_path(path: str) -> LoadingPath:
     """Read and validate a loading path file; raises :class:`PathError`."""
