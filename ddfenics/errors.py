@@ -17,6 +17,11 @@ class FormatError(ValueError):
         super().__init__(f"{loc}: {defect}")
 
 
+class NonFiniteError(FormatError):
+    """A file holds NaN or inf where its format requires finite values (e.g. a response whose
+    simulation diverged)."""
+
+
 class SingularProblemError(ValueError):
     """The stiffness K of the constraint set is singular: the boundary conditions leave rigid-body
     modes free (named in ``free_modes``), or MUMPS found null pivots (``null_pivots``)."""

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .atomic import replacing
-from .errors import FormatError
+from .errors import FormatError, NonFiniteError
 from .notation import COMPONENTS
 
 FORMAT = "ddfenics-response-path"
@@ -78,7 +78,7 @@ class ResponsePath:
             if name not in ("strain", "stress") and a.shape != (n,):
                 raise FormatError(source, f"{name} must have shape ({n},), got {a.shape}")
             if not np.all(np.isfinite(a)):
-                raise FormatError(source, f"{name} contains NaN or inf")
+                raise NonFiniteError(source, f"{name} contains NaN or inf")
         if self.dissipation is not None and n > 1:
             scale = max(np.abs(self.free_energy).max(), np.abs(self.dissipation).max(), 1e-300)
             drop = -np.diff(self.dissipation).min()

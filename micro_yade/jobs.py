@@ -37,12 +37,12 @@ from typing import Any
 
 import numpy as np
 
-from ddfenics.errors import FormatError
+from ddfenics.errors import FormatError, NonFiniteError
 from ddfenics.loading_path import LoadingPath
 from ddfenics.response import ResponsePath
 
 from .cell.pathio import write_json
-from .cell.spec import FORMAT, FORMAT_VERSION, SpecError, file_sha256, normalise_job
+from .cell.spec import EXIT_CODES, FORMAT, FORMAT_VERSION, SpecError, file_sha256, normalise_job
 from .errors import DivergenceError, JobError
 from .lock import JobLock
 from .runner import (HOOK, Launch, launch, partial_name, yade_command, yade_environment,
@@ -52,7 +52,8 @@ __all__ = ["write_job", "read_job", "job_paths", "JobResult", "check_response", 
            "finished_result", "unpack", "next_spec", "classify", "HOOK", "yade_command",
            "yade_environment", "yade_executable"]
 
-EXIT_KINDS = {2: "spec", 3: "diverged", 4: "infeasible", 5: "ports", 6: "timeout", 1: "error"}
+#: outcome kind of a failed job by its exit code
+EXIT_KINDS = {code: kind for kind, code in EXIT_CODES.items() if code != 0}
 RETRYABLE = {"timeout", "killed", "crashed", "error", "diverged", "energy_balance"}
 HALVE_DT = {"diverged", "energy_balance"}
 
@@ -214,9 +215,9 @@ def _outputs(job_file: Path, spec: dict[str, Any], paths: dict[str, Path], statu
     control = spec["control"]
     try:
         resp = ResponsePath.load(paths["response"], dissipation_tol=control["energy_tolerance"])
+    except NonFiniteError as exc:
+        return fail("diverged", f"response contains NaN/inf: {exc}", DivergenceError)
     except FormatError as exc:
-        if "NaN" in str(exc):
-            return fail("diverged", f"response contains NaN/inf: {exc}", DivergenceError)
         return fail("invalid_result", f"response failed validation: {exc}")
     try:
         check_response(resp, control, str(job_file))

@@ -14,8 +14,9 @@ from ddfenics.response import ResponsePath
 from micro_yade import DivergenceError, JobError, SpecError, YadeUnitCellOracle, write_job
 from micro_yade.cell import pathio
 from micro_yade.cell.control import SegmentTargets
-from micro_yade.cell.spec import cell_key, normalise_job
-from micro_yade.jobs import check_response, read_job, yade_command
+from micro_yade.cell.spec import EXIT_CODES, cell_key, normalise_job
+from micro_yade.jobs import EXIT_KINDS, check_response, classify, job_paths, read_job, yade_command
+from micro_yade.runner import Launch
 
 BASE = {"format": "micro-yade-job", "format_version": 1, "task": "prepare"}
 
@@ -202,3 +203,38 @@ def test_mixed_control_targets_are_cumulative_within_a_segment():
     pad = lambda a: np.pad(a, ((0, 0), (0, 1)))                     # a 3-component path
     host = LoadingPath(pad(inc), pad(mask)).targets()
     assert host.target(1, pad(strain), pad(stress)).tolist() == [3.5, -70.0, 0.0]
+
+
+def _finished_run_path_job(folder, stress):
+    """A run_path job folder as YADE leaves it after an 'ok' exit, with the given stress rows."""
+    job = write_job(folder, "run_path", {"shape": "spheres"}, loading_path=LoadingPath(np.full((2, 6), 1e-3),
+                    np.zeros(6, bool)), cell_sha256="0" * 64)
+    spec = read_job(job)
+    paths = job_paths(job, spec)
+    strain = np.zeros((3, 6))
+    pathio.write_response(str(paths["response"]), strain, stress, {"status": "ok"},
+                          free_energy=np.zeros(3), dissipation=np.zeros(3))
+    paths["status"].write_text(json.dumps({"status": "ok", "kind": "ok"}))
+    return job, spec, paths
+
+
+@pytest.mark.parametrize("folder", ["plain", "NaN_in_the_name"])
+def test_a_response_with_nan_is_a_divergence_and_a_name_is_not(tmp_path, folder):
+    """The kind comes from the error's type, not its text: a NaN row is 'diverged' (retried
+    with half the time step); a job folder named 'NaN...' with a bad shape is not."""
+    stress = np.full((3, 6), -100.0)
+    stress[2, 1] = np.nan
+    job, spec, paths = _finished_run_path_job(tmp_path / folder, stress)
+    res = classify(job, spec, paths, Launch(0, False, 1.0, ""), 1)
+    assert isinstance(res.error, DivergenceError) and res.error.kind == "diverged"
+    job, spec, paths = _finished_run_path_job(tmp_path / folder / "other", np.full((3, 6), -100.0))
+    np.savez(paths["response"], **(dict(np.load(paths["response"])) | {"free_energy": np.zeros(2)}))
+    res = classify(job, spec, paths, Launch(0, False, 1.0, ""), 1)
+    assert res.error.kind == "invalid_result" and not isinstance(res.error, DivergenceError)
+
+
+def test_exit_codes_are_read_back_as_the_job_wrote_them():
+    """One table (micro_yade.cell.spec.EXIT_CODES) for the cell's exit and the host's reading."""
+    assert EXIT_CODES["ok"] == 0 and len(set(EXIT_CODES.values())) == len(EXIT_CODES)
+    assert {EXIT_CODES[kind]: kind for kind in EXIT_KINDS.values()} == EXIT_KINDS
+    assert set(EXIT_KINDS.values()) == set(EXIT_CODES) - {"ok"}

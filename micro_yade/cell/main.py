@@ -4,11 +4,11 @@
 
 ``JOB`` is a job-spec JSON file (docs/formats.md, "Unit-cell job"); relative file names in
 it are taken relative to its folder. The job always writes its status file (atomically),
-whatever happens, and exits with:
-
-    0 done, 1 unexpected error, 2 invalid job/path/cell file, 3 diverged,
-    4 infeasible (void ratio or stress target unreachable), 5 remote servers not disabled,
-    6 wall-clock limit reached (:mod:`micro_yade.cell.guard`; rows done are kept).
+whatever happens, and exits with the code of its outcome
+(:data:`micro_yade.cell.spec.EXIT_CODES`, shared with the host): 0 done, 1 unexpected error,
+2 invalid job/path/cell file, 3 diverged, 4 infeasible (void ratio or stress target
+unreachable), 5 remote servers not disabled, 6 wall-clock limit reached
+(:mod:`micro_yade.cell.guard`; rows done are kept).
 
 The job dies with the process that launched it and stops at its own wall-clock limit
 (:mod:`micro_yade.cell.guard`, set up before anything else).
@@ -20,8 +20,7 @@ import sys
 import time
 import traceback
 
-EXIT = {"ok": 0, "error": 1, "spec": 2, "diverged": 3, "infeasible": 4, "ports": 5,
-        "timeout": 6}
+from micro_yade.cell.spec import EXIT_CODES
 
 
 def _remote_disabled() -> bool:
@@ -35,7 +34,7 @@ def main(argv: list[str]) -> int:
     if len(argv) != 1:
         print("usage: yade -j1 -n -x -L micro_yade.cell.noremote main.py JOB.json",
               file=sys.stderr)
-        return EXIT["spec"]
+        return EXIT_CODES["spec"]
     job_file = os.path.abspath(argv[0])
     folder = os.path.dirname(job_file)
     status_file = os.path.join(folder, "status.json")
@@ -56,7 +55,7 @@ def main(argv: list[str]) -> int:
             print(f"cannot write status file {status_file}: {exc}", file=sys.stderr)
         if message:
             print(f"micro_yade job {kind}: {message}", file=sys.stderr)
-        return EXIT[kind]
+        return EXIT_CODES[kind]
 
     limit = guard.start(lambda: finish("timeout", "the job reached its wall-clock limit and "
                                                   "did not stop; the process was ended"))

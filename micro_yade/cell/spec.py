@@ -29,6 +29,12 @@ FORMAT_VERSION = 1
 TASKS = ("prepare", "run_path")
 SHAPES = ("clumps", "spheres", "level_sets")
 
+#: Exit code of a unit-cell job by outcome kind (:mod:`micro_yade.cell.main` exits with them,
+#: :mod:`micro_yade.jobs` reads them back): 0 done, 1 unexpected error, 2 invalid
+#: job/path/cell file, 3 diverged, 4 infeasible (void ratio or stress target unreachable),
+#: 5 remote servers not disabled, 6 wall-clock limit reached.
+EXIT_CODES = {"ok": 0, "error": 1, "spec": 2, "diverged": 3, "infeasible": 4, "ports": 5, "timeout": 6}
+
 #: Stress units accepted in loading paths and responses, with their value in Pa.
 STRESS_UNITS = {"Pa": 1.0, "kPa": 1.0e3, "MPa": 1.0e6}
 
