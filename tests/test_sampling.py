@@ -121,7 +121,7 @@ def test_run_dd_passes_the_update_on(tmp_path):
     assert not (tmp_path / "bad" / "results.h5").exists()
 
 
-def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=None):
+def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=None, sampling_metric=METRIC):
     V, ft, test, bcs, loads = _small_case()
     times = test.times()
 
@@ -150,7 +150,7 @@ def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=N
     centres = [test.exact_elastic(E, NU, t)[0] for t in (1.0, 1.6)]
     init = MaterialDataSet(*_elastic(np.concatenate([c + rng.normal(scale=0.015, size=(25, 6)) for c in centres])))
     mask = control_mask("zz")
-    regions = {"m": RegionSampling(LinearElasticOracle(E, NU), METRIC,
+    regions = {"m": RegionSampling(LinearElasticOracle(E, NU), sampling_metric,
                                    lambda it, step: np.ones(6, bool) if times[step] <= 1 else mask)}
     opts = SamplingOptions(max_iterations=iterations,
                            clustering=Clustering(radius_factor=radius_factor, min_samples_fraction=0.05))
@@ -177,6 +177,14 @@ def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
     # the experiments' responses were appended with provenance of iteration 0
     ds1 = load_datasets(loop.iteration_dir(1) / "datasets.h5")["m"]
     assert ds1.provenance[-1]["iteration"] == 0 and ds1.provenance[-1]["source"] == "oracle:linear_elastic"
+
+
+def test_sampling_refuses_a_metric_other_than_the_dd_runs(tmp_path):
+    """The clustering and the duplicate check use the metric stored in the results file; a
+    RegionSampling that declares another one is refused, naming the region and the file."""
+    loop = _loop(tmp_path / "m", iterations=2, sampling_metric=Metric.isotropic(2 * E, NU))
+    with pytest.raises(ValueError, match=r"iteration 0: the DD run .*results\.h5 used another metric in region 'm'"):
+        loop.run()
 
 
 def test_interrupted_run_resumes_to_the_same_result(tmp_path):
