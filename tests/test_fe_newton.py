@@ -84,7 +84,7 @@ def test_homogeneous_triaxial_equals_the_material_driver():
     msh, ct, ft = create_box(MPI.COMM_WORLD, 1.0, 1.0, H, 2, 2, 4)
     model = DruckerPrager()
     dirichlet, loads = triaxial_bcs(H, lambda t: deps * t, P0)
-    fe = ConstitutiveFE(vector_space(msh), model, dirichlet, loads, ft, ct, initial_stress=SIG0)
+    fe = ConstitutiveFE(vector_space(msh), model, dirichlet, loads, facet_tags=ft, cell_tags=ct, initial_stress=SIG0)
     assert np.abs(fe.residual()).max() <= 1e-12 * P0    # -P0 I is equilibrated at t = 0
     inc = np.zeros((n, 6))
     inc[:, 2] = -deps
@@ -117,7 +117,7 @@ def band_run():
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
     dirichlet, loads = triaxial_bcs(H_CYL, lambda t: EPS_MAX * t, P0)
     fe = ConstitutiveFE(vector_space(msh), [DruckerPrager(), DruckerPrager(friction_angle=30.0)],
-                        dirichlet, loads, ft, ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0)
+                        dirichlet, loads, facet_tags=ft, cell_tags=ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0)
     history = [(0.0, fe.reactions.copy(), fe.u.x.petsc_vec.copy())]
     steps = []
     for k in range(1, N_STEPS + 1):
@@ -174,7 +174,7 @@ def _band_cylinder_fe(**options):
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
     dirichlet, loads = triaxial_bcs(H_CYL, lambda t: 0.01 * t, P0)
     return ConstitutiveFE(vector_space(msh), [DruckerPrager(), DruckerPrager(friction_angle=30.0)],
-                          dirichlet, loads, ft, ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0,
+                          dirichlet, loads, facet_tags=ft, cell_tags=ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0,
                           **options)
 
 
@@ -204,7 +204,7 @@ def test_user_errors_are_clear():
     # starting at the axial stage from the consolidated state works
     test = TriaxialTest(height=H, top_area=1.0, p0=P0, n_axial=2)
     dirichlet, loads = test.conditions()
-    fe = ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, initial_stress=SIG0)
+    fe = ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, initial_stress=SIG0)
     with pytest.raises(NotImplementedError, match="force-controlled platen"):
         fe.solve(1.0)
     fe.solve(1.5)
@@ -212,17 +212,17 @@ def test_user_errors_are_clear():
     with pytest.raises(ValueError, match="forward in time"):
         fe.solve(1.2)
     with pytest.raises(ValueError, match="2 models but 1 region tags"):
-        ConstitutiveFE(V, [DruckerPrager(), DruckerPrager()], dirichlet, loads, ft)
+        ConstitutiveFE(V, [DruckerPrager(), DruckerPrager()], dirichlet, loads, facet_tags=ft)
     with pytest.raises(ValueError, match="region 0: initial stress .* outside the elastic domain"):
-        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, initial_stress=[-100, -100, -900, 0, 0, 0])
+        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, initial_stress=[-100, -100, -900, 0, 0, 0])
     with pytest.raises(ValueError, match="initial_stress must be"):
-        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, initial_stress=[-100, -100])
+        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, initial_stress=[-100, -100])
     with pytest.raises(ValueError, match="region_tags or points, not both"):
-        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, region_tags=[1], points=fe.points)
+        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, region_tags=[1], points=fe.points)
     with pytest.raises(ValueError, match="differs from the points' degree"):
-        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, points=fe.points, quadrature_degree=4)
+        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, points=fe.points, quadrature_degree=4)
     with pytest.raises(ValueError, match="need cell_tags"):
-        ConstitutiveFE(V, [DruckerPrager(), DruckerPrager()], dirichlet, loads, ft, region_tags=[1, 2])
+        ConstitutiveFE(V, [DruckerPrager(), DruckerPrager()], dirichlet, loads, facet_tags=ft, region_tags=[1, 2])
 
 
 # ---------------------------------------------------------------------------- localisation
@@ -271,7 +271,8 @@ def test_softening_band_localises_in_the_direct_fe_solution():
     materials = _workflow_materials("localise")
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
     dirichlet, loads = triaxial_bcs(H_CYL, lambda t: 0.15 * t, P0)
-    fe = ConstitutiveFE(vector_space(msh), [materials["outside"], materials["inside"]], dirichlet, loads, ft, ct,
+    fe = ConstitutiveFE(vector_space(msh), [materials["outside"], materials["inside"]], dirichlet, loads,
+                        facet_tags=ft, cell_tags=ct,
                         region_tags=[OUTSIDE, BAND], initial_stress=SIG0, max_halvings=8)
     eps0, inside, w = fe.strain.copy(), fe.points.region == 1, fe.points.weights
     ratios, reactions, halvings = [], [], []

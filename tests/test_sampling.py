@@ -179,6 +179,29 @@ def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
     assert ds1.provenance[-1]["iteration"] == 0 and ds1.provenance[-1]["source"] == "oracle:linear_elastic"
 
 
+@pytest.mark.parametrize("kwargs, words", [
+    (dict(threshold="mean"), "threshold must be 'median', 'q<quantile>' or a number, got 'mean'"),
+    (dict(threshold="q1.5"), r"threshold quantile must lie in \[0, 1\], got 'q1.5'"),
+    (dict(threshold="qx"), r"threshold quantile must lie in \[0, 1\], got 'qx'"),
+    (dict(threshold=-1.0), "threshold must be a non-negative number, got -1.0"),
+    (dict(volume_weight="volume"), "volume_weight must be 'relative' or 'absolute', got 'volume'"),
+    (dict(global_distance_tol=float("nan")), "global_distance_tol must be a non-negative number"),
+    (dict(duplicate_tolerance=-1e-9), "duplicate_tolerance must be a non-negative number"),
+    (dict(mode="paths"), "mode must be 'state' or 'path', got 'paths'"),
+    (dict(max_iterations=0), "max_iterations must be >= 1, got 0"),
+])
+def test_sampling_options_are_checked_when_made(kwargs, words):
+    """A bad option fails at construction, not after the first DD run (issue 16, item 4)."""
+    with pytest.raises(ValueError, match=words):
+        SamplingOptions(**kwargs)
+
+
+def test_sampling_options_are_frozen():
+    opts = SamplingOptions(threshold="q0.75")
+    with pytest.raises(AttributeError):
+        opts.threshold = "median"
+
+
 def test_sampling_refuses_a_metric_other_than_the_dd_runs(tmp_path):
     """The clustering and the duplicate check use the metric stored in the results file; a
     RegionSampling that declares another one is refused, naming the region and the file."""

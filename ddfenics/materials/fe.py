@@ -144,7 +144,7 @@ class ConstitutiveFE:
 
     def __init__(self, V: fem.FunctionSpace, models: MaterialModel | Sequence[MaterialModel],
                  dirichlet: Sequence[Dirichlet | Platen] = (),
-                 loads: Sequence[Traction | Pressure | BodyForce] = (),
+                 loads: Sequence[Traction | Pressure | BodyForce] = (), *,
                  facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
                  region_tags: Sequence[int | None] = (None,), initial_stress: Any = None,
                  points: MaterialPoints | None = None, quadrature_degree: int | None = None,
@@ -235,8 +235,8 @@ class ConstitutiveFE:
         """The boundary value problem of a DD problem (space, points, boundary conditions,
         loads, regions), solved with ``models`` (one per region, in the problem's order)."""
         bd = problem.constraint.boundary
-        return cls(problem.V, models, bd.dirichlet, bd.loads, problem.facet_tags, problem.cell_tags,
-                   initial_stress=initial_stress, points=problem.points, **options)
+        return cls(problem.V, models, bd.dirichlet, bd.loads, facet_tags=problem.facet_tags,
+                   cell_tags=problem.cell_tags, initial_stress=initial_stress, points=problem.points, **options)
 
     # ------------------------------------------------------------------ committed state
     @property

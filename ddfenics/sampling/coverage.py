@@ -20,6 +20,7 @@ import numpy as np
 from ..results import DDResults
 
 MODES = ("state", "path")
+VOLUME_WEIGHTS = ("relative", "absolute")
 
 
 @dataclass
@@ -76,8 +77,7 @@ class Coverage:
             cell = np.tile(np.arange(n_cells), n_steps)
             step = np.repeat(np.arange(n_steps), n_cells)
         else:
-            if volume_weight not in ("relative", "absolute"):
-                raise ValueError(f"volume_weight must be 'relative' or 'absolute', got {volume_weight!r}")
+            check_volume_weight(volume_weight)
             w = results.cell_volume / (results.cell_volume.mean() if volume_weight == "relative" else 1.0)
             dist = (w[None, :] * d).sum(axis=0)
             cell = np.arange(n_cells)
@@ -86,17 +86,40 @@ class Coverage:
         return cls(mode, dist, cell, step, results.cell_region[cell], thr, dist > thr)
 
 
-def _threshold(dist: np.ndarray, threshold: float | str) -> float:
+def check_volume_weight(volume_weight: str) -> None:
+    """Raise ValueError unless ``volume_weight`` is one of :data:`VOLUME_WEIGHTS`."""
+    if volume_weight not in VOLUME_WEIGHTS:
+        raise ValueError(f"volume_weight must be 'relative' or 'absolute', got {volume_weight!r}")
+
+
+def parse_threshold(threshold: float | str) -> tuple[str, float]:
+    """The threshold rule as ("median", 0.5), ("quantile", q) or ("value", v); raises
+    ValueError for anything else, so that options can be checked before any data exist."""
     if isinstance(threshold, str):
         if threshold == "median":
-            return float(np.median(dist))
+            return "median", 0.5
         if threshold.startswith("q"):
-            q = float(threshold[1:])
+            try:
+                q = float(threshold[1:])
+            except ValueError:
+                q = float("nan")
             if not 0.0 <= q <= 1.0:
                 raise ValueError(f"threshold quantile must lie in [0, 1], got {threshold!r}")
-            return float(np.quantile(dist, q))
+            return "quantile", q
         raise ValueError(f"threshold must be 'median', 'q<quantile>' or a number, got {threshold!r}")
-    thr = float(threshold)
-    if not np.isfinite(thr) or thr < 0:
+    try:
+        thr = float(threshold)
+    except (TypeError, ValueError):
+        thr = float("nan")
+    if not np.isfinite(thr) or thr < 0 or isinstance(threshold, bool):
         raise ValueError(f"threshold must be a non-negative number, got {threshold!r}")
-    return thr
+    return "value", thr
+
+
+def _threshold(dist: np.ndarray, threshold: float | str) -> float:
+    kind, value = parse_threshold(threshold)
+    if kind == "median":
+        return float(np.median(dist))
+    if kind == "quantile":
+        return float(np.quantile(dist, value))
+    return value

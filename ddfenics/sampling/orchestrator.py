@@ -42,7 +42,7 @@ from ..results import DDResults
 from ..runfolder import check_options
 from .analysis import FILENAME as ANALYSIS_FILE, Analysis, RegionAnalysis
 from .clustering import Clustering
-from .coverage import Coverage
+from .coverage import Coverage, check_volume_weight, parse_threshold
 from .experiments import mechanical_path, state_path
 from .expansion import expand
 
@@ -83,9 +83,19 @@ class RegionSampling:
         return m
 
 
-@dataclass
+@dataclass(frozen=True)
 class SamplingOptions:
-    """Options of the loop (defaults from the paper)."""
+    """Options of the loop (defaults from the paper), checked when they are made.
+
+    mode : "state" (§4.1: element states) or "path" (§4.2: element paths).
+    max_iterations : at most this many DD simulations.
+    global_distance_tol : stop when the global distance at the final step is at most this.
+    threshold : poorly covered above it: "median", a quantile "q0.75" or a number
+        (:meth:`Coverage.analyse`).
+    clustering : the DBSCAN of the poorly covered samples.
+    volume_weight : path mode: "relative" or "absolute" (:meth:`Coverage.analyse`).
+    duplicate_tolerance : relative tolerance of the duplicate check (:func:`expand`).
+    """
 
     mode: str = "state"                        # "state" (§4.1) or "path" (§4.2)
     max_iterations: int = 12
@@ -100,6 +110,14 @@ class SamplingOptions:
             raise ValueError(f"mode must be 'state' or 'path', got {self.mode!r}")
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
+        if not (np.isfinite(self.global_distance_tol) and self.global_distance_tol >= 0):
+            raise ValueError(f"global_distance_tol must be a non-negative number, got {self.global_distance_tol!r}")
+        parse_threshold(self.threshold)
+        if not isinstance(self.clustering, Clustering):
+            raise TypeError(f"clustering must be a Clustering, got {type(self.clustering).__name__}")
+        check_volume_weight(self.volume_weight)
+        if not (np.isfinite(self.duplicate_tolerance) and self.duplicate_tolerance >= 0):
+            raise ValueError(f"duplicate_tolerance must be a non-negative number, got {self.duplicate_tolerance!r}")
 
 
 class AdaptiveSampling:
