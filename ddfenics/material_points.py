@@ -218,9 +218,10 @@ class MaterialPoints:
         s = (self.weights * values**2).reshape(self.n_cells, self.nq).sum(axis=1)
         return np.sqrt(s / self.cell_volume)
 
-    def cell_mean(self, values: np.ndarray) -> np.ndarray:
+    def cell_average(self, values: np.ndarray) -> np.ndarray:
         """Volume-weighted average over each cell's points, (n_cells, ...): the exact L2
-        projection of quadrature data onto piecewise constants."""
+        projection of quadrature data onto piecewise constants (as
+        :meth:`ddfenics.results.DDResults.cell_average` of the stored, gathered values)."""
         v = values.reshape(self.n_cells, self.nq, -1)
         w = self.weights.reshape(self.n_cells, self.nq, 1)
         out = (v * w).sum(axis=1) / self.cell_volume[:, None]

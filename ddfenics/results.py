@@ -32,8 +32,10 @@ class DDResults:
     (arrays in global order).
 
     Attributes: ``t, iterations, converged, global_distance, reactions, platens`` (per step);
-    ``weight, region, cell, x`` (per material point); ``cell_volume, cell_region``; ``metrics``
-    (the metric C of each region, by position in ``regions``; :meth:`metric` by name); and the
+    ``weight, region, cell, x`` (per material point; ``region`` indexes ``region_names``);
+    ``cell_volume, cell_region``; ``region_names``; ``metrics`` (the metric C of each region, in
+    the order of ``region_names``; :meth:`metric` by name); ``complete, ncomp, nq, metadata``;
+    ``initial_eps, initial_sig`` (or None); and the
     fields via :meth:`field` (``eps, sig, eps_star, sig_star, index, distance,
     cell_distance, u``, and for history-dependent problems ``free_energy, dissipation`` of
     the material states), shape (steps, ...).
@@ -51,7 +53,7 @@ class DDResults:
             self.complete = bool(f.attrs["complete"])
             self.ncomp = int(f.attrs["ncomp"])
             self.nq = int(f.attrs["nq"])
-            self.regions = json.loads(f.attrs["regions"])
+            self.region_names = json.loads(f.attrs["regions"])
             self.metadata = json.loads(f.attrs["metadata"])
             for name in ("t", "iterations", "converged", "global_distance", "reactions", "platens"):
                 setattr(self, name, f["steps"][name][()])
@@ -69,9 +71,9 @@ class DDResults:
 
     def metric(self, region: str) -> Metric:
         """The metric C of eq. (8) that the DD run used in ``region`` (by name)."""
-        if region not in self.regions:
-            raise KeyError(f"{self.path}: no region {region!r}; the results have {self.regions}")
-        return Metric(self.metrics[self.regions.index(region)])
+        if region not in self.region_names:
+            raise KeyError(f"{self.path}: no region {region!r}; the results have {self.region_names}")
+        return Metric(self.metrics[self.region_names.index(region)])
 
     @property
     def n_steps(self) -> int:
@@ -87,9 +89,9 @@ class DDResults:
         w = self.weight.reshape(self.n_cells, self.nq)
         return np.einsum("...cqk,cq->...ck", v, w) / self.cell_volume[:, None]
 
-    def cell_mean(self, name: str, steps: slice | int | np.ndarray = slice(None)) -> np.ndarray:
-        """Volume-weighted element averages of a point field: (steps, cells, ...), or
-        (cells, ...) for a single step."""
+    def cell_field(self, name: str, steps: slice | int | np.ndarray = slice(None)) -> np.ndarray:
+        """The stored point field ``name`` averaged per element (:meth:`cell_average` of
+        :meth:`field`): (steps, cells, ...), or (cells, ...) for a single step."""
         v = self.field(name, steps)
         one = not isinstance(steps, slice) and np.ndim(steps) == 0
         if one:

@@ -199,7 +199,7 @@ class ParaViewWriter:
         g = pts.gdim
         for fn, vals in ((self._stress, solver.sig), (self._strain, solver.eps)):
             arr = fn.x.array.reshape(-1, g * g)
-            arr[self._tdofs] = to_tensor(pts.cell_mean(vals)).reshape(self._n, g * g)
+            arr[self._tdofs] = to_tensor(pts.cell_average(vals)).reshape(self._n, g * g)
         for fn in (self._dist, self._stress, self._strain):
             fn.x.scatter_forward()
         for fn in (self._u1, self._dist, self._stress, self._strain):

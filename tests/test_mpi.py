@@ -15,7 +15,7 @@ MPIEXEC = Path(sys.executable).parent / "mpiexec"
 
 
 def _run(n: int, out: Path) -> None:
-    env = os.environ | {"OMP_NUM_THREADS": "1", "PYTHONPATH": str(HERE)}
+    env = os.environ | {"OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([str(HERE), str(HERE.parent)])}
     cmd = [str(MPIEXEC), "-n", str(n), sys.executable, str(HERE / "mpi_dd_case.py"), str(out)]
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]

@@ -213,7 +213,7 @@ class TriaxialCase:
         self._clustered_paths(loop, its, out / "fig10_clustered_paths.png")
         last = DDResults(loop.iteration_dir(its[-1]) / "results.h5")
         cell_x = last.cell_average(last.x)
-        es = deviatoric_strain(last.cell_mean("eps", last.n_steps - 1))
+        es = deviatoric_strain(last.cell_field("eps", last.n_steps - 1))
         plotting.plot_localisation(cell_x, es, out / "fig8b_localisation.png",
                                    f"deviatoric strain, iteration {its[-1] + 1}, eps_a = {ea[-1]:.0%}")
 
@@ -227,7 +227,7 @@ class TriaxialCase:
                          if any(a.regions[n].n_clusters > 0 for n in self.regions if n in a.regions)]
         k = with_clusters[0] if with_clusters else min(analyses)
         res, a = DDResults(loop.iteration_dir(k) / "results.h5"), analyses[k]
-        eps, sig = res.cell_mean("eps"), res.cell_mean("sig")
+        eps, sig = res.cell_field("eps"), res.cell_field("sig")
         pe, ps, lab, offset = [], [], [], 0
         for name in self.regions:
             if name not in a.regions:

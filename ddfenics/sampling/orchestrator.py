@@ -263,14 +263,14 @@ class AdaptiveSampling:
         """Cluster, run the experiments and expand the data sets of every sampled region.
         Returns (data sets, clusters, experiments, points added, analysis arrays, failures)."""
         opt = self.options
-        eps = results.cell_mean("eps")   # (steps, cells, ncomp)
-        sig = results.cell_mean("sig")
+        eps = results.cell_field("eps")   # (steps, cells, ncomp)
+        sig = results.cell_field("sig")
         new_sets = dict(datasets)
         n_clusters = n_exp = n_added = 0
         analysis: dict[str, RegionAnalysis] = {}
         failed: list[dict[str, Any]] = []
         (self.iteration_dir(k) / "responses").mkdir(exist_ok=True)
-        for r, name in enumerate(results.regions):
+        for r, name in enumerate(results.region_names):
             if name not in self.regions:
                 raise ValueError(f"the DD results have a region {name!r} without a RegionSampling")
             rs = self.regions[name]
