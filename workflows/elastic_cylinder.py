@@ -106,7 +106,7 @@ def grid_baseline(n: int, lo: np.ndarray, hi: np.ndarray, C: np.ndarray) -> Mate
     return MaterialDataSet(eps, eps @ C.T)
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     size = ap.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="coarse mesh (default)")
@@ -124,79 +124,108 @@ def main() -> None:
                     help="strain-controlled components of the experiments in the axial stage, the others "
                          "stress-controlled ('zz': the triaxial experiment, §4.2.5; 'all': pure strain control); "
                          "in the isotropic stage every component is stress-controlled, as in the specimen")
-    args = ap.parse_args()
-    cfg = SIZES["full" if args.full else "quick"]
-    comm = MPI.COMM_WORLD
-    log = prepare_output(args.out, args.fresh, comm)
+    return ap.parse_args()
 
-    mesh, _, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z)
-    V = fem.functionspace(mesh, ("Lagrange", 1, (3,)))
-    metric = Metric.isotropic(E, NU)
-    test = TriaxialTest(H, tagged_area(mesh, facet_tags, 2), P0, EPS_A, n_isotropic=1, n_axial=cfg["n_axial"])
-    times = test.times()
-    dirichlet, loads = test.conditions()
-    exact = [test.exact_elastic(E, NU, t) for t in times]
-    lo, hi = strain_box(exact)
 
-    def problem(data: MaterialDataSet) -> DDProblem:
-        return DDProblem(V, [Region(data, metric, name=REGION)], dirichlet, loads, facet_tags=facet_tags)
+class ElasticCylinder:
+    """The §4.1 problem: the cylinder under the triaxial test, its exact answer per step (the
+    FE solution of the same problem), and the callbacks of the adaptive loop."""
 
-    # the exact answer: the FE solution of the same problem, every step
-    fe = LinearElasticFE(problem(initial_data(test, metric.C)), metric.C)
-    reference = []
-    for t in times:
-        _, sig_fe = fe.solve(t)
-        reference.append((fe.u.x.array.copy(), sig_fe))
+    def __init__(self, cfg: dict, comm, log) -> None:
+        self.comm, self.log = comm, log
+        mesh, _, self.facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z)
+        self.V = fem.functionspace(mesh, ("Lagrange", 1, (3,)))
+        self.metric = Metric.isotropic(E, NU)
+        self.test = TriaxialTest(H, tagged_area(mesh, self.facet_tags, 2), P0, EPS_A, n_isotropic=1,
+                                 n_axial=cfg["n_axial"])
+        self.times = self.test.times()
+        self.dirichlet, self.loads = self.test.conditions()
+        self.exact = [self.test.exact_elastic(E, NU, t) for t in self.times]
+        self.lo, self.hi = strain_box(self.exact)
+        fe = LinearElasticFE(self.problem(initial_data(self.test, self.metric.C)), self.metric.C)
+        self.reference = []
+        for t in self.times:
+            _, sig_fe = fe.solve(t)
+            self.reference.append((fe.u.x.array.copy(), sig_fe))
 
-    def simulate(datasets, k, out_dir):
-        pb = problem(datasets[REGION])
-        err = ErrorHistory(pb, reference.__getitem__)
-        path = run_dd(pb, times, out_dir, seed=0, log=log, label=f"[it {k}] ",
+    def problem(self, data: MaterialDataSet) -> DDProblem:
+        return DDProblem(self.V, [Region(data, self.metric, name=REGION)], self.dirichlet, self.loads,
+                         facet_tags=self.facet_tags)
+
+    def simulate(self, datasets, k, out_dir):
+        """The DD run of iteration k, with its errors against the exact answer (errors.json)."""
+        pb = self.problem(datasets[REGION])
+        err = ErrorHistory(pb, self.reference.__getitem__)
+        path = run_dd(pb, self.times, out_dir, seed=0, log=self.log, label=f"[it {k}] ",
                       metadata={"workflow": "elastic_cylinder", "iteration": k}, writers=[err])
-        if comm.rank == 0:
+        if self.comm.rank == 0:
             (Path(out_dir) / "errors.json").write_text(json.dumps(err.summary()))
         return path
 
-    def baseline(data: MaterialDataSet) -> dict:
-        pb = problem(data)
-        err = ErrorHistory(pb, reference.__getitem__)
-        hist = DDSolver(pb, seed=0).run(times, writers=[err])
+    def baseline(self, data: MaterialDataSet) -> dict:
+        """A DD run with a non-adaptive data set: its size, global distance and errors."""
+        pb = self.problem(data)
+        err = ErrorHistory(pb, self.reference.__getitem__)
+        hist = DDSolver(pb, seed=0).run(self.times, writers=[err])
         e = err.summary()
         return {"database_size": len(data), "global_distance": hist[-1].global_distance,
                 "displacement_error": e["displacement_error"], "stress_error": e["stress_error"]}
 
-    def evaluate(k, results: DDResults, datasets) -> dict:
-        d = Path(results.path).parent
-        out = comm.bcast(json.loads((d / "errors.json").read_text()) if comm.rank == 0 else None)
-        n = len(datasets[REGION])
-        if not args.no_baselines:
-            out["baselines"] = {"random": baseline(random_baseline(n, lo, hi, metric.C, seed=k)),
-                                "grid": baseline(grid_baseline(n, lo, hi, metric.C))}
-        return out
+    def random_run(self, n: int, seed: int) -> dict:
+        return self.baseline(random_baseline(n, self.lo, self.hi, self.metric.C, seed=seed))
 
-    axial_mask, stress_only = control_mask(args.control), np.ones(6, dtype=bool)
+    def grid_run(self, n: int) -> dict:
+        return self.baseline(grid_baseline(n, self.lo, self.hi, self.metric.C))
 
-    def control(iteration: int, step: int) -> np.ndarray:
+    def evaluation(self, baselines: bool):
+        """The ``evaluate`` callback: the iteration's errors, and the random and grid
+        baselines of the same size."""
+        def evaluate(k, results: DDResults, datasets) -> dict:
+            d = Path(results.path).parent
+            out = self.comm.bcast(json.loads((d / "errors.json").read_text()) if self.comm.rank == 0 else None)
+            n = len(datasets[REGION])
+            if baselines:
+                out["baselines"] = {"random": self.random_run(n, k), "grid": self.grid_run(n)}
+            return out
+        return evaluate
+
+    def control(self, axial: str):
         """Experiments follow the loading of the specimen: stress control while it is
-        compressed isotropically, then the chosen mixed control (§4.2.5)."""
-        return stress_only if times[step] <= 1.0 else axial_mask
+        compressed isotropically, then the mixed control ``axial`` (§4.2.5)."""
+        axial_mask, stress_only = control_mask(axial), np.ones(6, dtype=bool)
 
+        def control(iteration: int, step: int) -> np.ndarray:
+            return stress_only if self.times[step] <= 1.0 else axial_mask
+        return control
+
+
+def main() -> None:
+    # configure
+    args = parse_args()
+    cfg = SIZES["full" if args.full else "quick"]
+    comm = MPI.COMM_WORLD
+    log = prepare_output(args.out, args.fresh, comm)
+    case = ElasticCylinder(cfg, comm, log)
     clustering = Clustering(radius_factor=args.radius_factor, min_samples_fraction=args.min_samples_fraction,
                             noise=args.noise)
     options = SamplingOptions(mode="state", max_iterations=args.iterations or cfg["iterations"],
                               clustering=clustering)
-    loop = AdaptiveSampling(args.out, simulate, {REGION: RegionSampling(LinearElasticOracle(E, NU), metric, control)},
-                            {REGION: initial_data(test, metric.C)}, options, evaluate, log,
-                            run_options=options_of(args))
+    sampling = {REGION: RegionSampling(LinearElasticOracle(E, NU), case.metric, case.control(args.control))}
+
+    # call the library: the adaptive loop, then the data efficiency of the baselines
+    loop = AdaptiveSampling(args.out, case.simulate, sampling, {REGION: initial_data(case.test, case.metric.C)},
+                            options, case.evaluation(not args.no_baselines), log, run_options=options_of(args))
     t0 = time.perf_counter()
     records = loop.run()
-    efficiency = None if args.no_baselines else data_efficiency(records[-1], lambda n, s: baseline(
-        random_baseline(n, lo, hi, metric.C, seed=1000 + s)), lambda n: baseline(grid_baseline(n, lo, hi, metric.C)), log)
+    efficiency = None if args.no_baselines else data_efficiency(
+        records[-1], lambda n, s: case.random_run(n, 1000 + s), case.grid_run, log)
+
+    # record and plot
     if comm.rank == 0:
         loop.write_summary(records, data_efficiency=efficiency, error_definition=(
             "relative L2 error over the whole load history: sqrt(sum_k ||e_k||^2 / sum_k ||ref_k||^2), against "
             "the dolfinx linear elastic FE solution"))
-        figures(args.out, loop, records, test, exact, efficiency)
+        figures(args.out, loop, records, case.test, case.exact, efficiency)
         log(f"elastic cylinder: {len(records)} iterations in {time.perf_counter() - t0:.1f} s; "
             f"final global distance {records[-1]['global_distance']:.4e}, displacement error "
             f"{records[-1]['displacement_error']:.3e}, stress error {records[-1]['stress_error']:.3e}; "

@@ -102,7 +102,7 @@ def parse_changes(items: list[str]) -> list[tuple[int, str, str]]:
     return out
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     size = ap.add_mutually_exclusive_group()
     size.add_argument("--smoke", action="store_true", help="CI size: a few minutes")
@@ -128,25 +128,11 @@ def main() -> None:
     ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
                     help="DD update; docs/history.md compares the two on history-dependent problems")
     add_arguments(ap)                           # --dask [ADDRESS], --insecure, --tls-*
-    args = ap.parse_args()
-    name = "smoke" if args.smoke else "full" if args.full else "default"
-    cfg = SIZES[name]
-    comm = MPI.COMM_WORLD
-    if comm.size > 1:
-        raise SystemExit("sand_cylinder.py runs the unit cells from one process: start it without mpiexec")
-    log = prepare_output(args.out, args.fresh, comm)
-    iterations = args.iterations or cfg["iterations"]
-    shared_from = args.shared_from if args.shared_from is not None else (
-        iterations if args.smoke else max(iterations - 2, 1))
+    return ap.parse_args()
 
-    try:
-        executor = executor_from_args(args, args.workers)
-    except ClusterError as exc:
-        raise SystemExit(f"sand_cylinder.py: {exc}") from None
 
-    band = args.case == "band"
-    regions = ["outside", "inside"] if band else ["outside"]
-    t_start = time.perf_counter()
+def unit_cells(cfg: dict, regions: list[str], args: argparse.Namespace, executor, log) -> dict[str, YadeUnitCellOracle]:
+    """One YADE cell per region (seeds 1, 2, ...), consolidated to p0 once (§4.2.2-4.2.3)."""
     oracles = {}
     for seed, region in enumerate(regions, start=1):
         cell = dict(cfg["cell"], p0_Pa=P0_KPA * 1e3, seed=seed, void_ratio=cfg["void_ratio"][region])
@@ -156,37 +142,37 @@ def main() -> None:
         facts = oracles[region].prepare()
         log(f"unit cell {region}: {cell['n_particles']} {cell['shape']}, void ratio "
             f"{facts.get('void_ratio', float('nan')):.3f}, consolidated at {P0_KPA:g} kPa")
+    return oracles
 
-    # the initial database: two loading histories per cell, run in parallel
-    n = cfg["increments"]
+
+def initial_database(oracles: dict[str, YadeUnitCellOracle], n: int, out: Path):
+    """Per cell, drained triaxial compression and simple shear from the consolidated state in
+    ``n`` increments each, run in parallel: the initial data sets and the triaxial responses."""
     histories = {"triaxial": history_path("zz", n, -EPS_A), "simple shear": history_path("xz", n, np.sqrt(2) * EPS_A)}
     initial, triaxial_responses = {}, {}
-    for region in regions:
-        outcomes = oracles[region].run_many(list(histories.values()))
+    for region, oracle in oracles.items():
+        outcomes = oracle.run_many(list(histories.values()))
         triaxial_responses[region] = outcomes[0]
         failed = [f"{h}: {o}" for h, o in zip(histories, outcomes) if isinstance(o, Exception)]
         if failed:
             raise SystemExit(f"the initial histories of the {region} cell failed: {failed}")
         initial[region] = dataset_from_responses(outcomes, [f"{h} history ({region} cell)" for h in histories])
-        plot_history(outcomes, list(histories), args.out / f"calibration_{region}.png", region)
-    log(f"initial database: {sum(len(d) for d in initial.values())} points "
-        f"({', '.join(f'{r}: {len(d)}' for r, d in initial.items())}), {time.perf_counter() - t_start:.0f} s")
+        plot_history(outcomes, list(histories), out / f"calibration_{region}.png", region)
+    return initial, triaxial_responses
 
-    mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
-                                                  band=BandSpec() if band else None)
-    metric = elastic_metric(initial["outside"])
-    case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
-                        Admissibility(energy_tolerance=args.energy_tolerance),
-                        shared=lambda k: band and k >= shared_from, update=args.update)
-    # the outside cell's own triaxial response (its initial history) at the DD steps: the
-    # consistency reference of the homogeneous case, a curve to compare with in the band case
-    r = triaxial_responses["outside"]
-    ea = axial_strain(r.strain)
-    ratio = r.stress[:, 2] / (0.5 * (r.stress[:, 0] + r.stress[:, 1]))
-    cell_curve = {"stress_ratio": np.interp(EPS_A * case.times, ea, ratio),
-                  "volumetric_strain": np.interp(EPS_A * case.times, ea, volumetric_strain(r.strain))}
-    reference = None if band else cell_curve
 
+def cell_curve(response, axial: np.ndarray) -> dict[str, np.ndarray]:
+    """A cell's own triaxial response (stress ratio, volumetric strain) at the axial strains
+    ``axial`` of the DD steps: the consistency reference of the homogeneous case."""
+    ea = axial_strain(response.strain)
+    ratio = response.stress[:, 2] / (0.5 * (response.stress[:, 0] + response.stress[:, 1]))
+    return {"stress_ratio": np.interp(axial, ea, ratio),
+            "volumetric_strain": np.interp(axial, ea, volumetric_strain(response.strain))}
+
+
+def control_rule(args: argparse.Namespace):
+    """region -> the control ``(iteration, step) -> mask`` of its experiments (§4.2.6):
+    ``--control-outside/--control-inside``, changed from an iteration on by ``--control-change``."""
     changes = parse_changes(args.control_change)
     base = {"outside": args.control_outside, "inside": args.control_inside}
 
@@ -198,8 +184,44 @@ def main() -> None:
                     comp = c
             return control_mask(comp)
         return control
+    return control_of
 
+
+def main() -> None:
+    # configure
+    args = parse_args()
+    name = "smoke" if args.smoke else "full" if args.full else "default"
+    cfg = SIZES[name]
+    comm = MPI.COMM_WORLD
+    if comm.size > 1:
+        raise SystemExit("sand_cylinder.py runs the unit cells from one process: start it without mpiexec")
+    log = prepare_output(args.out, args.fresh, comm)
+    iterations = args.iterations or cfg["iterations"]
+    shared_from = args.shared_from if args.shared_from is not None else (
+        iterations if args.smoke else max(iterations - 2, 1))
+    try:
+        executor = executor_from_args(args, args.workers)
+    except ClusterError as exc:
+        raise SystemExit(f"sand_cylinder.py: {exc}") from None
+    band = args.case == "band"
+    regions = ["outside", "inside"] if band else ["outside"]
     max_exp = args.max_experiments or cfg["max_experiments"]
+
+    # call the library: the cells, the initial database, the case and the adaptive loop
+    t_start = time.perf_counter()
+    oracles = unit_cells(cfg, regions, args, executor, log)
+    initial, triaxial_responses = initial_database(oracles, cfg["increments"], args.out)
+    log(f"initial database: {sum(len(d) for d in initial.values())} points "
+        f"({', '.join(f'{r}: {len(d)}' for r, d in initial.items())}), {time.perf_counter() - t_start:.0f} s")
+    mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
+                                                  band=BandSpec() if band else None)
+    metric = elastic_metric(initial["outside"])
+    case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
+                        Admissibility(energy_tolerance=args.energy_tolerance),
+                        shared=lambda k: band and k >= shared_from, update=args.update)
+    outside_curve = cell_curve(triaxial_responses["outside"], EPS_A * case.times)
+    reference = None if band else outside_curve
+    control_of = control_rule(args)
     sampling = {r: RegionSampling(oracles[r], metric, control_of(r), max_experiments=max_exp) for r in regions}
     options = SamplingOptions(mode="path", max_iterations=iterations,
                               clustering=Clustering(noise="sample", max_noise_samples=max_exp))
@@ -207,14 +229,16 @@ def main() -> None:
                             case.evaluation(reference, lambda k, res: {}), log,
                             run_options=options_of(args, ignore=("out", "fresh", "workers", "dask", "yade_workdir")))
     records = loop.run()
+
+    # record and plot
     loop.write_summary([rec | {"unit_cell_jobs": rec["n_experiments"]} for rec in records],
                        size=name, case=args.case, shared_from=shared_from,
                        cells={r: {"spec": oracles[r].cell, "facts": oracles[r].cell_info} for r in regions},
                        metric={"C": metric.C.tolist()}, reference=None if reference is None else
                        {k: v.tolist() for k, v in reference.items()},
-                       outside_cell_triaxial={k: v.tolist() for k, v in cell_curve.items()},
+                       outside_cell_triaxial={k: v.tolist() for k, v in outside_curve.items()},
                        axial_strain=(EPS_A * case.times).tolist(), total_wall_time_s=time.perf_counter() - t_start)
-    case.figures(args.out, loop, records, cell_curve,
+    case.figures(args.out, loop, records, outside_curve,
                  "outside cell, homogeneous triaxial" if band else "unit cell (reference)")
     last = records[-1]
     msg = (f"sand cylinder ({name}, {args.case}): {len(records)} iterations, "

@@ -196,38 +196,120 @@ class Recorder:
         write_response(path, strain, stress, meta, **arrays)
 
 
-def run_path(job: dict, paths: dict, log) -> dict:
-    """Apply the job's loading path to its saved cell and write the response."""
-    t_wall = time.time()
-    cell, control = job["cell"], job["control"]
-    unit = STRESS_UNITS[job["units"]["stress"]]
-    path = read_loading_path(paths["loading_path"])
-    if not os.path.exists(paths["cell"]):
-        raise FileNotFoundError(f"cell file {paths['cell']} does not exist: run a 'prepare' "
-                                f"job first")
-    key = load_cell(paths["cell"], job["checksums"]["cell"], cell)
-    O.trackEnergy = True
-    O.dt *= control["dt_safety_factor"]
-    p0, rho = cell["p0_Pa"], cell["density_kg_m3"]
-    solid, d_mean = grain_facts(rho)
-    driver = Driver(p0, control)
-    rec = Recorder(driver, solid, d_mean, rho, p0, control["p_floor"])
+#: Mandel component names, for messages.
+COMPONENT_NAMES = ["xx", "yy", "zz", "yz", "xz", "xy"]
 
-    m = path.ncomp
-    comps = list(range(6)) if m == 6 else PLANE
-    n = path.n_increments
-    inc = np.zeros((n, 6))
-    mask = np.zeros((n, 6), dtype=bool)
+
+class PathRun:
+    """The two phases of every increment (module docstring) on a loaded cell.
+
+    ``driver`` and ``rec`` are the cell's :class:`Driver` and :class:`Recorder`; ``unit`` the
+    job's stress unit in Pa and ``unit_name`` its name (messages only).
+    """
+
+    def __init__(self, driver, rec, control: dict, rho: float, d_mean: float, unit: float,
+                 unit_name: str) -> None:
+        self.driver, self.rec, self.control = driver, rec, control
+        self.rho, self.d_mean, self.unit, self.unit_name = rho, d_mean, unit, unit_name
+        self.dt = O.dt
+        self.since_tangent = 0
+        self.pending = False                 # the row of a strain-only increment not yet recorded
+        self.prev_target = np.zeros(6)
+
+    def step(self, D) -> None:
+        """One DEM step at the rates ``D``, the servo tangent refreshed every ``tangent_period``."""
+        self.driver.step(D)
+        self.since_tangent += 1
+        if self.since_tangent >= self.control["tangent_period"]:
+            self.driver.refresh_tangent()
+            self.since_tangent = 0
+
+    def increment(self, k: int, targets: SegmentTargets, mask: np.ndarray) -> None:
+        """Apply increment k of the path (mask: (n, 6) stress control) and record its row."""
+        mk = mask[k].tolist()
+        target = targets.target(k, self.rec.rows["strain"], self.rec.rows["stress"])
+        rate = self.control["inertial_number"] * math.sqrt(self.rec.p_ref() / self.rho) / self.d_mean
+        tau = self.ramp(mk, targets.new_segment(k), target, rate)
+        self.prev_target = target.copy()
+        if any(mk):
+            self.hold(k, mk, target, tau, rate)
+        elif k + 1 < len(mask) and mask[k + 1].tolist() == mk:
+            self.pending = True              # recorded at the first step of the next increment
+        else:
+            self.step([0.0] * 6)
+            self.rec.record(0.0)
+
+    def ramp(self, mk: list, new_seg: np.ndarray, target: np.ndarray, rate: float) -> list:
+        """Strain-controlled components to their targets at constant rate, stress targets
+        moved linearly from where they stood; returns the stress targets reached."""
+        d, dt = self.driver, self.dt
+        eps_cmd = [d.eps[i] + d.D[i] * dt for i in range(6)]
+        d_e = [0.0 if mk[i] else target[i] - eps_cmd[i] for i in range(6)]
+        sig_now = self.rec.rows["stress"][-1]
+        tau0 = [(sig_now[i] if new_seg[i] else self.prev_target[i]) if mk[i] else 0.0 for i in range(6)]
+        n_e = max(abs(x) for x in d_e) / (rate * dt)
+        n_s = max([4.0 * abs(target[i] - tau0[i]) / ((d.C[i, i] + d.C_floor) * rate * dt)
+                   for i in range(6) if mk[i]] or [0.0])
+        nk = max(self.control["min_steps"], int(math.ceil(min(max(n_e, n_s), 1e8))))
+        rates_e = [x / (nk * dt) for x in d_e]
+        tau = list(tau0)
+        for j in range(1, nk + 1):
+            f = j / nk
+            for i in range(6):
+                if mk[i]:
+                    tau[i] = tau0[i] + (target[i] - tau0[i]) * f
+            self.step(d.rates(mk, rates_e, tau, rate))
+            if self.pending:
+                self.rec.record(0.0)
+                self.pending = False
+        return tau
+
+    def hold(self, k: int, mk: list, target: np.ndarray, tau: list, rate: float) -> None:
+        """Strain held, the servo brings every stress-controlled component within
+        ``stress_tolerance * p_ref`` of its target; raises :class:`Infeasible` if it cannot."""
+        d, control = self.driver, self.control
+        s_idx = [i for i in range(6) if mk[i]]
+        zero = [0.0] * 6
+        hold_eps0 = [d.eps[i] for i in s_idx]
+        h = 0
+        while True:
+            self.step(d.rates(mk, zero, tau, rate))
+            h += 1
+            err = max(abs(d.sig[i] - target[i]) for i in s_idx) / self.rec.p_ref()
+            if err <= control["stress_tolerance"]:
+                break
+            drift = max(abs(d.eps[i] - e0) for i, e0 in zip(s_idx, hold_eps0))
+            if drift > control["max_hold_strain"] or h >= control["max_hold_steps"]:
+                worst = max(s_idx, key=lambda i: abs(d.sig[i] - target[i]))
+                why = (f"strained {drift:.3g} while holding" if drift > control["max_hold_strain"]
+                       else f"not within tolerance after {h} steps")
+                raise Infeasible(
+                    f"increment {k}: stress target not reachable ({why}); component "
+                    f"{COMPONENT_NAMES[worst]}: target {target[worst] / self.unit:.6g}, reached "
+                    f"{d.sig[worst] / self.unit:.6g} {self.unit_name} (error {100 * err:.3g} % of p_ref)")
+        self.rec.record(err)
+
+
+def path_arrays(path, unit: float) -> tuple[list, np.ndarray, np.ndarray]:
+    """The Mandel components of the path among the cell's 6, and its (n, 6) increments (stress
+    increments in Pa) and stress-control masks (components outside the path: strain, 0)."""
+    comps = list(range(6)) if path.ncomp == 6 else PLANE
+    inc = np.zeros((path.n_increments, 6))
+    mask = np.zeros((path.n_increments, 6), dtype=bool)
     inc[:, comps] = path.increments
     mask[:, comps] = path.stress_controlled
-    inc[mask] *= unit                                   # stress increments to Pa
-    targets = SegmentTargets(inc, mask)                 # components outside the path: never change
+    inc[mask] *= unit
+    return comps, inc, mask
 
+
+def response_metadata(job: dict, path, paths: dict, key: str, d_mean: float) -> dict:
+    """What the response records of the cell, the job and the measures it uses."""
+    cell, control = job["cell"], job["control"]
     metadata = dict(path.metadata)
     metadata.update({
         "model": "yade-unit-cell", "cell_key": key, "shape": cell["shape"],
         "n_grains": sum(1 for b in O.bodies if b.isClump or b.isStandalone),
-        "seed": cell["seed"], "p0_Pa": p0, "stress_unit": job["units"]["stress"],
+        "seed": cell["seed"], "p0_Pa": cell["p0_Pa"], "stress_unit": job["units"]["stress"],
         "energy_unit": job["units"]["stress"] + " (per unit volume)",
         "strain_measure": "time integral of the rate of deformation sym(L) (logarithmic "
                           "strain for coaxial paths; small strain to first order)",
@@ -238,6 +320,29 @@ def run_path(job: dict, paths: dict, log) -> dict:
         "stress_tolerance": control["stress_tolerance"],
         "loading_path_file": os.path.basename(paths["loading_path"]),
     })
+    return metadata
+
+
+def run_path(job: dict, paths: dict, log) -> dict:
+    """Apply the job's loading path to its saved cell and write the response; returns the
+    job's result summary. Rows done are saved to ``<response>.partial.npz`` every 30 s and
+    when the run fails."""
+    t_wall = time.time()
+    cell, control = job["cell"], job["control"]
+    unit = STRESS_UNITS[job["units"]["stress"]]
+    path = read_loading_path(paths["loading_path"])
+    if not os.path.exists(paths["cell"]):
+        raise FileNotFoundError(f"cell file {paths['cell']} does not exist: run a 'prepare' "
+                                f"job first")
+    key = load_cell(paths["cell"], job["checksums"]["cell"], cell)
+    O.trackEnergy = True
+    O.dt *= control["dt_safety_factor"]
+    rho = cell["density_kg_m3"]
+    solid, d_mean = grain_facts(rho)
+    driver = Driver(cell["p0_Pa"], control)
+    rec = Recorder(driver, solid, d_mean, rho, cell["p0_Pa"], control["p_floor"])
+    comps, inc, mask = path_arrays(path, unit)
+    metadata = response_metadata(job, path, paths, key, d_mean)
     stem = paths["response"][:-4] if paths["response"].endswith(".npz") else paths["response"]
     partial = stem + ".partial.npz"
     last_save = [time.time()]
@@ -252,82 +357,12 @@ def run_path(job: dict, paths: dict, log) -> dict:
         rec.write(partial, comps, unit, metadata)
         last_save[0] = time.time()
 
+    run = PathRun(driver, rec, control, rho, d_mean, unit, job["units"]["stress"])
+    targets = SegmentTargets(inc, mask)                 # components outside the path: never change
     rec.record(0.0)
-    prev_target = np.zeros(6)
-    dt = O.dt
-    tangent_period = control["tangent_period"]
-    since_tangent = [0]
-    pending = False
-
-    def step(D):
-        driver.step(D)
-        since_tangent[0] += 1
-        if since_tangent[0] >= tangent_period:
-            driver.refresh_tangent()
-            since_tangent[0] = 0
-
     try:
-        for k in range(n):
-            mk = mask[k].tolist()
-            new_seg = targets.new_segment(k)
-            sig_rows = rec.rows["stress"]
-            target = targets.target(k, rec.rows["strain"], sig_rows)
-            p_ref = rec.p_ref()
-            rate = control["inertial_number"] * math.sqrt(p_ref / rho) / d_mean
-            eps_cmd = [driver.eps[i] + driver.D[i] * dt for i in range(6)]
-            d_e = [0.0 if mk[i] else target[i] - eps_cmd[i] for i in range(6)]
-            tau0 = [(sig_rows[-1][i] if new_seg[i] else prev_target[i]) if mk[i] else 0.0
-                    for i in range(6)]
-            n_e = max(abs(x) for x in d_e) / (rate * dt)
-            n_s = max([4.0 * abs(target[i] - tau0[i])
-                       / ((driver.C[i, i] + driver.C_floor) * rate * dt)
-                       for i in range(6) if mk[i]] or [0.0])
-            nk = max(control["min_steps"], int(math.ceil(min(max(n_e, n_s), 1e8))))
-            rates_e = [x / (nk * dt) for x in d_e]
-            tau = list(tau0)
-            for j in range(1, nk + 1):
-                f = j / nk
-                for i in range(6):
-                    if mk[i]:
-                        tau[i] = tau0[i] + (target[i] - tau0[i]) * f
-                step(driver.rates(mk, rates_e, tau, rate))
-                if pending:
-                    rec.record(0.0)
-                    pending = False
-            prev_target = target.copy()
-            s_idx = [i for i in range(6) if mk[i]]
-            if s_idx:
-                zero = [0.0] * 6
-                hold_eps0 = [driver.eps[i] for i in s_idx]
-                tol = control["stress_tolerance"]
-                h = 0
-                while True:
-                    step(driver.rates(mk, zero, tau, rate))
-                    h += 1
-                    pr = rec.p_ref()
-                    err = max(abs(driver.sig[i] - target[i]) for i in s_idx) / pr
-                    if err <= tol:
-                        break
-                    drift = max(abs(driver.eps[i] - e0) for i, e0 in zip(s_idx, hold_eps0))
-                    if drift > control["max_hold_strain"] or h >= control["max_hold_steps"]:
-                        comp = ["xx", "yy", "zz", "yz", "xz", "xy"]
-                        worst = max(s_idx, key=lambda i: abs(driver.sig[i] - target[i]))
-                        why = (f"strained {drift:.3g} while holding" if drift >
-                               control["max_hold_strain"] else f"not within tolerance after "
-                               f"{h} steps")
-                        raise Infeasible(
-                            f"increment {k}: stress target not reachable ({why}); component "
-                            f"{comp[worst]}: target {target[worst] / unit:.6g}, reached "
-                            f"{driver.sig[worst] / unit:.6g} {job['units']['stress']} "
-                            f"(error {100 * err:.3g} % of p_ref)")
-                rec.record(err)
-            else:
-                nxt_same = k + 1 < n and mask[k + 1].tolist() == mk
-                if nxt_same:
-                    pending = True
-                else:
-                    step([0.0] * 6)
-                    rec.record(0.0)
+        for k in range(path.n_increments):
+            run.increment(k, targets, mask)
             if time.time() - last_save[0] > 30.0:
                 checkpoint("running")
     except BaseException:
