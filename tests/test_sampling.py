@@ -236,20 +236,23 @@ def test_elastic_oracle_follows_mixed_control():
 
 
 def test_representative_path_is_closest_to_the_time_averaged_cluster_path():
-    rng = np.random.default_rng(5)
-    base = np.cumsum(rng.normal(size=(1, 8, 12)), axis=1)
-    paths = np.concatenate([base + rng.normal(scale=0.01, size=(40, 8, 12)),
-                            base + 5 + rng.normal(scale=0.01, size=(30, 8, 12))])
-    dist = np.full(len(paths), 1.0)
-    c = Clustering(radius=0.2, min_samples=5).fit(paths, dist)
-    assert c.n_clusters == 2
-    D = path_distance_matrix(paths)
-    for rep, lab in zip(c.representatives, c.representative_label):
-        members = np.flatnonzero(c.labels == lab)
-        mean_path = paths[members].mean(axis=0)  # time-wise average of the member paths
-        to_mean = np.sqrt(((paths[members] - mean_path) ** 2).sum(axis=(1, 2)))
-        assert rep == members[np.argmin(to_mean)]
-        assert np.all(D[rep, members] < 0.2 * 2)
+    """Paths built so that the answer is known (§4.2.5): in cluster 0, path 4 is nearest the
+    time-averaged cluster path, path 5 nearest it at the last step only (it strays at the
+    steps before); in cluster 1, path 8 is the centre of a symmetric set."""
+    steps, dim = 8, 12
+    base = np.cumsum(np.random.default_rng(5).normal(size=(steps, dim)), axis=0)
+    e = np.eye(dim)
+    stray = np.zeros((steps, dim))
+    stray[:-1] = 0.2 * e[4]
+    paths = np.stack([base + 0.03 * e[1], base - 0.03 * e[1], base + 0.03 * e[2], base - 0.03 * e[2],
+                      base + 0.01 * e[3], base + stray,
+                      base + 5 + 0.05 * e[1], base + 5 - 0.05 * e[1], base + 5, base + 5 + 0.05 * e[2],
+                      base + 5 - 0.05 * e[2]])
+    c = Clustering(radius=1.0, min_samples=3).fit(paths, np.ones(len(paths)))
+    assert c.labels.tolist() == [0] * 6 + [1] * 5
+    assert c.representatives.tolist() == [4, 8] and c.representative_label.tolist() == [0, 1]
+    D = path_distance_matrix(paths)                       # eq. (25) by hand for one pair
+    assert D[5, 4] == pytest.approx(np.sqrt(7 * 0.2**2 + steps * 0.01**2), rel=1e-12)
 
 
 def test_resume_with_changed_options_is_refused_and_a_damaged_summary_rebuilt(tmp_path):

@@ -1,11 +1,17 @@
 """The case scripts run end to end and write what they promise (small settings)."""
 
 import json
+import re
 import subprocess
 import sys
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import pytest
+from matplotlib import image as mpimg
+
+from ddfenics.results import DDResults
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,8 +37,8 @@ def test_elastic_cylinder_workflow(tmp_path):
     assert summary["data_efficiency"]["target_displacement_error"] == its[-1]["displacement_error"]
     for fig in ("fig5_initial_data", "fig6_datasets", "fig7a_distances", "fig7b_global_distance",
                 "response_stress", "response_volumetric", "error_vs_size"):
-        assert (out / f"{fig}.png").stat().st_size > 10_000
-    assert (out / "iterations/002/paraview.xdmf").exists()
+        _figure(out / f"{fig}.png")
+    _paraview_matches_results(out / "iterations/002")
     assert summary["options"]["caller"]["control"] == "zz" and summary["options"]["caller"]["radius_factor"] == 0.3
     # resuming a finished run does not redo it, and rebuilds a summary.json damaged by a crash
     (out / "summary.json").write_text((out / "summary.json").read_text()[:500])
@@ -46,8 +52,35 @@ def test_elastic_cylinder_workflow(tmp_path):
 
 
 def test_quickstart(tmp_path):
-    _run("quickstart.py", "--out", str(tmp_path / "qs"), "--points", "2000")
-    assert (tmp_path / "qs/results.h5").exists() and (tmp_path / "qs/paraview.xdmf").exists()
+    """The results file holds the six load steps the script printed, every material state a
+    point of its data set; the ParaView file holds the four fields at those six times."""
+    p = _run("quickstart.py", "--out", str(tmp_path / "qs"), "--points", "2000")
+    res = DDResults(tmp_path / "qs/results.h5")
+    assert res.complete and np.allclose(res.t, [1.0, 1.2, 1.4, 1.6, 1.8, 2.0]) and res.converged.all()
+    printed = [float(m) for m in re.findall(r"global distance=(\S+)", p.stdout)]
+    assert np.allclose(res.global_distance, printed, rtol=1e-3) and len(printed) == 6
+    strain = np.random.default_rng(0).uniform(-0.2, 0.05, size=(2000, 6))   # the script's data set
+    assert np.array_equal(res.field("eps_star"), strain[res.field("index")])
+    xdmf = ET.parse(tmp_path / "qs/paraview.xdmf").getroot()
+    names = [a.get("Name") for a in xdmf.iter("Attribute")]
+    assert {n: names.count(n) for n in set(names)} == {"region": 1, "displacement": 6, "local_distance": 6,
+                                                        "stress": 6, "strain": 6}
+    times = sorted({float(t.get("Value")) for t in xdmf.iter("Time")})
+    assert np.allclose(times, [0.0, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0])
+
+
+def _paraview_matches_results(folder: Path) -> None:
+    """The ParaView file of a DD run holds the displacement at every step of its results file."""
+    res = DDResults(folder / "results.h5")
+    xdmf = ET.parse(folder / "paraview.xdmf").getroot()
+    assert [a.get("Name") for a in xdmf.iter("Attribute")].count("displacement") == res.n_steps > 0
+
+
+def _figure(path: Path) -> np.ndarray:
+    """A written figure: a PNG of a plot (not blank), as an array."""
+    img = mpimg.imread(path)
+    assert img.ndim == 3 and min(img.shape[:2]) > 200 and img[..., :3].std() > 0.01, path
+    return img
 
 
 def _records(out):
@@ -63,9 +96,12 @@ def test_inelastic_cylinder_homogeneous_validation_1(tmp_path):
     assert rec[-1]["response_error"] < rec[0]["response_error"] / 5
     assert rec[-1]["volumetric_error"] < rec[0]["volumetric_error"] / 5
     assert rec[-1]["global_distance"] < rec[0]["global_distance"] / 10
-    for fig in ("fig10_clustered_paths", "fig11_mechanical_response_stress_ratio",
-                "fig12_material_response_volumetric_strain", "fig13a_path_distances", "fig13b_global_distance"):
-        assert (out / f"{fig}.png").exists()
+    figs = {fig: _figure(out / f"{fig}.png") for fig in (
+        "fig10_clustered_paths", "fig11_mechanical_response_stress_ratio", "fig11_mechanical_response_volumetric_strain",
+        "fig12_material_response_stress_ratio", "fig12_material_response_volumetric_strain", "fig13a_path_distances",
+        "fig13b_global_distance", "fig8b_localisation")}
+    assert not np.array_equal(figs["fig11_mechanical_response_stress_ratio"],
+                              figs["fig12_material_response_stress_ratio"])
 
 
 def test_inelastic_cylinder_band_validation_2(tmp_path):
@@ -102,8 +138,8 @@ def test_sand_cylinder_smoke(tmp_path):
     for fig in ("fig8b_localisation", "fig10_clustered_paths", "fig11_mechanical_response_stress_ratio",
                 "fig12_material_response_volumetric_strain", "fig13a_path_distances", "fig13b_global_distance",
                 "calibration_outside", "calibration_inside"):
-        assert (out / f"{fig}.png").exists(), fig
-    assert (out / "iterations/001/paraview.xdmf").exists()
+        _figure(out / f"{fig}.png")
+    _paraview_matches_results(out / "iterations/001")
     # the unit-cell responses of the expansion were kept
     assert list((out / "iterations/000/responses").glob("*.npz"))
 
