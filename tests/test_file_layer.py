@@ -86,8 +86,8 @@ def test_analysis_file_round_trip(tmp_path):
                                           "band_1_representatives", "band_1_radius", "band_1_min_samples"])
     b = Analysis.load(tmp_path / "analysis.npz")
     assert np.array_equal(b.distance, a.distance) and np.array_equal(b.poorly_covered, a.poorly_covered)
-    assert list(b.regions) == ["band_1"]
-    r = b.regions["band_1"]
+    assert list(b.by_region) == ["band_1"]
+    r = b.by_region["band_1"]
     assert np.array_equal(r.samples, [1, 3]) and np.array_equal(r.labels, [0, -1]) and r.n_clusters == 1
     assert r.radius == 0.25 and r.min_samples == 2
 

@@ -171,7 +171,7 @@ def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
     assert rec[-1]["database_size"] > rec[0]["database_size"]
     # representatives come from poorly covered samples and are cluster members nearest the mean
     a = Analysis.load(loop.iteration_dir(0) / "analysis.npz")
-    reps, samples = a.regions["m"].representatives, a.regions["m"].samples
+    reps, samples = a.by_region["m"].representatives, a.by_region["m"].samples
     assert len(reps) == rec[0]["n_experiments"] > 0
     assert np.all(a.poorly_covered[reps]) and np.all(np.isin(reps, samples))
     # the experiments' responses were appended with provenance of iteration 0

@@ -224,20 +224,20 @@ class TriaxialCase:
         if not analyses:
             return
         with_clusters = [k for k, a in analyses.items()
-                         if any(a.regions[n].n_clusters > 0 for n in self.regions if n in a.regions)]
+                         if any(a.by_region[n].n_clusters > 0 for n in self.regions if n in a.by_region)]
         k = with_clusters[0] if with_clusters else min(analyses)
         res, a = DDResults(loop.iteration_dir(k) / "results.h5"), analyses[k]
         eps, sig = res.cell_field("eps"), res.cell_field("sig")
         pe, ps, lab, offset = [], [], [], 0
         for name in self.regions:
-            if name not in a.regions:
+            if name not in a.by_region:
                 continue
-            cells = a.cell[a.regions[name].samples]
+            cells = a.cell[a.by_region[name].samples]
             pe.append(eps[:, cells].transpose(1, 0, 2))
             ps.append(sig[:, cells].transpose(1, 0, 2))
-            labels = a.regions[name].labels
+            labels = a.by_region[name].labels
             lab.append(np.where(labels >= 0, labels + offset, -1))
-            offset += a.regions[name].n_clusters
+            offset += a.by_region[name].n_clusters
         if pe:
             plotting.plot_paths(np.concatenate(pe), np.concatenate(ps), np.concatenate(lab), path,
                                 f"poorly covered paths, iteration {k + 1}: {offset} cluster(s), noise in grey")

@@ -6,7 +6,7 @@ coverage arrays, one entry per analysed sample (an element in a step, or an elem
 - ``coverage_distance`` (n,) float: its local or path distance (§3, eq. 25);
 - ``coverage_cell`` (n,) int: its element (global numbering);
 - ``coverage_step`` (n,) int: its stored DD step (-1 in path mode: a path spans all steps);
-- ``coverage_region`` (n,) int: its region (index into the results' ``regions``);
+- ``coverage_region`` (n,) int: its region (index into the results' region names);
 - ``poorly_covered`` (n,) bool: above the threshold;
 
 and, per sampled region ``<name>`` (a region with no poorly covered sample has none),
@@ -57,18 +57,19 @@ class RegionAnalysis:
 
 @dataclass(frozen=True)
 class Analysis:
-    """The content of ``analysis.npz`` (see the module docstring for the meaning of each array)."""
+    """The content of ``analysis.npz`` (see the module docstring for the meaning of each
+    array); ``by_region``: the clustering of every sampled region, by name."""
 
     distance: np.ndarray
     cell: np.ndarray
     step: np.ndarray
     region: np.ndarray
     poorly_covered: np.ndarray
-    regions: Mapping[str, RegionAnalysis] = field(default_factory=dict)
+    by_region: Mapping[str, RegionAnalysis] = field(default_factory=dict)
 
     def save(self, path: str | os.PathLike) -> None:
         arrays = {key: getattr(self, attr) for attr, key in COVERAGE_KEYS.items()}
-        for name, ra in self.regions.items():
+        for name, ra in self.by_region.items():
             arrays |= {f"{name}_{suffix}": np.asarray(getattr(ra, attr)) for attr, suffix in REGION_KEYS.items()}
         np.savez(path, **arrays)
 
@@ -85,14 +86,14 @@ class Analysis:
             raise FormatError(path, f"not an iteration analysis: missing {missing}")
         suffix = "_" + REGION_KEYS["labels"]   # the one suffix that ends no other key
         names = [key[: -len(suffix)] for key in arrays if key.endswith(suffix)]
-        regions = {}
+        by_region = {}
         for name in names:
             keys = {attr: f"{name}_{s}" for attr, s in REGION_KEYS.items()}
             absent = [k for k in keys.values() if k not in arrays]
             if absent:
                 raise FormatError(path, f"region {name!r}: missing {absent}")
-            regions[name] = RegionAnalysis(samples=arrays[keys["samples"]], labels=arrays[keys["labels"]],
+            by_region[name] = RegionAnalysis(samples=arrays[keys["samples"]], labels=arrays[keys["labels"]],
                                            representatives=arrays[keys["representatives"]],
                                            radius=float(arrays[keys["radius"]]),
                                            min_samples=int(arrays[keys["min_samples"]]))
-        return cls(**{attr: arrays[key] for attr, key in COVERAGE_KEYS.items()}, regions=regions)
+        return cls(**{attr: arrays[key] for attr, key in COVERAGE_KEYS.items()}, by_region=by_region)

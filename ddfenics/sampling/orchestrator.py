@@ -127,7 +127,7 @@ class AdaptiveSampling:
     ----------
     workdir : where every iteration is kept (created; an existing run there is resumed).
     simulate : runs the DD simulation of the problem with given data sets (see ``Simulation``).
-    regions : one :class:`RegionSampling` per data set name.
+    sampling : one :class:`RegionSampling` per region (data set) name.
     initial : the initial data sets (used only when the run starts afresh).
     options : :class:`SamplingOptions`.
     evaluate : optional extra per-iteration metrics (errors against a reference, ...).
@@ -137,16 +137,16 @@ class AdaptiveSampling:
         :func:`ddfenics.runfolder.options_of` of a workflow's command line.
     """
 
-    def __init__(self, workdir: str | os.PathLike, simulate: Simulation, regions: Mapping[str, RegionSampling],
+    def __init__(self, workdir: str | os.PathLike, simulate: Simulation, sampling: Mapping[str, RegionSampling],
                  initial: Mapping[str, MaterialDataSet], options: SamplingOptions | None = None,
                  evaluate: Evaluation | None = None, log: Callable[[str], None] = print, *,
                  run_options: Mapping[str, Any] | None = None) -> None:
         self.workdir = Path(workdir)
         self.simulate = simulate
-        self.regions = dict(regions)
-        missing = set(initial) ^ set(self.regions)
+        self.sampling = dict(sampling)
+        missing = set(initial) ^ set(self.sampling)
         if missing:
-            raise ValueError(f"initial data sets and regions must name the same regions; mismatch: {sorted(missing)}")
+            raise ValueError(f"initial data sets and sampling must name the same regions; mismatch: {sorted(missing)}")
         self.initial = dict(initial)
         self.options = options or SamplingOptions()
         self.evaluate = evaluate
@@ -164,7 +164,7 @@ class AdaptiveSampling:
         and experiment cap, and the caller's ``run_options``."""
         opt = self.options
         regions = {}
-        for name, rs in sorted(self.regions.items()):
+        for name, rs in sorted(self.sampling.items()):
             control = "callable (see the caller's options)" if callable(rs.control) else \
                 np.asarray(rs.control, dtype=bool).tolist()
             regions[name] = {"oracle": rs.oracle.name, "metric": rs.metric.C.tolist(), "control": control,
@@ -271,9 +271,9 @@ class AdaptiveSampling:
         failed: list[dict[str, Any]] = []
         (self.iteration_dir(k) / "responses").mkdir(exist_ok=True)
         for r, name in enumerate(results.region_names):
-            if name not in self.regions:
+            if name not in self.sampling:
                 raise ValueError(f"the DD results have a region {name!r} without a RegionSampling")
-            rs = self.regions[name]
+            rs = self.sampling[name]
             metric = results.metric(name)
             if not np.allclose(metric.C, rs.metric.C, rtol=1e-12, atol=0.0):
                 raise ValueError(f"iteration {k}: the DD run {results.path} used another metric in region "
