@@ -261,7 +261,7 @@ class AdaptiveSampling:
 
     def _expand(self, k: int, results: DDResults, cov: Coverage, datasets: dict[str, MaterialDataSet]):
         """Cluster, run the experiments and expand the data sets of every sampled region.
-        Returns (data sets, clusters, experiments, points added, analysis arrays, failures)."""
+        Returns (data sets, clusters, experiments, points added, clusterings by region, failures)."""
         opt = self.options
         eps = results.cell_field("eps")   # (steps, cells, ncomp)
         sig = results.cell_field("sig")
