@@ -378,7 +378,7 @@ def test_variants_agree_on_one_and_two_ranks(tmp_path):
     switching from force to displacement control: serial and 2-rank runs agree."""
     if not MPIEXEC.exists():
         pytest.skip("mpiexec of the mpich wheel not found")
-    env = os.environ | {"OMP_NUM_THREADS": "1", "PYTHONPATH": str(HERE)}
+    env = os.environ | {"OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([str(HERE), str(HERE.parent)])}
     out = {}
     for n in (1, 2):
         path = tmp_path / f"ranks{n}.npz"
