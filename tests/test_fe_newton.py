@@ -17,7 +17,7 @@ import pytest
 from dolfinx import mesh
 from mpi4py import MPI
 
-from support import BOTTOM, LATERAL, TOP, tagged_box, vector_space
+from support import BOTTOM, LATERAL, TOP, tagged_box, triaxial_bcs, vector_space
 
 from ddfenics.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
 from ddfenics.dataset import MaterialDataSet
@@ -34,16 +34,6 @@ from ddfenics.triaxial import TriaxialTest
 P0 = 100.0                                    # kPa, isotropic consolidation
 SIG0 = isotropic_stress(P0)
 TRIAXIAL = np.array([1, 1, 0, 1, 1, 1], bool)  # eps_zz controlled, the other stresses held
-
-
-def triaxial_conditions(height: float, eps_a, tol: float = 1e-8):
-    """Bottom u_z = 0, pins on the bottom lines x = 0 (u_x) and y = 0 (u_y), top u_z =
-    -eps_a(t) H, constant lateral pressure P0 (which, with the supports, equilibrates -P0 I)."""
-    dirichlet = [Dirichlet(BOTTOM, 0.0, component=2),
-                 Dirichlet(TOP, lambda t: -eps_a(t) * height, component=2),
-                 Dirichlet(lambda x: (np.abs(x[0]) < tol) & (np.abs(x[2]) < tol), 0.0, component=0),
-                 Dirichlet(lambda x: (np.abs(x[1]) < tol) & (np.abs(x[2]) < tol), 0.0, component=1)]
-    return dirichlet, [Pressure(LATERAL, P0)]
 
 
 # ---------------------------------------------------------------------------- (a) elastic range
@@ -93,8 +83,8 @@ def test_homogeneous_triaxial_equals_the_material_driver():
     H, n, deps = 2.0, 10, 0.005
     msh, ct, ft = create_box(MPI.COMM_WORLD, 1.0, 1.0, H, 2, 2, 4)
     model = DruckerPrager()
-    dirichlet, loads = triaxial_conditions(H, lambda t: deps * t)
-    fe = ConstitutiveFE(vector_space(msh), model, dirichlet, loads, ft, ct, initial_stress=SIG0)
+    dirichlet, loads = triaxial_bcs(H, lambda t: deps * t, P0)
+    fe = ConstitutiveFE(vector_space(msh), model, dirichlet, loads, facet_tags=ft, cell_tags=ct, initial_stress=SIG0)
     assert np.abs(fe.residual()).max() <= 1e-12 * P0    # -P0 I is equilibrated at t = 0
     inc = np.zeros((n, 6))
     inc[:, 2] = -deps
@@ -125,9 +115,9 @@ def band_run():
     from meshes import COARSE, BAND, OUTSIDE, BandSpec, create_cylinder
 
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
-    dirichlet, loads = triaxial_conditions(H_CYL, lambda t: EPS_MAX * t)
+    dirichlet, loads = triaxial_bcs(H_CYL, lambda t: EPS_MAX * t, P0)
     fe = ConstitutiveFE(vector_space(msh), [DruckerPrager(), DruckerPrager(friction_angle=30.0)],
-                        dirichlet, loads, ft, ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0)
+                        dirichlet, loads, facet_tags=ft, cell_tags=ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0)
     history = [(0.0, fe.reactions.copy(), fe.u.x.petsc_vec.copy())]
     steps = []
     for k in range(1, N_STEPS + 1):
@@ -182,9 +172,9 @@ def _band_cylinder_fe(**options):
     from meshes import COARSE, BAND, OUTSIDE, BandSpec, create_cylinder
 
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
-    dirichlet, loads = triaxial_conditions(H_CYL, lambda t: 0.01 * t)
+    dirichlet, loads = triaxial_bcs(H_CYL, lambda t: 0.01 * t, P0)
     return ConstitutiveFE(vector_space(msh), [DruckerPrager(), DruckerPrager(friction_angle=30.0)],
-                          dirichlet, loads, ft, ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0,
+                          dirichlet, loads, facet_tags=ft, cell_tags=ct, region_tags=[OUTSIDE, BAND], initial_stress=SIG0,
                           **options)
 
 
@@ -214,7 +204,7 @@ def test_user_errors_are_clear():
     # starting at the axial stage from the consolidated state works
     test = TriaxialTest(height=H, top_area=1.0, p0=P0, n_axial=2)
     dirichlet, loads = test.conditions()
-    fe = ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, initial_stress=SIG0)
+    fe = ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, initial_stress=SIG0)
     with pytest.raises(NotImplementedError, match="force-controlled platen"):
         fe.solve(1.0)
     fe.solve(1.5)
@@ -222,17 +212,17 @@ def test_user_errors_are_clear():
     with pytest.raises(ValueError, match="forward in time"):
         fe.solve(1.2)
     with pytest.raises(ValueError, match="2 models but 1 region tags"):
-        ConstitutiveFE(V, [DruckerPrager(), DruckerPrager()], dirichlet, loads, ft)
+        ConstitutiveFE(V, [DruckerPrager(), DruckerPrager()], dirichlet, loads, facet_tags=ft)
     with pytest.raises(ValueError, match="region 0: initial stress .* outside the elastic domain"):
-        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, initial_stress=[-100, -100, -900, 0, 0, 0])
+        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, initial_stress=[-100, -100, -900, 0, 0, 0])
     with pytest.raises(ValueError, match="initial_stress must be"):
-        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, initial_stress=[-100, -100])
+        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, initial_stress=[-100, -100])
     with pytest.raises(ValueError, match="region_tags or points, not both"):
-        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, region_tags=[1], points=fe.points)
+        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, region_tags=[1], points=fe.points)
     with pytest.raises(ValueError, match="differs from the points' degree"):
-        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, ft, points=fe.points, quadrature_degree=4)
+        ConstitutiveFE(V, DruckerPrager(), dirichlet, loads, facet_tags=ft, points=fe.points, quadrature_degree=4)
     with pytest.raises(ValueError, match="need cell_tags"):
-        ConstitutiveFE(V, [DruckerPrager(), DruckerPrager()], dirichlet, loads, ft, region_tags=[1, 2])
+        ConstitutiveFE(V, [DruckerPrager(), DruckerPrager()], dirichlet, loads, facet_tags=ft, region_tags=[1, 2])
 
 
 # ---------------------------------------------------------------------------- localisation
@@ -280,8 +270,9 @@ def test_softening_band_localises_in_the_direct_fe_solution():
 
     materials = _workflow_materials("localise")
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
-    dirichlet, loads = triaxial_conditions(H_CYL, lambda t: 0.15 * t)
-    fe = ConstitutiveFE(vector_space(msh), [materials["outside"], materials["inside"]], dirichlet, loads, ft, ct,
+    dirichlet, loads = triaxial_bcs(H_CYL, lambda t: 0.15 * t, P0)
+    fe = ConstitutiveFE(vector_space(msh), [materials["outside"], materials["inside"]], dirichlet, loads,
+                        facet_tags=ft, cell_tags=ct,
                         region_tags=[OUTSIDE, BAND], initial_stress=SIG0, max_halvings=8)
     eps0, inside, w = fe.strain.copy(), fe.points.region == 1, fe.points.weights
     ratios, reactions, halvings = [], [], []

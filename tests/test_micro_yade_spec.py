@@ -13,8 +13,10 @@ from ddfenics.oracle import Oracle
 from ddfenics.response import ResponsePath
 from micro_yade import DivergenceError, JobError, SpecError, YadeUnitCellOracle, write_job
 from micro_yade.cell import pathio
-from micro_yade.cell.spec import cell_key, normalise_job
-from micro_yade.jobs import check_response, read_job, yade_command
+from micro_yade.cell.control import SegmentTargets
+from micro_yade.cell.spec import EXIT_CODES, cell_key, normalise_job
+from micro_yade.jobs import EXIT_KINDS, check_response, classify, job_paths, read_job, yade_command
+from micro_yade.runner import Launch
 
 BASE = {"format": "micro-yade-job", "format_version": 1, "task": "prepare"}
 
@@ -117,8 +119,6 @@ def test_cell_side_path_reader_agrees_with_ddfenics(tmp_path):
     p = pathio.read_loading_path(tmp_path / "p.json")
     assert np.array_equal(p.increments, inc) and np.array_equal(p.stress_controlled, mask)
     assert p.metadata == {"cluster": 3}
-    ref = LoadingPath(inc, mask)
-    assert np.array_equal(p.segment_starts(), ref.segment_starts())
 
 
 @pytest.mark.parametrize("edit, words", [
@@ -183,3 +183,58 @@ def test_job_errors_survive_pickling():
     f = pickle.loads(pickle.dumps(e))
     assert (f.kind, f.returncode, f.stderr_tail, f.attempts) == ("killed", -9, "tail", 2)
     assert "signal" not in str(f) and "boom" in str(f) and "tail" in str(f)
+
+
+def test_mixed_control_targets_are_cumulative_within_a_segment():
+    """docs/formats.md: target[k, i] = x[s, i] + sum_{j=s..k} increments[j, i], with x the
+    achieved stress or strain at row s, the start of the segment (values by hand)."""
+    inc = np.array([[1.0, 10.0], [2.0, 20.0], [4.0, 40.0]])
+    mask = np.array([[False, True], [False, True], [True, True]])   # component 0 switches at k = 2
+    t = SegmentTargets(inc, mask)
+    assert t.starts.tolist() == [[0, 0], [0, 0], [2, 0]]
+    strain = np.array([[0.5, 0.0], [1.4, 0.0], [3.6, 0.0]])        # achieved rows 0..2 (off target)
+    stress = np.array([[-1.0, -100.0], [0.0, -91.0], [7.0, -69.0]])
+    assert t.target(0, strain, stress).tolist() == [0.5 + 1.0, -100.0 + 10.0]
+    assert t.target(1, strain, stress).tolist() == [0.5 + 3.0, -100.0 + 30.0]     # not 1.4 + 2.0
+    assert t.target(2, strain, stress).tolist() == [7.0 + 4.0, -100.0 + 70.0]     # stress at row 2
+    assert t.new_segment(2).tolist() == [True, False]
+    # lists of rows (the unit cell's recorder) and the host's LoadingPath give the same targets
+    assert t.target(2, strain.tolist(), stress.tolist()).tolist() == [11.0, -30.0]
+    pad = lambda a: np.pad(a, ((0, 0), (0, 1)))                     # a 3-component path
+    host = LoadingPath(pad(inc), pad(mask)).targets()
+    assert host.target(1, pad(strain), pad(stress)).tolist() == [3.5, -70.0, 0.0]
+
+
+def _finished_run_path_job(folder, stress):
+    """A run_path job folder as YADE leaves it after an 'ok' exit, with the given stress rows."""
+    job = write_job(folder, "run_path", {"shape": "spheres"}, loading_path=LoadingPath(np.full((2, 6), 1e-3),
+                    np.zeros(6, bool)), cell_sha256="0" * 64)
+    spec = read_job(job)
+    paths = job_paths(job, spec)
+    strain = np.zeros((3, 6))
+    pathio.write_response(str(paths["response"]), strain, stress, {"status": "ok"},
+                          free_energy=np.zeros(3), dissipation=np.zeros(3))
+    paths["status"].write_text(json.dumps({"status": "ok", "kind": "ok"}))
+    return job, spec, paths
+
+
+@pytest.mark.parametrize("folder", ["plain", "NaN_in_the_name"])
+def test_a_response_with_nan_is_a_divergence_and_a_name_is_not(tmp_path, folder):
+    """The kind comes from the error's type, not its text: a NaN row is 'diverged' (retried
+    with half the time step); a job folder named 'NaN...' with a bad shape is not."""
+    stress = np.full((3, 6), -100.0)
+    stress[2, 1] = np.nan
+    job, spec, paths = _finished_run_path_job(tmp_path / folder, stress)
+    res = classify(job, spec, paths, Launch(0, False, 1.0, ""), 1)
+    assert isinstance(res.error, DivergenceError) and res.error.kind == "diverged"
+    job, spec, paths = _finished_run_path_job(tmp_path / folder / "other", np.full((3, 6), -100.0))
+    np.savez(paths["response"], **(dict(np.load(paths["response"])) | {"free_energy": np.zeros(2)}))
+    res = classify(job, spec, paths, Launch(0, False, 1.0, ""), 1)
+    assert res.error.kind == "invalid_result" and not isinstance(res.error, DivergenceError)
+
+
+def test_exit_codes_are_read_back_as_the_job_wrote_them():
+    """One table (micro_yade.cell.spec.EXIT_CODES) for the cell's exit and the host's reading."""
+    assert EXIT_CODES["ok"] == 0 and len(set(EXIT_CODES.values())) == len(EXIT_CODES)
+    assert {EXIT_CODES[kind]: kind for kind in EXIT_KINDS.values()} == EXIT_KINDS
+    assert set(EXIT_KINDS.values()) == set(EXIT_CODES) - {"ok"}

@@ -19,6 +19,7 @@ from ddfenics.reference import ErrorHistory, LinearElasticFE
 from ddfenics.response import ResponsePath
 from ddfenics.results import DDResults
 from ddfenics.run import run_dd
+from ddfenics.sampling.analysis import Analysis
 from ddfenics.sampling.clustering import Clustering, path_distance_matrix
 from ddfenics.sampling.coverage import Coverage
 from ddfenics.sampling.experiments import control_mask, state_path
@@ -120,7 +121,7 @@ def test_run_dd_passes_the_update_on(tmp_path):
     assert not (tmp_path / "bad" / "results.h5").exists()
 
 
-def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=None):
+def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=None, sampling_metric=METRIC):
     V, ft, test, bcs, loads = _small_case()
     times = test.times()
 
@@ -149,7 +150,7 @@ def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=N
     centres = [test.exact_elastic(E, NU, t)[0] for t in (1.0, 1.6)]
     init = MaterialDataSet(*_elastic(np.concatenate([c + rng.normal(scale=0.015, size=(25, 6)) for c in centres])))
     mask = control_mask("zz")
-    regions = {"m": RegionSampling(LinearElasticOracle(E, NU), METRIC,
+    regions = {"m": RegionSampling(LinearElasticOracle(E, NU), sampling_metric,
                                    lambda it, step: np.ones(6, bool) if times[step] <= 1 else mask)}
     opts = SamplingOptions(max_iterations=iterations,
                            clustering=Clustering(radius_factor=radius_factor, min_samples_fraction=0.05))
@@ -169,13 +170,44 @@ def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
     assert eu[-1] < eu[0] / 3 and es[-1] < es[0] / 1.8
     assert rec[-1]["database_size"] > rec[0]["database_size"]
     # representatives come from poorly covered samples and are cluster members nearest the mean
-    a = np.load(loop.iteration_dir(0) / "analysis.npz")
-    reps, samples = a["m_representatives"], a["m_samples"]
+    a = Analysis.load(loop.iteration_dir(0) / "analysis.npz")
+    reps, samples = a.by_region["m"].representatives, a.by_region["m"].samples
     assert len(reps) == rec[0]["n_experiments"] > 0
-    assert np.all(a["poorly_covered"][reps]) and np.all(np.isin(reps, samples))
+    assert np.all(a.poorly_covered[reps]) and np.all(np.isin(reps, samples))
     # the experiments' responses were appended with provenance of iteration 0
     ds1 = load_datasets(loop.iteration_dir(1) / "datasets.h5")["m"]
     assert ds1.provenance[-1]["iteration"] == 0 and ds1.provenance[-1]["source"] == "oracle:linear_elastic"
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    (dict(threshold="mean"), "threshold must be 'median', 'q<quantile>' or a number, got 'mean'"),
+    (dict(threshold="q1.5"), r"threshold quantile must lie in \[0, 1\], got 'q1.5'"),
+    (dict(threshold="qx"), r"threshold quantile must lie in \[0, 1\], got 'qx'"),
+    (dict(threshold=-1.0), "threshold must be a non-negative number, got -1.0"),
+    (dict(volume_weight="volume"), "volume_weight must be 'relative' or 'absolute', got 'volume'"),
+    (dict(global_distance_tol=float("nan")), "global_distance_tol must be a non-negative number"),
+    (dict(duplicate_tolerance=-1e-9), "duplicate_tolerance must be a non-negative number"),
+    (dict(mode="paths"), "mode must be 'state' or 'path', got 'paths'"),
+    (dict(max_iterations=0), "max_iterations must be >= 1, got 0"),
+])
+def test_sampling_options_are_checked_when_made(kwargs, words):
+    """A bad option fails at construction, not after the first DD run (issue 16, item 4)."""
+    with pytest.raises(ValueError, match=words):
+        SamplingOptions(**kwargs)
+
+
+def test_sampling_options_are_frozen():
+    opts = SamplingOptions(threshold="q0.75")
+    with pytest.raises(AttributeError):
+        opts.threshold = "median"
+
+
+def test_sampling_refuses_a_metric_other_than_the_dd_runs(tmp_path):
+    """The clustering and the duplicate check use the metric stored in the results file; a
+    RegionSampling that declares another one is refused, naming the region and the file."""
+    loop = _loop(tmp_path / "m", iterations=2, sampling_metric=Metric.isotropic(2 * E, NU))
+    with pytest.raises(ValueError, match=r"iteration 0: the DD run .*results\.h5 used another metric in region 'm'"):
+        loop.run()
 
 
 def test_interrupted_run_resumes_to_the_same_result(tmp_path):
@@ -204,20 +236,23 @@ def test_elastic_oracle_follows_mixed_control():
 
 
 def test_representative_path_is_closest_to_the_time_averaged_cluster_path():
-    rng = np.random.default_rng(5)
-    base = np.cumsum(rng.normal(size=(1, 8, 12)), axis=1)
-    paths = np.concatenate([base + rng.normal(scale=0.01, size=(40, 8, 12)),
-                            base + 5 + rng.normal(scale=0.01, size=(30, 8, 12))])
-    dist = np.full(len(paths), 1.0)
-    c = Clustering(radius=0.2, min_samples=5).fit(paths, dist)
-    assert c.n_clusters == 2
-    D = path_distance_matrix(paths)
-    for rep, lab in zip(c.representatives, c.representative_label):
-        members = np.flatnonzero(c.labels == lab)
-        mean_path = paths[members].mean(axis=0)  # time-wise average of the member paths
-        to_mean = np.sqrt(((paths[members] - mean_path) ** 2).sum(axis=(1, 2)))
-        assert rep == members[np.argmin(to_mean)]
-        assert np.all(D[rep, members] < 0.2 * 2)
+    """Paths built so that the answer is known (§4.2.5): in cluster 0, path 4 is nearest the
+    time-averaged cluster path, path 5 nearest it at the last step only (it strays at the
+    steps before); in cluster 1, path 8 is the centre of a symmetric set."""
+    steps, dim = 8, 12
+    base = np.cumsum(np.random.default_rng(5).normal(size=(steps, dim)), axis=0)
+    e = np.eye(dim)
+    stray = np.zeros((steps, dim))
+    stray[:-1] = 0.2 * e[4]
+    paths = np.stack([base + 0.03 * e[1], base - 0.03 * e[1], base + 0.03 * e[2], base - 0.03 * e[2],
+                      base + 0.01 * e[3], base + stray,
+                      base + 5 + 0.05 * e[1], base + 5 - 0.05 * e[1], base + 5, base + 5 + 0.05 * e[2],
+                      base + 5 - 0.05 * e[2]])
+    c = Clustering(radius=1.0, min_samples=3).fit(paths, np.ones(len(paths)))
+    assert c.labels.tolist() == [0] * 6 + [1] * 5
+    assert c.representatives.tolist() == [4, 8] and c.representative_label.tolist() == [0, 1]
+    D = path_distance_matrix(paths)                       # eq. (25) by hand for one pair
+    assert D[5, 4] == pytest.approx(np.sqrt(7 * 0.2**2 + steps * 0.01**2), rel=1e-12)
 
 
 def test_resume_with_changed_options_is_refused_and_a_damaged_summary_rebuilt(tmp_path):

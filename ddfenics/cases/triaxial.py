@@ -24,6 +24,7 @@ from typing import Any
 from .. import fem_utils  # noqa: F401,I001  (dolfinx_solver first)
 import numpy as np
 from dolfinx import fem, mesh as dmesh
+from meshes.tags import BAND, OUTSIDE
 
 from .. import plotting
 from ..admissible import Admissibility
@@ -38,11 +39,13 @@ from ..projection import Region
 from ..response import ResponsePath
 from ..results import DDResults
 from ..run import run_dd
-from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, macroscopic_response
-from .experiments import control_mask
-from .orchestrator import AdaptiveSampling
+from ..sampling.analysis import FILENAME as ANALYSIS_FILE, Analysis
+from ..sampling.experiments import control_mask
+from ..sampling.orchestrator import AdaptiveSampling
+from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, macroscopic_response, rigid_body_pins
 
-REGION_TAGS = {"outside": 1, "inside": 2}
+#: region name -> cell tag of the band mesh (:mod:`meshes.tags`)
+REGION_TAGS = {"outside": OUTSIDE, "inside": BAND}
 
 
 def history_path(component: str, n: int, total: float) -> LoadingPath:
@@ -127,8 +130,7 @@ class TriaxialCase:
         consolidated state sigma = -p0 I is the initial material state)."""
         return ([Dirichlet(BOTTOM, 0.0, component=2),
                  Dirichlet(TOP, lambda t: -self.eps_a * t * self.height, component=2),
-                 Dirichlet(lambda x: (np.abs(x[0]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=0),
-                 Dirichlet(lambda x: (np.abs(x[1]) < 1e-8) & (np.abs(x[2]) < 1e-8), 0.0, component=1)],
+                 *rigid_body_pins()],
                 [Pressure(LATERAL, self.p0)])
 
     def problem(self, datasets: Mapping[str, MaterialDataSet], shared: bool = False) -> DDProblem:
@@ -205,37 +207,37 @@ class TriaxialCase:
                 ref = None if reference is None else (ea, np.asarray(reference[quantity]))
                 plotting.plot_curves(curves, out / f"{fig}_{quantity}.png", r"$\epsilon_a$", label, ref,
                                      reference_label=reference_label)
-        dists = [np.load(loop.iteration_dir(k) / "analysis.npz")["coverage_distance"] for k in its]
+        dists = [Analysis.load(loop.iteration_dir(k) / ANALYSIS_FILE).distance for k in its]
         plotting.plot_distance_distributions(dists, out / "fig13a_path_distances.png", "element path distance")
         plotting.plot_global_distance(its, [r["global_distance"] for r in records], out / "fig13b_global_distance.png")
         self._clustered_paths(loop, its, out / "fig10_clustered_paths.png")
         last = DDResults(loop.iteration_dir(its[-1]) / "results.h5")
         cell_x = last.cell_average(last.x)
-        es = deviatoric_strain(last.cell_mean("eps", last.n_steps - 1))
+        es = deviatoric_strain(last.cell_field("eps", last.n_steps - 1))
         plotting.plot_localisation(cell_x, es, out / "fig8b_localisation.png",
                                    f"deviatoric strain, iteration {its[-1] + 1}, eps_a = {ea[-1]:.0%}")
 
     def _clustered_paths(self, loop: AdaptiveSampling, its: list[int], path: Path) -> None:
         """Fig. 10 for the first iteration whose analysis found clusters (else the first)."""
-        analyses = {k: np.load(loop.iteration_dir(k) / "analysis.npz") for k in its
-                    if (loop.iteration_dir(k) / "analysis.npz").exists()}
+        analyses = {k: Analysis.load(loop.iteration_dir(k) / ANALYSIS_FILE) for k in its
+                    if (loop.iteration_dir(k) / ANALYSIS_FILE).exists()}
         if not analyses:
             return
         with_clusters = [k for k, a in analyses.items()
-                         if any(a[f"{n}_labels"].max(initial=-1) >= 0 for n in self.regions if f"{n}_labels" in a)]
+                         if any(a.by_region[n].n_clusters > 0 for n in self.regions if n in a.by_region)]
         k = with_clusters[0] if with_clusters else min(analyses)
         res, a = DDResults(loop.iteration_dir(k) / "results.h5"), analyses[k]
-        eps, sig = res.cell_mean("eps"), res.cell_mean("sig")
+        eps, sig = res.cell_field("eps"), res.cell_field("sig")
         pe, ps, lab, offset = [], [], [], 0
         for name in self.regions:
-            if f"{name}_samples" not in a:
+            if name not in a.by_region:
                 continue
-            cells = a["coverage_cell"][a[f"{name}_samples"]]
+            cells = a.cell[a.by_region[name].samples]
             pe.append(eps[:, cells].transpose(1, 0, 2))
             ps.append(sig[:, cells].transpose(1, 0, 2))
-            labels = a[f"{name}_labels"]
+            labels = a.by_region[name].labels
             lab.append(np.where(labels >= 0, labels + offset, -1))
-            offset += int(labels.max(initial=-1)) + 1
+            offset += a.by_region[name].n_clusters
         if pe:
             plotting.plot_paths(np.concatenate(pe), np.concatenate(ps), np.concatenate(lab), path,
                                 f"poorly covered paths, iteration {k + 1}: {offset} cluster(s), noise in grey")
