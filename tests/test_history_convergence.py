@@ -18,7 +18,7 @@ from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
 from ddfenics.metric import Metric
 from ddfenics.reference import relative_l2_point_error
-from ddfenics.sampling.triaxial_case import TriaxialCase
+from ddfenics.cases.triaxial import TriaxialCase
 from ddfenics.solver import DDSolver
 from meshes import BandSpec, create_cylinder
 
