@@ -9,7 +9,8 @@ factorise + solve on the same mesh. The problem: cylinder between rough platens 
 displacements fixed at the bottom, top moved down by 5 % with no lateral slip) under 10 kPa
 cell pressure, so that the stress field is heterogeneous.
 
-    OMP_NUM_THREADS=1 .venv/bin/python bench/dd_iteration.py [--json] [--quick]
+    OMP_NUM_THREADS=1 .venv/bin/python bench/dd_iteration.py [--json] [--quick] [--meshes refined-2x]
+        [--sizes 1e4,1e5] [--no-screening] [--workers 2]
 """
 
 from __future__ import annotations
@@ -39,13 +40,14 @@ METRIC = Metric.isotropic(E, NU)
 MESHES = {"paper": (0.15, 0.14), "refined-2x": (0.075, 0.07), "refined-4x": (0.0375, 0.035)}
 
 
-def _problem(msh, ft, data, backend: str = "pykdtree"):
+def _problem(msh, ft, data, backend: str = "pykdtree", **options):
     V = fem.functionspace(msh, ("Lagrange", 1, (3,)))
     bcs = [Dirichlet(1, 0.0), Dirichlet(2, lambda t: [0.0, 0.0, -0.05 * H * t])]
-    return DDProblem(V, [Region(data, METRIC)], bcs, [Pressure(3, 10.0)], facet_tags=ft, search_backend=backend)
+    return DDProblem(V, [Region(data, METRIC)], bcs, [Pressure(3, 10.0)], facet_tags=ft, search_backend=backend,
+                     **options)
 
 
-def bench_mesh(name: str, h_xy: float, h_z: float, sizes_N, warm_iterations: int) -> dict:
+def bench_mesh(name: str, h_xy: float, h_z: float, sizes_N, warm_iterations: int, **options) -> dict:
     msh, _, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z)
     dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)))
     t0 = time.perf_counter()
@@ -69,7 +71,7 @@ def bench_mesh(name: str, h_xy: float, h_z: float, sizes_N, warm_iterations: int
           f"elastic assemble+factorise+solve {elastic['total_s']:.3f} s", flush=True)
     for N in sizes_N:
         e = np.random.default_rng(0).uniform(lo - pad, hi + pad, size=(N, 6))
-        pb = _problem(msh, ft, MaterialDataSet(e, e @ METRIC.C.T))
+        pb = _problem(msh, ft, MaterialDataSet(e, e @ METRIC.C.T), **options)
         solver = DDSolver(pb, max_iterations=1, seed=0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
@@ -95,10 +97,20 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print the results as JSON at the end")
     ap.add_argument("--quick", action="store_true", help="two meshes, N up to 1e5")
     ap.add_argument("--warm-iterations", type=int, default=10)
+    ap.add_argument("--meshes", help=f"comma-separated subset of {','.join(MESHES)}")
+    ap.add_argument("--sizes", help="comma-separated data set sizes, e.g. 1e4,1e5")
+    ap.add_argument("--no-screening", action="store_true", help="search every point (DDProblem(search_screening=False))")
+    ap.add_argument("--workers", type=int, help="search threads (DDProblem search_workers; default: its default)")
     args = ap.parse_args()
     meshes = dict(list(MESHES.items())[:2]) if args.quick else MESHES
+    if args.meshes:
+        meshes = {n: MESHES[n] for n in args.meshes.split(",")}
     sizes = [10**3, 10**4, 10**5] if args.quick else [10**3, 10**4, 10**5, 10**6]
-    res = [bench_mesh(n, *h, sizes, args.warm_iterations) for n, h in meshes.items()]
+    if args.sizes:
+        sizes = [int(float(x)) for x in args.sizes.split(",")]
+    options = {"search_screening": not args.no_screening} | ({} if args.workers is None else
+                                                              {"search_workers": args.workers})
+    res = [bench_mesh(n, *h, sizes, args.warm_iterations, **options) for n, h in meshes.items()]
     for r in res:
         Ns = [d["N"] for d in r["data"]]
         s = [d["warm_mean"]["search"] for d in r["data"]]

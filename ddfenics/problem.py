@@ -43,6 +43,8 @@ class DDProblem:
     linear_solver : "mumps-lu" (default), "mumps-cholesky", "cg-gamg".
     search_backend : nearest-neighbour backend (``ddfenics.search.BACKENDS``).
     search_workers : threads per search query (keep 1 under MPI).
+    search_screening : search only the material points not proven to keep their nearest
+        data point (exact; :meth:`~ddfenics.projection.DataProjection.project`).
     tie_tolerance : relative distance within which data points tie (see
         :mod:`ddfenics.projection`); 0 leaves ties to round-off.
     history : an :class:`~ddfenics.admissible.Admissibility` rule makes the problem history
@@ -60,7 +62,7 @@ class DDProblem:
                  dirichlet: Sequence[Dirichlet] = (), loads: Sequence[Traction | Pressure | BodyForce] = (), *,
                  facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
                  quadrature_degree: int | None = None, linear_solver: str = "mumps-lu",
-                 search_backend: str = DEFAULT_BACKEND, search_workers: int = 1,
+                 search_backend: str = DEFAULT_BACKEND, search_workers: int = 1, search_screening: bool = True,
                  tie_tolerance: float = 1e-8, history: Admissibility | None = None,
                  initial_state: Sequence[int] | np.ndarray | None = None,
                  local_convex: LocalConvex | None = None) -> None:
@@ -93,7 +95,8 @@ class DDProblem:
                 raise ValueError("initial_state is only meaningful with history=Admissibility(...)")
             if local_convex is None:
                 self.projection = DataProjection(regions, self.points.region, backend=search_backend,
-                                                 workers=search_workers, tie_tolerance=tie_tolerance)
+                                                 workers=search_workers, tie_tolerance=tie_tolerance,
+                                                 screening=search_screening)
             else:
                 self.projection = LocalConvexProjection(regions, self.points.region, local_convex,
                                                         backend=search_backend, workers=search_workers,

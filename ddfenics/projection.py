@@ -37,7 +37,7 @@ import numpy as np
 
 from .dataset import MaterialDataSet
 from .metric import Metric
-from .search import DEFAULT_BACKEND, build_index, nearest
+from .search import BLOCK_ROWS, DEFAULT_BACKEND, build_index, nearest
 from .states import MaterialStates, StateKey, same_state_radius
 
 
@@ -65,7 +65,43 @@ class Region:
                              f"the metric {self.metric.ncomp}")
 
 
-def row_groups(key: np.ndarray, tol: float, block: int = 65536) -> np.ndarray:
+#: screening: a search bounded by the distance u to the current assignment is extended by
+#: GAP_REACH times the point's last step (at most GAP_REACH_CAP u), so that it finds the
+#: second-nearest state of a point about to settle, and the gap that proves it settled
+GAP_REACH, GAP_REACH_CAP = 4.0, 0.25
+
+
+class RowView:
+    """A read-only (n, dim) table of rows made on demand: ``view[rows]`` is
+    ``fn(data_index[rows])`` for an integer array, a slice or an integer, so a derived
+    table (the whitened data, the state keys) costs no memory until rows are read.
+
+    fn : maps an (m,) array of data indices to an (m, dim) array, row by row (its rows must
+        not depend on which other rows are asked with them: the whitening is).
+    n, dim : the shape; data_index : the data index of every row (default 0 ... n-1).
+    """
+
+    def __init__(self, fn: Callable[[np.ndarray], np.ndarray], n: int, dim: int,
+                 data_index: np.ndarray | None = None) -> None:
+        self._fn = fn
+        self.shape = (int(n), int(dim))
+        self._data_index = data_index
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, rows: slice | int | np.ndarray) -> np.ndarray:
+        if isinstance(rows, slice):
+            idx = np.arange(*rows.indices(self.shape[0])) if self._data_index is None else self._data_index[rows]
+            return self._fn(idx)
+        rows = np.asarray(rows, dtype=np.int64)
+        flat = rows.reshape(-1)   # always 2-D through fn: the same rounding for every shape asked
+        if self._data_index is not None:
+            flat = self._data_index[flat]
+        return self._fn(flat).reshape(*rows.shape, self.shape[1])
+
+
+def row_groups(key: np.ndarray | RowView, tol: float, block: int = BLOCK_ROWS) -> np.ndarray:
     """For every row, the index of the first row equal to it after rounding to ``tol``.
 
     Rows are hashed block by block (64-bit random projection of the rounded row), so the
@@ -99,10 +135,13 @@ class DataProjection:
     backend : search backend (:data:`ddfenics.search.BACKENDS`).
     workers : threads per query (keep 1 under MPI).
     tie_tolerance : relative distance within which two data points count as equally near.
+    screening : search only the points not proven to keep their nearest data point
+        (:meth:`_proven`; exact, the same results as without).
     """
 
     def __init__(self, regions: Sequence[Region], point_region: np.ndarray, *,
-                 backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8) -> None:
+                 backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8,
+                 screening: bool = True) -> None:
         if not 0.0 <= tie_tolerance < 1e-2:
             raise ValueError(f"tie_tolerance must lie in [0, 0.01), got {tie_tolerance}")
         self.tie_tolerance = float(tie_tolerance)
@@ -110,26 +149,45 @@ class DataProjection:
         self.point_region = np.asarray(point_region)
         self.ncomp = self.regions[0].metric.ncomp
         self._members = [np.flatnonzero(self.point_region == r) for r in range(len(self.regions))]
-        self._z = [r.metric.whiten(r.dataset.strain, r.dataset.stress) for r in self.regions]
+        #: per region: the whitened data points (eq. 8 Euclidean), made row by row when read
+        self._z = [RowView(self._whitener(r), len(r.dataset), 2 * self.ncomp) for r in self.regions]
         self._state_key = [self._key_of(r) for r in self.regions]
         #: per region: the same-state radius, the group (first equal data point) of every data
         #: point, and the data indices of the distinct states (duplicates are searched once)
         self._same, self._group = [], []
         for r in range(len(self.regions)):
             key = self._keys(r)
-            self._same.append(same_state_radius(key))
+            self._same.append(same_state_radius(key, block=BLOCK_ROWS))
             self._group.append(row_groups(key, self._same[-1]))
         self._rep = [np.unique(g) for g in self._group]
-        self._index = [build_index(z[rep], backend, workers) for z, rep in zip(self._z, self._rep)]
+        self.screening = bool(screening)
+        #: points searched by the last :meth:`project` (the others were proven unchanged)
+        self.searched = 0
+        M, dim = self.point_region.shape[0], 2 * self.ncomp
+        #: per point, for the screening: the last query searched, the nearest data point
+        #: found, its distance, a lower bound of the distance to the second-nearest distinct
+        #: state, and the query of the last call
+        self._searched, self._seen = np.zeros((M, dim)), np.full((M, dim), np.nan)
+        self._first = np.zeros(M, dtype=np.int64)
+        self._d1, self._d2 = np.full(M, np.inf), np.zeros(M)
+        self._index = [build_index(RowView(self._whitener(reg), rep.size, 2 * self.ncomp, rep), backend, workers)
+                       for reg, rep in zip(self.regions, self._rep)]
 
     # ------------------------------------------------------------------ same states
     def _key_of(self, region: Region) -> StateKey:
         """What makes two data points the same state: (eps, sig) (:mod:`ddfenics.states`)."""
         return StateKey(region.metric)
 
-    def _keys(self, r: int) -> np.ndarray:
-        """The state keys of region ``r``'s data points."""
-        return self._state_key[r].of_dataset(self.regions[r].dataset)
+    @staticmethod
+    def _whitener(region: Region) -> Callable[[np.ndarray], np.ndarray]:
+        """Data indices -> whitened data points of ``region``."""
+        ds, metric = region.dataset, region.metric
+        return lambda i: metric.whiten(ds.strain[i], ds.stress[i])
+
+    def _keys(self, r: int) -> RowView:
+        """The state keys of region ``r``'s data points (made when read)."""
+        key, ds = self._state_key[r], self.regions[r].dataset
+        return RowView(lambda i: key.of_dataset(ds, i), len(ds), key.of_dataset(ds, slice(0, 1)).shape[1])
 
     def _key_distance_sq(self, r: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Squared key distance between data points ``a`` and ``b`` of region ``r``."""
@@ -194,7 +252,9 @@ class DataProjection:
         """Eq. (14): per-point nearest data point and local distance d_e (eq. 8).
 
         ``current`` (optional): the current material states; their data points bound the
-        search (if ``warm_start``) and lose ties (see the module docstring).
+        search (if ``warm_start``) and lose ties (see the module docstring). With
+        ``screening``, points proven to keep their nearest data point are not searched
+        (:meth:`_proven`).
         Returns (states, d_e, tie_move), ``tie_move`` marking points that left a tied
         current assignment.
         """
@@ -203,30 +263,65 @@ class DataProjection:
         dist = np.empty(M)
         tie_move = np.zeros(M, dtype=bool)
         previous = None if current is None else current.index
+        self.searched = 0
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
             z = reg.metric.whiten(eps[sel], sig[sel])
-            if previous is None:
-                dist[sel], idx[sel] = self._nearest(r, z)
-                continue
-            prev = previous[sel]
-            d_prev = np.sqrt(((z - self._z[r][prev]) ** 2).sum(axis=1))
-            upper = d_prev * (1.0 + 2.0 * self.tie_tolerance) if warm_start else None
+            self.searched += sel.size
             k = 2 if self.tie_tolerance > 0 and self._rep[r].size > 1 else 1
-            d, i = self._nearest(r, z, upper, k=k)
-            if k == 1:
-                dist[sel], idx[sel] = d, i
+            if previous is None or k == 1:
+                upper = None if previous is None or not warm_start else \
+                    self._distance(r, z, previous[sel]) * (1.0 + 2.0 * self.tie_tolerance)
+                dist[sel], idx[sel] = self._nearest(r, z, upper)
                 continue
+            rows = np.arange(sel.size)
+            if self.screening:
+                keep = self._proven(r, sel, z)
+                first = self._first[sel[keep]]
+                idx[sel[keep]], dist[sel[keep]] = first, self._distance(r, z[keep], first)
+                rows = rows[~keep]
+                self.searched -= int(keep.sum())
+            pts, zs, prev = sel[rows], z[rows], previous[sel[rows]]
+            upper = self._distance(r, zs, prev) * (1.0 + 2.0 * self.tie_tolerance) if warm_start else None
+            bound = upper
+            if self.screening and warm_start:   # a little farther: learn the gap to the second
+                step = np.nan_to_num(np.sqrt(((zs - self._seen[pts]) ** 2).sum(axis=1)), nan=0.0)
+                bound = upper + np.minimum(GAP_REACH * step, GAP_REACH_CAP * upper)
+            d, i = self._nearest(r, zs, bound, k=2)
             n = len(reg.dataset)
             first = np.minimum(i[:, 0], n - 1)
             pick_second = ~self.distinct(r, first, prev) & (i[:, 1] < n) & \
                 (d[:, 1] <= d[:, 0] * (1.0 + self.tie_tolerance) + 1e-300)
             col = pick_second.astype(np.int64)
-            rows = np.arange(sel.size)
-            dist[sel], idx[sel] = d[rows, col], i[rows, col]
-            tie_move[sel] = pick_second
+            at = np.arange(rows.size)
+            dist[pts], idx[pts] = d[at, col], i[at, col]
+            tie_move[pts] = pick_second
+            if self.screening:
+                self._searched[pts], self._first[pts], self._d1[pts] = zs, first, d[:, 0]
+                self._d2[pts] = d[:, 1] if bound is None else np.where(i[:, 1] < n, d[:, 1], bound)
+            self._seen[sel] = z
         return self.from_index(idx), dist, tie_move
+
+    def _distance(self, r: int, z: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """Distances (eq. 8) of whitened states ``z`` of region ``r`` to data points ``index``."""
+        return np.sqrt(((z - self._z[r][index]) ** 2).sum(axis=1))
+
+    def _proven(self, r: int, sel: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Which points ``sel`` of region ``r`` (whitened queries ``z``) provably keep the nearest data point
+        of their last search, with no tie: exact, by the triangle inequality.
+
+        At the last search, from q0, the nearest distinct state a was at d1 and every other
+        at least d2 away. From z, |z - q0| = delta: |z - a| <= d1 + delta and every other b
+        has |z - b| >= d2 - delta. So if (2 + tol) delta < d2 - (1 + tol) d1, every other
+        state is farther than (1 + tol) |z - a|: a is the nearest, and untied (tol: the tie
+        tolerance), whatever the current assignment; the search of z would return a. A
+        margin covers the round-off of the distances."""
+        delta = np.sqrt(((z - self._searched[sel]) ** 2).sum(axis=1))
+        d1, d2 = self._d1[sel], self._d2[sel]
+        tol = self.tie_tolerance
+        margin = 1e-10 * (np.sqrt((z**2).sum(axis=1)) + d2) + self._same[r]
+        return (2.0 + tol) * delta + margin < d2 - (1.0 + tol) * d1
 
     def moved(self, new: MaterialStates, old: MaterialStates, scale: float) -> np.ndarray:
         """Points whose material state changed: here, to another data state (exact; ``scale``,

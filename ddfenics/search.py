@@ -19,6 +19,8 @@ import numpy.typing as npt
 
 #: Number of bound buckets used to emulate per-query upper bounds with scalar-bound backends.
 _BOUND_BUCKETS = 8
+#: rows per block when an index is built from a :class:`Rows` table
+BLOCK_ROWS = 16384
 
 
 class NeighbourIndex(Protocol):
@@ -166,20 +168,35 @@ BACKENDS: dict[str, type] = {
 DEFAULT_BACKEND = "pykdtree"
 
 
+class Rows(Protocol):
+    """A read-only (n, dim) table whose rows are made on demand: ``rows[a:b]`` and
+    ``rows[index_array]`` return float64 arrays (:class:`ddfenics.projection.RowView`), so
+    that an index can be built block by block without a full copy of the points."""
+
+    shape: tuple[int, int]
+
+    def __getitem__(self, rows: slice | np.ndarray) -> np.ndarray:
+        ...
+
+
 class PrincipalAxes:
     """Rigid rotation of a point set onto its principal axes: x -> (x - mean) V^T.
 
     Distances are unchanged, so the search stays exact; but data lying near a low-dimensional
     subspace (elastic-like data in the 12-D whitened phase space lie near the 6-D subspace
     sig = C eps) become axis-aligned, which the k-d tree's axis-parallel cells prune far better
-    (about 2x fewer work per query measured on DD states, bench/search.py).
+    (about 2x fewer work per query measured on DD states, bench/search.py). The mean and the
+    covariance are accumulated block by block: no centred copy of the data.
     """
 
-    def __init__(self, points: np.ndarray, block: int = 65536) -> None:
-        self.mean = points.mean(axis=0)
-        d = points.shape[1]
+    def __init__(self, points: np.ndarray | Rows, block: int = BLOCK_ROWS) -> None:
+        n, d = points.shape
+        total = np.zeros(d)
+        for s in range(0, n, block):
+            total += points[s:s + block].sum(axis=0)
+        self.mean = total / n
         cov = np.zeros((d, d))
-        for s in range(0, points.shape[0], block):  # blockwise: no centred copy of the data
+        for s in range(0, n, block):
             c = points[s:s + block] - self.mean
             cov += c.T @ c
         w, v = np.linalg.eigh(cov)
@@ -190,11 +207,18 @@ class PrincipalAxes:
 
 
 class RotatedIndex:
-    """A neighbour index built in, and queried through, a distance-preserving rotation."""
+    """A neighbour index built in, and queried through, a distance-preserving rotation.
 
-    def __init__(self, points: np.ndarray, backend: str, workers: int) -> None:
-        self.rotation = PrincipalAxes(points)
-        self._index = BACKENDS[backend](np.ascontiguousarray(self.rotation(points)), workers=workers)
+    The rotated points are written block by block into one array that the tree then holds
+    (pykdtree and cKDTree keep a reference, not a copy): the only copy of the points."""
+
+    def __init__(self, points: np.ndarray | Rows, backend: str, workers: int, block: int = BLOCK_ROWS) -> None:
+        self.rotation = PrincipalAxes(points, block)
+        n, d = points.shape
+        rotated = np.empty((n, d))
+        for s in range(0, n, block):
+            rotated[s:s + block] = self.rotation(points[s:s + block])
+        self._index = BACKENDS[backend](rotated, workers=workers)
         self.name = self._index.name
         self.n = self._index.n
 
@@ -202,18 +226,20 @@ class RotatedIndex:
         return self._index.query(np.ascontiguousarray(self.rotation(x)), k=k, bound=bound)
 
 
-def build_index(points: npt.ArrayLike, backend: str = DEFAULT_BACKEND, workers: int = 1,
+def build_index(points: npt.ArrayLike | Rows, backend: str = DEFAULT_BACKEND, workers: int = 1,
                 rotate: bool = True) -> NeighbourIndex:
     """Build an exact neighbour index of ``points`` (N, dim) with the named backend,
-    by default on the principal axes of the points (:class:`PrincipalAxes`)."""
+    by default on the principal axes of the points (:class:`PrincipalAxes`). ``points`` may
+    be a :class:`Rows` table, read block by block (with ``rotate``)."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown search backend {backend!r}; available: {sorted(BACKENDS)}")
-    p = np.ascontiguousarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[0] == 0:
-        raise ValueError(f"cannot build a search index over an array of shape {p.shape}: need (N>0, dim)")
+    table = hasattr(points, "shape") and not isinstance(points, np.ndarray)   # a Rows table
+    p = points if table else np.asarray(points, dtype=np.float64)
+    if len(p.shape) != 2 or p.shape[0] == 0:
+        raise ValueError(f"cannot build a search index over an array of shape {tuple(p.shape)}: need (N>0, dim)")
     if rotate and p.shape[0] > p.shape[1] and backend != "brute":
         return RotatedIndex(p, backend, workers)
-    return BACKENDS[backend](p, workers=workers)
+    return BACKENDS[backend](np.ascontiguousarray(p[0:p.shape[0]] if table else p), workers=workers)
 
 
 def nearest(index: NeighbourIndex, x: np.ndarray, upper: np.ndarray | None = None, k: int = 1

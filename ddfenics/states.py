@@ -62,19 +62,22 @@ class StateKey:
         s = np.sqrt(self.energy_scale)
         return np.column_stack([z, np.asarray(free_energy, dtype=float) / s, np.asarray(dissipation, dtype=float) / s])
 
-    def of_dataset(self, dataset: MaterialDataSet) -> np.ndarray:
-        """Keys of every point of a data set."""
+    def of_dataset(self, dataset: MaterialDataSet, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Keys of every point of a data set (or of the ``rows`` given)."""
         if self.energy_scale is None:
-            return self(dataset.strain, dataset.stress)
-        return self(dataset.strain, dataset.stress, dataset.free_energy, dataset.dissipation)
+            return self(dataset.strain[rows], dataset.stress[rows])
+        return self(dataset.strain[rows], dataset.stress[rows], dataset.free_energy[rows], dataset.dissipation[rows])
 
 
-def same_state_radius(keys: np.ndarray, tolerance: float = RELATIVE_TOLERANCE) -> float:
+def same_state_radius(keys: np.ndarray, tolerance: float = RELATIVE_TOLERANCE, block: int = 65536) -> float:
     """The distance within which two keys of this set are the same state: ``tolerance``
-    times their RMS norm."""
-    if len(keys) == 0:
+    times their RMS norm. ``keys`` may be a table read block by block
+    (:class:`~ddfenics.projection.RowView`)."""
+    n = len(keys)
+    if n == 0:
         return 0.0
-    return tolerance * float(np.sqrt((keys**2).sum(axis=1).mean()))
+    sq = np.concatenate([(keys[s:s + block] ** 2).sum(axis=1) for s in range(0, n, block)])
+    return tolerance * float(np.sqrt(sq.mean()))
 
 
 @dataclass

@@ -1,0 +1,124 @@
+"""Exactness of the search shortcuts (issue 13): screening proven-unchanged points, and a
+projection holding one copy of the data.
+
+Screening (DataProjection(screening=True)) skips the points whose nearest data point the
+triangle inequality proves unchanged; every result must be the plain search's: the same data
+indices and tie moves, the same distances to round-off, over iterations and load steps.
+"""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+from support import tagged_box, triaxial_bcs, triaxial_exact, vector_space
+
+from ddfenics.dataset import MaterialDataSet
+from ddfenics.metric import Metric
+from ddfenics.problem import DDProblem
+from ddfenics.projection import DataProjection, Region
+from ddfenics.solver import DDSolver
+
+E, NU, H, P0 = 100.0, 0.3, 2.0, 10.0
+METRIC = Metric.isotropic(E, NU)
+
+
+def _random_regions(rng):
+    """Two regions of random elastic-ish data, with duplicated points and exact copies of
+    states under another index (ties the screening must leave to the search)."""
+    out = []
+    for n in (400, 3000):
+        e = rng.uniform(-1, 1, size=(n, 6))
+        s = e @ METRIC.C.T + rng.normal(scale=5.0, size=(n, 6))
+        e, s = np.vstack([e, e[:50]]), np.vstack([s, s[:50]])    # duplicates
+        out.append(Region(MaterialDataSet(e, s), METRIC, tag=len(out)))
+    return out
+
+
+@pytest.mark.parametrize("warm_start", [True, False])
+def test_screening_gives_the_plain_search_on_random_data(warm_start):
+    rng = np.random.default_rng(7)
+    regions = _random_regions(rng)
+    M = 2000
+    point_region = rng.integers(0, 2, M)
+    plain = DataProjection(regions, point_region, screening=False)
+    fast = DataProjection(regions, point_region, screening=True)
+    # queries converging geometrically to a limit, some of them exactly on data points
+    # and on midpoints between two data points (ties)
+    limit_e, limit_s = rng.uniform(-1, 1, size=(M, 6)), rng.uniform(-100, 100, size=(M, 6))
+    for p in range(0, M, 7):
+        ds = regions[point_region[p]].dataset
+        a, b = rng.integers(0, len(ds), 2)
+        limit_e[p] = 0.5 * (ds.strain[a] + ds.strain[b])
+        limit_s[p] = 0.5 * (ds.stress[a] + ds.stress[b])
+    dir_e, dir_s = rng.normal(size=(M, 6)), rng.normal(scale=100.0, size=(M, 6))
+    state_plain = state_fast = None
+    searched = []
+    for it in range(12):
+        f = 0.4 ** it if it < 11 else 0.0
+        eps, sig = limit_e + f * dir_e, limit_s + f * dir_s
+        a, da, ta = plain.project(eps, sig, state_plain, warm_start)
+        b, db, tb = fast.project(eps, sig, state_fast, warm_start)
+        assert np.array_equal(a.index, b.index) and np.array_equal(ta, tb), it
+        assert np.allclose(da, db, rtol=1e-13, atol=0.0), it
+        state_plain, state_fast = a, b
+        searched.append(fast.searched)
+    assert searched[0] == M and min(searched[1:]) < M // 3, searched     # the screening did skip points
+
+
+def _ddsolve(screening, data, times, seed):
+    msh, ft = tagged_box((3, 3, 5), (1.0, 1.0, H))
+    bcs, loads = triaxial_bcs(H, lambda t: 0.15 * t, P0)
+    pb = DDProblem(vector_space(msh), [Region(data, METRIC)], bcs, loads, facet_tags=ft, search_screening=screening)
+    record, project = [], pb.projection.project
+
+    def recorded(*args):
+        out = project(*args)
+        record.append((out[0].index.copy(), out[2].copy(), out[1].copy()))
+        return out
+
+    pb.projection.project = recorded
+    s = DDSolver(pb, seed=seed)
+    return [(i.iterations, i.global_distance) for i in (s.solve_step(t) for t in times)], record
+
+
+@pytest.mark.parametrize("noise", [0, 2000])
+def test_screened_dd_iterations_are_the_plain_ones(noise):
+    """Every search of a DD solve over three load steps, with data holding the exact
+    (tied, noise = 0) states or among random elastic states: identical with and without
+    screening."""
+    times = [0.2, 0.4, 0.6]
+    states = [triaxial_exact(E, NU, P0, -0.15 * t) for t in times]
+    rng = np.random.default_rng(1)
+    e = np.vstack([st[0] for st in states] + [rng.uniform(-0.2, 0.2, size=(noise, 6))])
+    sig = np.vstack([st[1] for st in states] + [e[len(times):] @ METRIC.C.T])
+    data = MaterialDataSet(e, sig)
+    steps_a, rec_a = _ddsolve(False, data, times, seed=4)
+    steps_b, rec_b = _ddsolve(True, data, times, seed=4)
+    assert [s[0] for s in steps_a] == [s[0] for s in steps_b] and len(rec_a) == len(rec_b)
+    assert np.allclose([s[1] for s in steps_a], [s[1] for s in steps_b], rtol=1e-12, atol=1e-300)
+    for (ia, ta, da), (ib, tb, db) in zip(rec_a, rec_b):
+        assert np.array_equal(ia, ib) and np.array_equal(ta, tb)
+        assert np.allclose(da, db, rtol=1e-12, atol=1e-14)
+
+
+def test_projection_holds_one_copy_of_the_data():
+    """Building the projection of 4e5 distinct 12-D whitened points allocates (numpy arrays,
+    traced) no more than 1.5 copies of them: the tree's rotated points, made block by
+    block, plus index arrays; no whitened, rotated and tree copies side by side."""
+    n = 400_000
+    rng = np.random.default_rng(0)
+    e = rng.uniform(-1, 1, size=(n, 6))
+    data = MaterialDataSet(e, e @ METRIC.C.T + rng.normal(size=(n, 6)))
+    whitened_mb = n * 12 * 8 / 2**20
+    tracemalloc.start()
+    try:
+        proj = DataProjection([Region(data, METRIC)], np.zeros(10, dtype=np.int64))
+        peak = tracemalloc.get_traced_memory()[1] / 2**20
+    finally:
+        tracemalloc.stop()
+    assert peak < 1.5 * whitened_mb, f"peak {peak:.0f} MB for {whitened_mb:.0f} MB of whitened data"
+    q = rng.uniform(-1, 1, size=(5, 6))
+    z = METRIC.whiten(q, q @ METRIC.C.T)
+    d, i = proj._nearest(0, z)
+    brute = np.sqrt(((z[:, None, :] - METRIC.whiten(data.strain, data.stress)[None]) ** 2).sum(axis=2))
+    assert np.array_equal(i, brute.argmin(axis=1)) and np.allclose(d, brute.min(axis=1), rtol=1e-12)
