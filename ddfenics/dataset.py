@@ -187,7 +187,7 @@ def as_index(values: npt.ArrayLike, name: str) -> np.ndarray:
     integer (a float such as 0.5 is refused, never truncated; 2.0 is 2)."""
     a = np.asarray(values)
     if a.dtype.kind in "iu":
-        return a.astype(np.int64)
+        return a.astype(np.int64, copy=False)   # no copy of an int64 array (1e6 points: 8 MB each)
     if a.dtype.kind == "f":
         bad = np.flatnonzero(~(np.isfinite(a) & (a == np.round(a))).reshape(-1))
         if len(bad) == 0:

@@ -149,7 +149,11 @@ class Metric:
         """Map states to the space where eq. (8) is Euclidean: (..., 2*ncomp)."""
         eps = np.asarray(eps, dtype=np.float64)
         sig = np.asarray(sig, dtype=np.float64)
-        return np.concatenate([eps @ self._Wst, sig @ self._Wsg], axis=-1)
+        n = self.ncomp
+        out = np.empty(np.broadcast_shapes(eps.shape, sig.shape)[:-1] + (2 * n,))
+        np.matmul(eps, self._Wst, out=out[..., :n])     # written in place: no concatenated copy
+        np.matmul(sig, self._Wsg, out=out[..., n:])
+        return out
 
     def unwhiten(self, z: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Inverse of :meth:`whiten`."""

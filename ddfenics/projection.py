@@ -291,8 +291,9 @@ class DataProjection:
             d, i = self._nearest(r, zs, bound, k=2)
             n = len(reg.dataset)
             first = np.minimum(i[:, 0], n - 1)
-            pick_second = ~self.distinct(r, first, prev) & (i[:, 1] < n) & \
-                (d[:, 1] <= d[:, 0] * (1.0 + self.tie_tolerance) + 1e-300)
+            on_prev = first == prev
+            on_prev[~on_prev] = ~self.distinct(r, first[~on_prev], prev[~on_prev])
+            pick_second = on_prev & (i[:, 1] < n) & (d[:, 1] <= d[:, 0] * (1.0 + self.tie_tolerance) + 1e-300)
             col = pick_second.astype(np.int64)
             at = np.arange(rows.size)
             dist[pts], idx[pts] = d[at, col], i[at, col]
