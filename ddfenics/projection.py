@@ -19,6 +19,20 @@ homogeneous states), so every search checks them; ``tie_tolerance = 0`` turns th
 Duplicate data points (the same state, :mod:`ddfenics.states`, at different indices) are
 never a change of assignment, and never a tie to move to.
 
+Screening (``screening=True``, the default). A point whose last search, from q0, found the
+nearest distinct state a at d1 and every other state at least d2 away keeps a, untied, as
+long as its query z satisfies (2 + tol) |z - q0| < d2 - (1 + tol) d1 (triangle inequality,
+:meth:`DataProjection._proven`): such points are not searched, and get exactly the result the
+search would give. The second distance comes with the k = 2 query the ties need anyway; a
+search bounded by the distance to the current assignment may not reach the second state, so
+the bound is extended by a few times the point's last step (:data:`GAP_REACH`), enough to
+learn the gap of a point about to settle. In a DD step the points settle one by one and the
+last iterations search only the few that still move.
+
+Memory. The whitened data are not stored: :class:`RowView` makes the rows asked for (the
+whitening is row by row, so they are the same numbers); the search tree holds the only copy,
+rotated onto the principal axes and written block by block (:mod:`ddfenics.search`).
+
 Every projection of the package (this one, :class:`~ddfenics.convex.LocalConvexProjection`,
 :class:`~ddfenics.admissible.AdmissibleProjection`) has the interface of
 :class:`DataProjection`: :meth:`~DataProjection.project` maps mechanical states and the current
@@ -309,8 +323,8 @@ class DataProjection:
         return np.sqrt(((z - self._z[r][index]) ** 2).sum(axis=1))
 
     def _proven(self, r: int, sel: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Which points ``sel`` of region ``r`` (whitened queries ``z``) provably keep the nearest data point
-        of their last search, with no tie: exact, by the triangle inequality.
+        """Which points ``sel`` of region ``r`` (whitened queries ``z``) provably keep the
+        nearest data point of their last search, with no tie: exact, by the triangle inequality.
 
         At the last search, from q0, the nearest distinct state a was at d1 and every other
         at least d2 away. From z, |z - q0| = delta: |z - a| <= d1 + delta and every other b
