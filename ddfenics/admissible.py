@@ -17,16 +17,21 @@ and an energy scale s (below), the rules implemented (:class:`Admissibility`) ar
   lower D; a jump to another path with a different history breaks the balance.
 * ``mode="second_law"`` (the relaxation of Fig. 2): dD >= -tau_D s  and  W - dA >= -tau_E s.
 
-The energy scale. ``scale="state"`` (default): s = |W| + |dA| + |dD| + |A_n| + |D_n| + s_0,
-the energy the transition moves *and* the energy the current state holds; ``scale=
-"transition"``: s = |W| + |dA| + |dD| + s_0 only. The difference decides whether the DD
-solution converges as its data grow (docs/history.md): a DD assignment represents a point's
-history by a data history near it, and between two neighbouring histories A and D differ by
-the representation error, which grows with the energy accumulated. Measured on the band
-cylinder with every Gauss point's own path in the data (bench/dd_vs_fe.py, N = 1e5): for the
-points on a neighbour's path after six steps, the transition to their *own* path misses the
-balance by |r| = 0.8-1.0 x the transition scale (median) but by 0.5-0.8 % of the state
-scale; the transition scale locks every point on the path it took at the first step.
+The energy scale. ``scale="transition"`` (default): s = |W| + |dA| + |dD| + s_0, the energy
+the transition moves; ``scale="state"``: s also includes |A_n| + |D_n|, the energy the current
+state holds. Which one is right depends on how a state is represented (docs/history.md). A
+nearest-point assignment represents a point's history by a data history near it, and between
+two neighbouring histories A and D differ by the representation error, which grows with the
+energy accumulated: on the band cylinder with every Gauss point's own path in the data
+(bench/dd_vs_fe.py, N = 1e5), the transition to a point's *own* path misses the balance by
+0.8-1.0 x the transition scale (median) but by 0.5-0.8 % of the state scale, so the
+transition scale locks nearest-point assignments on the path taken at the first step.
+Interpolated states (``interpolation=LocalConvex(k)``) carry interpolated energies, and the
+transition scale suits them: on the same cylinder (coarse mesh, N = 1e4, five steps) the
+stress error against FE ends at 0.030 against 0.032 with the state scale, and in the
+homogeneous triaxial case of workflows/inelastic_cylinder.py the state scale admits
+transitions between paths of different histories (response error 0.034 after 3 iterations,
+against 0.0037 with the transition scale).
 s_0 = 1e-12 x the energy scale of the data set keeps the test meaningful for transitions
 that do not move. Staying at the current state (d_eps = dA = dD = 0) is always admissible.
 
@@ -91,14 +96,14 @@ class Admissibility:
     follow_paths : states later on a path through the current state are admissible.
     energy_tolerance : tau_E, relative to the energy scale s.
     dissipation_tolerance : tau_D, relative to s.
-    scale : "state" (default) or "transition": what s includes (module docstring).
+    scale : "transition" (default) or "state": what s includes (module docstring).
     """
 
     mode: str = "balance"
     follow_paths: bool = True
     energy_tolerance: float = 5e-2
     dissipation_tolerance: float = 1e-9
-    scale: str = "state"
+    scale: str = "transition"
 
     def __post_init__(self) -> None:
         if self.mode not in ADMISSIBILITY_MODES:
