@@ -10,11 +10,15 @@ outside, 30° inside; consolidated at 100 kPa; 15 % axial strain in 15 steps), s
     ideal adaptive campaign would have sampled), thinned or completed with perturbed paths
     to N points per region, every path starting at the consolidated state.
 
-with the plain (eq. 9-14) and the accelerated update. Both on the same mesh and load steps,
-in one process; prints the wall times, their ratio and the DD errors against (a).
+with the plain (eq. 9-14) and the accelerated update, and nearest admissible data points
+(``--interpolation 0``) or interpolated admissible states of k points (``--interpolation k``,
+default 8; docs/history.md). Both on the same mesh and load steps, in one process; prints the
+wall times, their ratio and the DD errors against (a), and per step (``per_step``) the DD
+iterations and the stress error.
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
-        [--meshes paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
+        [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
+        [--interpolation 0,8] [--max-iterations 100]
 """
 
 from __future__ import annotations
@@ -43,10 +47,11 @@ from meshes import BandSpec, create_cylinder
 P0, H, EPS_A, STEPS = 100.0, 2.3, 0.15, 15
 MODELS = [DruckerPrager(friction_angle=35.0), DruckerPrager(friction_angle=30.0)]
 SIG0 = isotropic_stress(P0)
-MESHES = {"paper": (0.15, 0.14), "refined-2x": (0.075, 0.07)}
+MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.07)}
 
 
-def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(4,)) -> dict:
+def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(8,), *,
+          max_iterations: int = 100) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
                         STEPS)
@@ -80,10 +85,13 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         case.interpolation = LocalConvex(k, tolerance=HISTORY_TOLERANCE) if k else None
         t0 = time.perf_counter()
         pb = problem(sets)
-        solver = DDSolver(pb, max_iterations=100, update=update)
-        its = 0
-        for t in times:
-            its += solver.solve_step(t).iterations
+        solver = DDSolver(pb, max_iterations=max_iterations, update=update)
+        per_step = []
+        for j, t in enumerate(times):
+            info = solver.solve_step(t)
+            per_step.append({"iterations": info.iterations, "converged": info.converged,
+                             "stress_error": relative_l2_point_error(pb, solver.sig, fe_sig[j])})
+        its = sum(s["iterations"] for s in per_step)
         t_dd = time.perf_counter() - t0
         err = relative_l2_point_error(pb, solver.sig, fe_sig[-1])
         u_ref = fem.Function(V)
@@ -92,6 +100,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k, "dd_time_s": t_dd,
                "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe, "stress_error_final": err,
                "displacement_error_final": u_err, "global_distance_final": solver.history[-1].global_distance,
+               "max_iterations": max_iterations, "per_step": per_step,
                "timings": {k: sum(h.timings[k] for h in solver.history) for k in solver.history[0].timings}}
         out["dd"].append(row)
         print(f"  DD N={row['N']:7d} {update:>11s} k={k}: {t_dd:.2f} s ({its} iterations), DD/FE = "
@@ -107,7 +116,8 @@ def main() -> None:
     ap.add_argument("--meshes", default=",".join(MESHES), help=f"comma-separated, of {sorted(MESHES)}")
     ap.add_argument("--sizes", default="1e4,1e5", help="data set sizes N (comma-separated)")
     ap.add_argument("--updates", default="plain,accelerated", help="DD updates to run (comma-separated)")
-    ap.add_argument("--interpolation", default="4", help="k of the interpolated admissible states "
+    ap.add_argument("--max-iterations", type=int, default=100, help="DD iterations per load step at most")
+    ap.add_argument("--interpolation", default="8", help="k of the interpolated admissible states "
                     "(comma-separated; 0: nearest admissible data points)")
     args = ap.parse_args()
     names = ["paper"] if args.quick else args.meshes.split(",")
@@ -117,7 +127,7 @@ def main() -> None:
     sizes = [10**4] if args.quick else [int(float(n)) for n in args.sizes.split(",")]
     updates = tuple(args.updates.split(","))
     ks = tuple(int(k) for k in args.interpolation.split(","))
-    res = [bench(n, *MESHES[n], sizes, updates, ks) for n in names]
+    res = [bench(n, *MESHES[n], sizes, updates, ks, max_iterations=args.max_iterations) for n in names]
     if args.json:
         print(json.dumps({"benchmark": "dd_vs_fe", "results": res}, indent=1))
 
