@@ -59,7 +59,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))
 
     def problem(sets):
-        return case.problem(dict(zip(case.regions, sets)))
+        return case.problem(dict(zip(case.region_names, sets)))
 
     pb0 = problem([dummy, dummy])
     # (a) conventional Newton FE
@@ -99,9 +99,9 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         u_err = relative_l2_displacement_error(pb.constraint.u, u_ref)
         row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k, "dd_time_s": t_dd,
                "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe, "stress_error_final": err,
-               "displacement_error_final": u_err, "global_distance_final": solver.history[-1].global_distance,
+               "displacement_error_final": u_err, "global_distance_final": solver.steps[-1].global_distance,
                "max_iterations": max_iterations, "per_step": per_step,
-               "timings": {k: sum(h.timings[k] for h in solver.history) for k in solver.history[0].timings}}
+               "timings": {k: sum(h.timings[k] for h in solver.steps) for k in solver.steps[0].timings}}
         out["dd"].append(row)
         print(f"  DD N={row['N']:7d} {update:>11s} k={k}: {t_dd:.2f} s ({its} iterations), DD/FE = "
               f"{row['ratio_dd_over_fe']:.2f}, stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "

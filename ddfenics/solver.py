@@ -133,7 +133,7 @@ class DDSolver:
         "none" from the current states (the last converged assignment, paper §2.1). Without
         history both start from the last converged states.
 
-    After a step: ``eps, sig`` (mechanical states), ``eps_star, sig_star`` (material states),
+    After a step: ``steps`` (the :class:`StepInfo` of every solved step), ``eps, sig`` (mechanical states), ``eps_star, sig_star`` (material states),
     ``distance`` (d_e), ``state`` (the :class:`~ddfenics.states.MaterialStates`) and ``index``
     (data indices; with a local convex projection the data point of largest weight).
     ``eps, sig, eps_star, sig_star`` are (M, ncomp) arrays in Mandel notation
@@ -167,10 +167,10 @@ class DDSolver:
         self.comm: MPI.Comm = pts.comm
         self.state: MaterialStates | None = None
         self._given: np.ndarray | None = None
-        history = problem.history is not None
+        has_history = problem.history is not None
         if initial is None:
-            initial = "current" if history else "random"
-        if isinstance(initial, str) and initial == "current" and not history:
+            initial = "current" if has_history else "random"
+        if isinstance(initial, str) and initial == "current" and not has_history:
             raise ValueError("initial='current' needs a history-dependent problem")
         if isinstance(initial, str):
             if initial not in INITIAL_ASSIGNMENTS:
@@ -189,7 +189,7 @@ class DDSolver:
         self.eps_star = np.zeros((M, n))
         self.sig_star = np.zeros((M, n))
         self.distance = np.zeros(M)
-        self.history: list[StepInfo] = []
+        self.steps: list[StepInfo] = []
         self._volume = pts.integral(np.ones(M))
 
     def _check_index(self, index: np.ndarray) -> None:
@@ -229,10 +229,10 @@ class DDSolver:
         self.eps, self.sig, self.eps_star, self.sig_star, self.distance = p.eps, p.sig, p.eps_star, p.sig_star, \
             p.distance
         timings = {k: cs.timings[k] - tm0[k] for k in cs.timings} | {"search": sum(q.search_time for q in passes)}
-        info = StepInfo(len(self.history), float(t), p.iterations, p.converged, p.global_distance, p.changed,
+        info = StepInfo(len(self.steps), float(t), p.iterations, p.converged, p.global_distance, p.changed,
                         cs.reactions(p.sig).tolist(), [pl.delta for pl in cs.boundary.platens], timings,
                         [(q.iterations, q.global_distance) for q in passes] if len(passes) > 1 else [])
-        self.history.append(info)
+        self.steps.append(info)
         return info
 
     def _starts(self) -> list[MaterialStates]:

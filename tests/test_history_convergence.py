@@ -33,7 +33,7 @@ def case():
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
                         STEPS, admissibility=Admissibility(), interpolation=LocalConvex(8, tolerance=HISTORY_TOLERANCE))
     dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))
-    pb0 = case.problem(dict(zip(case.regions, [dummy, dummy])))
+    pb0 = case.problem(dict(zip(case.region_names, [dummy, dummy])))
     fe = ConstitutiveFE.from_problem(pb0, MODELS, initial_stress=SIG0)
     eps0, strains, stresses = fe.strain.copy(), [], []
     for t in case.times:
@@ -46,7 +46,7 @@ def case():
 def _error(case, n_per_region: int, update: str) -> float:
     case, paths, stresses, region = case
     sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, n_per_region, seed=r) for r in (0, 1)]
-    pb = case.problem(dict(zip(case.regions, sets)))
+    pb = case.problem(dict(zip(case.region_names, sets)))
     solver = DDSolver(pb, update=update)
     errors = []
     for t, ref in zip(case.times, stresses):

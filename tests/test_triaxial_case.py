@@ -13,7 +13,7 @@ from mpi4py import MPI
 
 from support import triaxial_exact
 
-from ddfenics.cases.triaxial import REGION_TAGS, TriaxialCase, dataset_from_responses, history_path, union
+from ddfenics.cases.triaxial import REGION_TAGS, TriaxialCase, dataset_from_responses, monotonic_path, union
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.metric import Metric
 from ddfenics.reference import LinearElasticFE
@@ -46,7 +46,7 @@ def box():
 
 
 def test_history_path_and_data_sets_from_responses():
-    p = history_path("zz", 4, -0.1)
+    p = monotonic_path("zz", 4, -0.1)
     assert np.array_equal(p.increments[:, 2], np.full(4, -0.025)) and not p.increments[:, [0, 1, 3, 4, 5]].any()
     assert p.stress_controlled.tolist() == [[True, True, False, True, True, True]] * 4
     eps, sig, A = exact_path(2)

@@ -62,6 +62,8 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import ddfenics  # noqa: F401  (loads MPI before dolfinx)
@@ -81,7 +83,7 @@ from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, history_path
+from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, monotonic_path
 from ddfenics import plotting
 from ddfenics.notation import deviatoric_strain
 from ddfenics.results import DDResults
@@ -104,11 +106,11 @@ def initial_data(oracle: DruckerPragerOracle, n: int) -> MaterialDataSet:
     """Two loading histories from the consolidated state: drained triaxial compression to
     5 % only (a third of the test) and simple shear (eps_xz) to 15 % (tensor component), with
     ``n`` increments each: the data do not contain the answer beyond eps_a = 5 %."""
-    paths = [history_path("zz", n, -EPS_A / 3), history_path("xz", n, np.sqrt(2) * EPS_A)]
+    paths = [monotonic_path("zz", n, -EPS_A / 3), monotonic_path("xz", n, np.sqrt(2) * EPS_A)]
     return dataset_from_responses([oracle.run(p) for p in paths], ["triaxial history", "simple-shear history"])
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     size = ap.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="coarse mesh, 10 steps, 6 iterations (default)")
@@ -133,98 +135,133 @@ def main() -> None:
                          "clusters of this coarse problem empty after the first expansion; the most poorly "
                          "covered noise paths keep the loop going)")
     ap.add_argument("--max-noise-samples", type=int, default=10)
-    args = ap.parse_args()
+    return ap.parse_args()
+
+
+@dataclass
+class Reference:
+    """What the DD solution is compared with: the mechanical response ``curves`` (stress ratio
+    and volumetric strain per step), the writers/evaluation hooks of the loop, and what the
+    summary records of it."""
+
+    curves: dict[str, np.ndarray]
+    writers: Callable | None = None
+    finish: Callable | None = None
+    extra: Callable | None = None
+    summary: dict = field(default_factory=dict)
+    fe_strain: list[np.ndarray] | None = None   # gathered FE strains per step (localise)
+
+
+def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm, log) -> Reference:
+    """Direct FE with the Drucker-Prager model (band, localise); the softening band may need
+    halved load steps. With ``localise`` also the band/outside deviatoric strain ratio."""
+    names = case.region_names
+    fe = ConstitutiveFE.from_problem(pb0, [materials[nm] for nm in names], initial_stress=SIG0, max_halvings=8)
+    eps0 = fe.strain.copy()
+    fields, strains, stresses, halvings = [], [], [], []
+    t_fe = time.perf_counter()
+    for t in case.times:
+        halvings.append(fe.solve(t).halvings)
+        fields.append((fe.u.x.array.copy(), fe.stress.copy()))
+        strains.append(fe.strain - eps0)
+        stresses.append(fe.stress.copy())
+    log(f"reference: direct FE with the Drucker-Prager model, {case.n_steps} steps in "
+        f"{time.perf_counter() - t_fe:.1f} s, {sum(halvings)} halving(s)")
+    curves = macroscopic_response(np.array(strains), np.array(stresses), pb0.points.weights,
+                                  pb0.points.coordinates[:, 2], H)
+    ref = Reference(curves, writers=lambda pb, k, d: [ErrorHistory(pb, fields.__getitem__)],
+                    summary={"fe_halvings": halvings})
+    fe_ratio = None
+    if localise:   # band/outside strain ratio of the FE solution, from all ranks' points
+        ref.fe_strain = [pb0.points.gather_points(e) for e in strains]
+        inside = pb0.points.gather_points(pb0.points.region.astype(float)[:, None])
+        weight = pb0.points.gather_points(pb0.points.weights[:, None])
+        fe_ratio = comm.bcast(None if comm.rank else
+                              localisation_ratio(np.array(ref.fe_strain), weight[:, 0], inside[:, 0] == 1).tolist())
+        log("reference: band/outside deviatoric strain ratio per step " + " ".join(f"{r:.2f}" for r in fe_ratio))
+        ref.summary["localisation_ratio_fe_per_step"] = fe_ratio
+
+    def finish(extra, out_dir):
+        if comm.rank == 0:
+            (out_dir / "errors.json").write_text(json.dumps(extra[0].summary()))
+
+    def extra(k, results):
+        out = json.loads((Path(results.path).parent / "errors.json").read_text())
+        if localise:
+            dd_ratio = localisation_ratio(results.field("eps"), results.weight, results.region == 1)
+            out |= {"localisation_ratio_fe": fe_ratio[-1], "localisation_ratio_dd": float(dd_ratio[-1]),
+                    "localisation_ratio_dd_per_step": dd_ratio.tolist()}
+        return out
+
+    ref.finish, ref.extra = finish, extra
+    return ref
+
+
+def oracle_reference(case: TriaxialCase, oracle: DruckerPragerOracle) -> Reference:
+    """The homogeneous case: the oracle's own drained triaxial response."""
+    r = oracle.run(monotonic_path("zz", case.n_steps, -EPS_A))
+    return Reference({"stress_ratio": r.stress[1:, 2] / r.stress[1:, 0], "volumetric_strain": r.strain[1:, :3].sum(axis=1)})
+
+
+def report(args, case: TriaxialCase, loop: AdaptiveSampling, records: list[dict], ref: Reference, materials: dict,
+           log, seconds: float) -> None:
+    """summary.json, the figures of §4.2 (and Fig. 8b of the FE solution), the closing line."""
+    names = case.region_names
+    reference = {"case": args.case, "stress_ratio": ref.curves["stress_ratio"].tolist(),
+                 "volumetric_strain": ref.curves["volumetric_strain"].tolist(),
+                 "axial_strain": (EPS_A * case.times).tolist()} | ref.summary
+    loop.write_summary(records, reference=reference, materials={n: m.parameters for n, m in materials.items() if n in names})
+    case.figures(args.out, loop, records, ref.curves)
+    last = records[-1]
+    if ref.fe_strain is not None:   # Fig. 8b of the FE solution, on the cells of the DD results
+        res = DDResults(loop.iteration_dir(last["iteration"]) / "results.h5")
+        plotting.plot_localisation(res.cell_average(res.x), deviatoric_strain(res.cell_average(ref.fe_strain[-1])),
+                                   args.out / "fig8b_localisation_fe.png",
+                                   f"deviatoric strain, direct FE, eps_a = {EPS_A:.0%}")
+        log(f"localisation: band/outside deviatoric strain ratio FE {last['localisation_ratio_fe']:.2f}, DD "
+            + " ".join(f"{r['localisation_ratio_dd']:.2f}" for r in records) + " (per iteration)")
+    log(f"inelastic cylinder ({args.case}): {len(records)} iterations in {seconds:.1f} s; "
+        f"response error {records[0]['response_error']:.3e} -> {last['response_error']:.3e}, volumetric "
+        f"{records[0]['volumetric_error']:.3e} -> {last['volumetric_error']:.3e}, global distance "
+        f"{records[0]['global_distance']:.3e} -> {last['global_distance']:.3e}")
+
+
+def main() -> None:
+    # configure (§4.2.1): the cylinder, its materials, the initial data and the reference
+    args = parse_args()
     cfg = SIZES["full" if args.full else "quick"]
     comm = MPI.COMM_WORLD
     log = prepare_output(args.out, args.fresh, comm)
-
     band = args.case in ("band", "localise")
-    localise = args.case == "localise"
     materials = MATERIALS[args.case]
     names = ["outside", "inside"] if band else ["outside"]
     mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
                                                   band=BandSpec() if band else None)
+    interpolation = LocalConvex(args.interpolation, tolerance=HISTORY_TOLERANCE) if args.interpolation else None
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(materials["outside"].elastic_stiffness(6)),
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
-                        interpolation=LocalConvex(args.interpolation, tolerance=HISTORY_TOLERANCE)
-                        if args.interpolation else None)
+                        interpolation=interpolation)
     oracles = {n: DruckerPragerOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
     initial = {nm: initial_data(oracles[nm], cfg["data_increments"]) for nm in names}
     pb0 = case.problem(initial)
+    ref = (fe_reference(case, pb0, materials, args.case == "localise", comm, log) if band
+           else oracle_reference(case, oracles["outside"]))
 
-    # the reference: direct FE with the model (band, localise) or the oracle's triaxial response
-    # (homogeneous); the softening band may need halved load steps
-    if band:
-        fe = ConstitutiveFE.from_problem(pb0, [materials[nm] for nm in names], initial_stress=SIG0, max_halvings=8)
-        eps0 = fe.strain.copy()
-        ref_fields, ref_eps, ref_sig, halvings = [], [], [], []
-        t_fe = time.perf_counter()
-        for t in case.times:
-            halvings.append(fe.solve(t).halvings)
-            ref_fields.append((fe.u.x.array.copy(), fe.stress.copy()))
-            ref_eps.append(fe.strain - eps0)
-            ref_sig.append(fe.stress.copy())
-        log(f"reference: direct FE with the Drucker-Prager model, {case.n_steps} steps in "
-            f"{time.perf_counter() - t_fe:.1f} s, {sum(halvings)} halving(s)")
-        ref = macroscopic_response(np.array(ref_eps), np.array(ref_sig), pb0.points.weights,
-                                   pb0.points.coordinates[:, 2], H)
-        writers = lambda pb, k, d: [ErrorHistory(pb, ref_fields.__getitem__)]  # noqa: E731
-        if localise:   # band/outside strain ratio of the FE solution, from all ranks' points
-            gathered = [pb0.points.gather_points(e) for e in ref_eps]
-            inside = pb0.points.gather_points(pb0.points.region.astype(float)[:, None])
-            weight = pb0.points.gather_points(pb0.points.weights[:, None])
-            fe_ratio = comm.bcast(None if comm.rank else
-                                  localisation_ratio(np.array(gathered), weight[:, 0], inside[:, 0] == 1).tolist())
-            log("reference: band/outside deviatoric strain ratio per step " + " ".join(f"{r:.2f}" for r in fe_ratio))
-
-        def finish(extra, out_dir):
-            if comm.rank == 0:
-                (out_dir / "errors.json").write_text(json.dumps(extra[0].summary()))
-
-        def extra(k, results):
-            out = json.loads((Path(results.path).parent / "errors.json").read_text())
-            if localise:
-                dd_ratio = localisation_ratio(results.field("eps"), results.weight, results.region == 1)
-                out |= {"localisation_ratio_fe": fe_ratio[-1], "localisation_ratio_dd": float(dd_ratio[-1]),
-                        "localisation_ratio_dd_per_step": dd_ratio.tolist()}
-            return out
-    else:
-        r = oracles["outside"].run(history_path("zz", case.n_steps, -EPS_A))
-        ref = {"stress_ratio": r.stress[1:, 2] / r.stress[1:, 0], "volumetric_strain": r.strain[1:, :3].sum(axis=1)}
-        writers = finish = extra = None
-
+    # call: the adaptive path-sampling loop (§4.2.3-4.2.6)
     control = {"outside": args.control_outside, "inside": args.control_inside}
-    regions = {nm: RegionSampling(oracles[nm], case.metric, control_mask(control[nm])) for nm in names}
+    sampling = {nm: RegionSampling(oracles[nm], case.metric, control_mask(control[nm])) for nm in names}
     clustering = Clustering(args.radius_factor, args.min_samples_fraction, noise=args.noise,
                             max_noise_samples=args.max_noise_samples)
     options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering)
-    loop = AdaptiveSampling(args.out, case.simulation(log, "inelastic_cylinder", writers, finish), regions,
-                            initial, options, case.evaluation(ref, extra), log, run_options=options_of(args))
+    loop = AdaptiveSampling(args.out, case.simulation(log, "inelastic_cylinder", ref.writers, ref.finish), sampling,
+                            initial, options, case.evaluation(ref.curves, ref.extra), log,
+                            run_options=options_of(args))
     t0 = time.perf_counter()
     records = loop.run()
+
+    # plot and report (Figs. 8b, 10-14)
     if comm.rank == 0:
-        reference = {"case": args.case, "stress_ratio": ref["stress_ratio"].tolist(),
-                     "volumetric_strain": ref["volumetric_strain"].tolist(),
-                     "axial_strain": (EPS_A * case.times).tolist()}
-        if band:
-            reference["fe_halvings"] = halvings
-        if localise:
-            reference["localisation_ratio_fe_per_step"] = fe_ratio
-        loop.write_summary(records, reference=reference,
-                           materials={n: m.parameters for n, m in materials.items() if n in names})
-        case.figures(args.out, loop, records, ref)
-        last = records[-1]
-        if localise:   # Fig. 8b of the FE solution, on the cells of the DD results
-            res = DDResults(loop.iteration_dir(last["iteration"]) / "results.h5")
-            plotting.plot_localisation(res.cell_average(res.x), deviatoric_strain(res.cell_average(gathered[-1])),
-                                       args.out / "fig8b_localisation_fe.png",
-                                       f"deviatoric strain, direct FE, eps_a = {EPS_A:.0%}")
-            log(f"localisation: band/outside deviatoric strain ratio FE {fe_ratio[-1]:.2f}, DD "
-                + " ".join(f"{r['localisation_ratio_dd']:.2f}" for r in records) + " (per iteration)")
-        log(f"inelastic cylinder ({args.case}): {len(records)} iterations in {time.perf_counter() - t0:.1f} s; "
-            f"response error {records[0]['response_error']:.3e} -> {last['response_error']:.3e}, volumetric "
-            f"{records[0]['volumetric_error']:.3e} -> {last['volumetric_error']:.3e}, global distance "
-            f"{records[0]['global_distance']:.3e} -> {last['global_distance']:.3e}")
+        report(args, case, loop, records, ref, materials, log, time.perf_counter() - t0)
 
 
 if __name__ == "__main__":

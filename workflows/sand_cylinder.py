@@ -60,7 +60,7 @@ from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, history_path
+from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, monotonic_path
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
 from micro_yade import YadeUnitCellOracle
 from micro_yade.cluster import add_arguments, close_executor, executor_from_args
@@ -148,7 +148,7 @@ def unit_cells(cfg: dict, regions: list[str], args: argparse.Namespace, executor
 def initial_database(oracles: dict[str, YadeUnitCellOracle], n: int, out: Path):
     """Per cell, drained triaxial compression and simple shear from the consolidated state in
     ``n`` increments each, run in parallel: the initial data sets and the triaxial responses."""
-    histories = {"triaxial": history_path("zz", n, -EPS_A), "simple shear": history_path("xz", n, np.sqrt(2) * EPS_A)}
+    histories = {"triaxial": monotonic_path("zz", n, -EPS_A), "simple shear": monotonic_path("xz", n, np.sqrt(2) * EPS_A)}
     initial, triaxial_responses = {}, {}
     for region, oracle in oracles.items():
         outcomes = oracle.run_many(list(histories.values()))

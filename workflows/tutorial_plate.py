@@ -275,7 +275,7 @@ def run(label, make_problem=None, times=(1.0,), **options):
     t0 = time.perf_counter()
     for t in times:
         step = s.solve_step(t)
-    row = {"variant": label, "iterations": sum(h.iterations for h in s.history), "converged": step.converged,
+    row = {"variant": label, "iterations": sum(h.iterations for h in s.steps), "converged": step.converged,
            "global_distance": step.global_distance, "relative_distance": step.global_distance / norm,
            "wall_s": time.perf_counter() - t0,
            "displacement_error": dd.relative_l2_displacement_error(s.u, u_fe),

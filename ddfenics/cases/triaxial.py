@@ -48,7 +48,7 @@ from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, macroscopic_response, 
 REGION_TAGS = {"outside": OUTSIDE, "inside": BAND}
 
 
-def history_path(component: str, n: int, total: float) -> LoadingPath:
+def monotonic_path(component: str, n: int, total: float) -> LoadingPath:
     """``n`` equal increments of one Mandel strain component to ``total``, all the other
     stresses held at their consolidated values (e.g. ``"zz"``: drained triaxial compression;
     ``"xz"``: simple shear)."""
@@ -92,7 +92,7 @@ class TriaxialCase:
     ----------
     mesh, cell_tags, facet_tags : the cylinder (``meshes.create_cylinder``); with a band, cell
         tags 1 (outside) and 2 (inside).
-    regions : region names, ``["outside"]`` or ``["outside", "inside"]``.
+    region_names : region names, ``["outside"]`` or ``["outside", "inside"]``.
     metric : the metric of eq. (8).
     p0, eps_a, height, n_steps : cell pressure, final axial strain, height, load steps.
     admissibility : the admissible set (§2.2).
@@ -105,7 +105,7 @@ class TriaxialCase:
     mesh: dmesh.Mesh
     cell_tags: dmesh.MeshTags | None
     facet_tags: dmesh.MeshTags
-    regions: list[str]
+    region_names: list[str]
     metric: Metric
     p0: float
     eps_a: float
@@ -117,10 +117,10 @@ class TriaxialCase:
     interpolation: LocalConvex | None = None
 
     def __post_init__(self) -> None:
-        unknown = set(self.regions) - set(REGION_TAGS)
-        if unknown or not self.regions:
-            raise ValueError(f"regions must be among {sorted(REGION_TAGS)}, got {self.regions}")
-        if len(self.regions) > 1 and self.cell_tags is None:
+        unknown = set(self.region_names) - set(REGION_TAGS)
+        if unknown or not self.region_names:
+            raise ValueError(f"regions must be among {sorted(REGION_TAGS)}, got {self.region_names}")
+        if len(self.region_names) > 1 and self.cell_tags is None:
             raise ValueError("two regions need the cell tags of a band mesh")
         self.V = fem.functionspace(self.mesh, ("Lagrange", 1, (3,)))
         self.times = np.arange(1, self.n_steps + 1) / self.n_steps
@@ -136,14 +136,14 @@ class TriaxialCase:
     def problem(self, datasets: Mapping[str, MaterialDataSet], shared: bool = False) -> DDProblem:
         """The DD problem with restricted or shared data sets; index 0 of every data set is
         its consolidated (initial) state."""
-        two = len(self.regions) > 1
-        tags = [REGION_TAGS[n] if two else None for n in self.regions]
+        two = len(self.region_names) > 1
+        tags = [REGION_TAGS[n] if two else None for n in self.region_names]
         if shared and two:
-            data, offsets = union([datasets[n] for n in self.regions])
-            regions = [Region(data, self.metric, tag=t, name=n) for n, t in zip(self.regions, tags)]
+            data, offsets = union([datasets[n] for n in self.region_names])
+            regions = [Region(data, self.metric, tag=t, name=n) for n, t in zip(self.region_names, tags)]
             initial = offsets
         else:
-            regions = [Region(datasets[n], self.metric, tag=t, name=n) for n, t in zip(self.regions, tags)]
+            regions = [Region(datasets[n], self.metric, tag=t, name=n) for n, t in zip(self.region_names, tags)]
             initial = [0] * len(regions)
         dirichlet, loads = self.conditions()
         return DDProblem(self.V, regions, dirichlet, loads, facet_tags=self.facet_tags,
@@ -224,12 +224,12 @@ class TriaxialCase:
         if not analyses:
             return
         with_clusters = [k for k, a in analyses.items()
-                         if any(a.by_region[n].n_clusters > 0 for n in self.regions if n in a.by_region)]
+                         if any(a.by_region[n].n_clusters > 0 for n in self.region_names if n in a.by_region)]
         k = with_clusters[0] if with_clusters else min(analyses)
         res, a = DDResults(loop.iteration_dir(k) / "results.h5"), analyses[k]
         eps, sig = res.cell_field("eps"), res.cell_field("sig")
         pe, ps, lab, offset = [], [], [], 0
-        for name in self.regions:
+        for name in self.region_names:
             if name not in a.by_region:
                 continue
             cells = a.cell[a.by_region[name].samples]
