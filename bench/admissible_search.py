@@ -61,7 +61,6 @@ def run(sizes, M: int, repeat: int = 2, scenarios=("successor", "elsewhere")) ->
         rng = np.random.default_rng(1)
         # committed state: a random non-final point of a path; mechanical state near the next one
         n_paths = ds.path_id.max() + 1
-        steps = ds.step.max() + 1
         region = [Region(ds, metric)]
         for scenario in scenarios:
             cur = rng.integers(0, N - n_paths, size=M)               # rows with a successor (step < last)
