@@ -248,11 +248,13 @@ def test_localisation_ratio_of_known_fields():
 def _workflow_materials(case: str) -> dict:
     """The materials of ``workflows/inelastic_cylinder.py`` for a case (one definition)."""
     import importlib.util
+    import sys
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[1] / "workflows" / "inelastic_cylinder.py"
     spec = importlib.util.spec_from_file_location("inelastic_cylinder_workflow", path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module   # the workflow's dataclasses resolve their module
     spec.loader.exec_module(module)
     return module.MATERIALS[case]
 
