@@ -64,11 +64,15 @@ Two projections onto the admissible set (:class:`AdmissibleProjection`):
   paths refine (docs/history.md).
 
 The prediction of a load step (:meth:`AdmissibleProjection.predict`) is the next state of
-each point's path. A point at a state that several paths share (the consolidated state at the
-first step) has no history to choose among them: all such points of a region start from the
-same successor, the one nearest to their mean mechanical state, and the iteration then lets
+each point's path. A point at a state that several paths share (the consolidated state at
+the first step) has no history to choose among them: all such points of a region start from
+the same successor, the one nearest to their mean mechanical state, and the iteration then lets
 each point find its own. (Starting each from its own nearest successor, or staying, leaves
-the weaker band of the cylinder at the consolidated state: docs/history.md.)
+the weaker band of the cylinder at the consolidated state: docs/history.md.) This holds for
+the nearest-point projection only. Interpolated states start from the successors of their
+support, with the same weights, even at a shared state: the combination search leaves that
+start at once, and the shared start slows it (band cylinder, coarse mesh, N = 1e5, first
+step: 91 DD iterations and stress error 0.0037 against FE, against 189 and 0.017 with it).
 """
 
 from __future__ import annotations
@@ -272,13 +276,14 @@ class AdmissibleProjection(DataProjection):
     def predict(self, states: MaterialStates,
                 mechanical: Callable[[], tuple[np.ndarray, np.ndarray]] | None = None) -> MaterialStates:
         """The start of the next load step: every data point of the committed ``states`` moved
-        on to the next state of its path, with the same weights (the interpolated path). Points
-        at a state that several paths share start, per region, from the successor nearest to
-        their mean mechanical state ``mechanical()`` (module docstring)."""
+        on to the next state of its path, with the same weights (the interpolated path). With
+        the nearest-point projection, points at a state that several paths share start, per
+        region, from the successor nearest to their mean mechanical state ``mechanical()``
+        (module docstring)."""
         nb = states.neighbours.copy()
         for r, sel in enumerate(self._members):
             nb[sel] = self._next[r][nb[sel]]
-        shared = self._shared_starts(states, mechanical)
+        shared = self._shared_starts(states, mechanical) if self.interpolation is None else []
         for rows, j in shared:
             nb[rows] = j
         eps = np.empty_like(states.eps)
