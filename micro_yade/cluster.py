@@ -26,7 +26,6 @@ import contextlib
 import ipaddress
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -38,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ClusterError
-from .runner import PYTHONPATH_ROOT
+from .runner import PYTHONPATH_ROOT, kill_group
 
 #: Seconds allowed to reach a scheduler.
 CONNECT_TIMEOUT_S = 20.0
@@ -213,15 +212,6 @@ def cluster_environment() -> dict[str, str]:
     return env
 
 
-def _kill(proc: subprocess.Popen[bytes]) -> None:
-    """Kill a process and everything in its session (nanny, worker, YADE jobs)."""
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-    proc.wait()
-
-
 @contextlib.contextmanager
 def cli_cluster(folder: str | os.PathLike, n_workers: int = 2, *,
                 timeout: float = 60.0) -> Iterator[CliCluster]:
@@ -260,7 +250,7 @@ def cli_cluster(folder: str | os.PathLike, n_workers: int = 2, *,
         yield cluster
     finally:
         for p in reversed(cluster.processes()):
-            _kill(p)
+            kill_group(p)
         log.close()
 
 

@@ -142,8 +142,9 @@ def _die_with_parent(parent: int) -> Callable[[], None] | None:
     return preexec
 
 
-def _kill_group(proc: subprocess.Popen[bytes]) -> None:
-    """Kill the job's own process group (created with start_new_session)."""
+def kill_group(proc: subprocess.Popen) -> None:
+    """Kill a process started with ``start_new_session=True`` and everything in its session
+    (a YADE job and its children; a dask nanny, worker and their YADE jobs), then reap it."""
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except ProcessLookupError:
@@ -199,10 +200,10 @@ def launch(job_file: Path, timeout: float, attempt: int, *, yade: str | None = N
             rc = proc.wait(timeout=timeout + BACKSTOP_S)
             backstop = False
         except subprocess.TimeoutExpired:
-            _kill_group(proc)
+            kill_group(proc)
             rc, backstop = proc.returncode, True
         except BaseException:
-            _kill_group(proc)                   # never leave an orphan YADE behind
+            kill_group(proc)                   # never leave an orphan YADE behind
             raise
         finally:
             if tag is not None:

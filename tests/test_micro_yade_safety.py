@@ -22,7 +22,7 @@ from ddfenics.loading_path import LoadingPath
 from micro_yade import run_job, run_jobs
 from micro_yade.cell.spec import file_sha256
 from micro_yade.jobs import write_job
-from micro_yade.runner import HOOK, yade_environment, yade_executable
+from micro_yade.runner import HOOK, kill_group, yade_environment, yade_executable
 from yade_support import SPHERE_CELL, TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 
 pytestmark = YADE_MARKS
@@ -75,11 +75,7 @@ class Hosts:
 
     def close(self) -> None:
         for p in self.procs:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            p.wait()
+            kill_group(p)
 
 
 @pytest.fixture
