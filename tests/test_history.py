@@ -72,15 +72,21 @@ def test_admissibility_rules():
     assert rule.energy_tolerance > 0
 
 
-def _run(history):
+def _triaxial_problem(ds: MaterialDataSet, ea: np.ndarray, history: bool) -> DDProblem:
+    """The box under lateral pressure P0, its top displaced to axial strain ``ea[t - 1]`` at
+    step t; history-dependent (from data point 0) or not."""
     msh, ft = tagged_box((2, 2, 2), (1.0, 1.0, H))
-    ds = _data()
-    # axial strain schedule: load to 2 %, unload to 1.5 %, reload to 3 % (steps of 0.1 %)
-    ea = np.concatenate([np.arange(1, 21), 20 - np.arange(1, 6), 15 + np.arange(1, 16)]) * 1e-3
     bcs = [Dirichlet(BOTTOM, 0.0, 2), Dirichlet(TOP, lambda t: -ea[int(round(t)) - 1] * H, 2),
            *rigid_body_pins()]
     kw = dict(history=Admissibility(), initial_state=[0]) if history else {}
-    pb = DDProblem(vector_space(msh), [Region(ds, METRIC)], bcs, [Pressure(LATERAL, P0)], facet_tags=ft, **kw)
+    return DDProblem(vector_space(msh), [Region(ds, METRIC)], bcs, [Pressure(LATERAL, P0)], facet_tags=ft, **kw)
+
+
+def _run(history):
+    ds = _data()
+    # axial strain schedule: load to 2 %, unload to 1.5 %, reload to 3 % (steps of 0.1 %)
+    ea = np.concatenate([np.arange(1, 21), 20 - np.arange(1, 6), 15 + np.arange(1, 16)]) * 1e-3
+    pb = _triaxial_problem(ds, ea, history)
     s = DDSolver(pb, initial="current" if history else np.zeros(pb.points.M, dtype=int))
     out = {"sig": [], "D": [], "eps": []}
     for t in range(1, len(ea) + 1):
@@ -151,13 +157,7 @@ def test_run_dd_starts_history_problems_from_their_initial_states(tmp_path):
     """Suspect (b) of the convergence issue: ``run_dd`` forwards every solver option and
     keeps the solver's defaults, so a history-dependent problem starts from its initial
     (consolidated) material states, as :class:`DDSolver` does, not from a random assignment."""
-    msh, ft = tagged_box((2, 2, 2), (1.0, 1.0, H))
-    ds = _data()
-    ea = np.arange(1, 4) * 1e-3
-    bcs = [Dirichlet(BOTTOM, 0.0, 2), Dirichlet(TOP, lambda t: -ea[int(round(t)) - 1] * H, 2),
-           *rigid_body_pins()]
-    pb = DDProblem(vector_space(msh), [Region(ds, METRIC)], bcs, [Pressure(LATERAL, P0)], facet_tags=ft,
-                   history=Admissibility(), initial_state=[0])
+    pb = _triaxial_problem(_data(), np.arange(1, 4) * 1e-3, history=True)
     direct = DDSolver(pb)
     expected = [direct.solve_step(float(t)) and direct.index.copy() for t in (1, 2, 3)]
     res = DDResults(run_dd(pb, [1.0, 2.0, 3.0], tmp_path / "run", paraview=False, log=None))
