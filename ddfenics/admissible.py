@@ -141,19 +141,21 @@ def _successors(ds) -> np.ndarray:
     return nxt
 
 
-def _path_entries(ds, group: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+def _path_entries(ds, group: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
     """Where the paths pass through states that several data points share: sorted keys
-    ``group * n_paths + path_id`` and the first step of that path at that state."""
+    ``group * n_paths + path_id``, the first step of that path at that state, the number of
+    paths, and per data point whether its state is shared."""
     n_paths = int(ds.path_id.max()) + 1 if len(ds) else 1
     _, inverse, counts = np.unique(group, return_inverse=True, return_counts=True)
-    multi = np.flatnonzero(counts[inverse] > 1)
+    shared = counts[inverse] > 1
+    multi = np.flatnonzero(shared)
     if multi.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), n_paths
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), n_paths, shared
     key = group[multi] * n_paths + ds.path_id[multi]
     order = np.lexsort((ds.step[multi], key))
     key, step = key[order], ds.step[multi][order]
     first = np.concatenate([[True], key[1:] != key[:-1]])
-    return key[first], step[first], n_paths
+    return key[first], step[first], n_paths, shared
 
 
 class AdmissibleProjection(DataProjection):
@@ -238,11 +240,13 @@ class AdmissibleProjection(DataProjection):
         starting at the consolidated state)."""
         ds = self.regions[r].dataset
         out = (ds.path_id[j] == ds.path_id[c]) & (ds.step[j] >= ds.step[c])
-        keys, first_step, n_paths = self._entries[r]
-        if keys.size:
-            key = self._group[r][c] * n_paths + ds.path_id[j]
+        keys, first_step, n_paths, shared = self._entries[r]
+        rows = np.flatnonzero(shared[c].any(axis=1)) if keys.size else np.zeros(0, np.int64)
+        if rows.size:   # only states that several data points share open other paths
+            cs, js = c[rows], j[rows]
+            key = self._group[r][cs] * n_paths + ds.path_id[js]
             pos = np.minimum(np.searchsorted(keys, key), keys.size - 1)
-            out |= (keys[pos] == key) & (ds.step[j] >= first_step[pos])
+            out[rows] |= (keys[pos] == key) & (ds.step[js] >= first_step[pos])
         return out
 
     def _reachable(self, r: int, committed: MaterialStates, sel: np.ndarray, cand: np.ndarray) -> np.ndarray:
@@ -257,7 +261,8 @@ class AdmissibleProjection(DataProjection):
         if self.rule.follow_paths:
             nb, w = committed.neighbours[sel], committed.weights[sel]
             for col in range(nb.shape[1]):
-                ok |= self._on_a_path_from(r, nb[:, col][:, None], cand) & (w[:, col][:, None] > 0)
+                rows = np.flatnonzero(w[:, col] > 0)
+                ok[rows] |= self._on_a_path_from(r, nb[rows, col][:, None], cand[rows])
         return ok
 
     # ------------------------------------------------------------------ the interface
@@ -449,7 +454,8 @@ class AdmissibleProjection(DataProjection):
             A = self._z[r][cand] - z[:, None, :]
             w, cut = simplex_least_squares(A, valid, start, self.interpolation.max_rounds)
             unfinished += int(cut.sum())
-            keep = np.argsort(-w, axis=1, kind="stable")[:, :2 * k]
+            width = min(2 * k, int((w > 0).sum(axis=1).max(initial=1)))   # zero weights carry nothing
+            keep = np.argsort(-w, axis=1, kind="stable")[:, :width]
             nb, ww = np.take_along_axis(cand, keep, axis=1), np.take_along_axis(w, keep, axis=1)
             ww /= ww.sum(axis=1, keepdims=True)
             part = MaterialStates(nb, ww, np.einsum("mk,mkc->mc", ww, ds.strain[nb]),

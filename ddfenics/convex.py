@@ -117,10 +117,19 @@ def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start:
 
 def _simplex_block(A: np.ndarray, valid: np.ndarray, start: np.ndarray, max_rounds: int
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Lawson-Hanson on the simplex for one block of rows (see :func:`simplex_least_squares`)."""
-    M, m, _ = A.shape
+    """Lawson-Hanson on the simplex for one block of rows (see :func:`simplex_least_squares`).
+
+    The valid candidates of every row are moved to its first columns and the block is cut to
+    the widest row's count (the work of a round grows as the cube of the width)."""
+    M, m0, _ = A.shape
+    cols = np.argsort(~valid, axis=1, kind="stable")
+    m = int(valid.sum(axis=1).max(initial=1))
+    cols = cols[:, :m]
+    A = np.take_along_axis(A, cols[:, :, None], axis=1)
+    valid = np.take_along_axis(valid, cols, axis=1)
+    start = np.take_along_axis(start, cols, axis=1)
     ar = np.arange(m)
-    G = np.einsum("mid,mjd->mij", A, A)
+    G = np.matmul(A, A.transpose(0, 2, 1))
     scale = np.einsum("mii->mi", G).max(axis=1, initial=0.0)
     G[:, ar, ar] += 1e-10 * scale[:, None] + 1e-300
     out = np.zeros((M, m))
@@ -143,7 +152,7 @@ def _simplex_block(A: np.ndarray, valid: np.ndarray, start: np.ndarray, max_roun
         w_back = np.where(hit | ~F, 0.0, np.maximum(w + alpha[:, None] * (v - w), 0.0))
         # feasible: accept v; free the candidate of most negative multiplier, if any
         w_ok = np.where(F, v, 0.0)
-        g = np.einsum("mij,mj->mi", G, w_ok)
+        g = np.matmul(G, w_ok[:, :, None])[:, :, 0]
         mult = np.where(~F & ok, g - (w_ok * g).sum(axis=1, keepdims=True), np.inf)
         j = np.argmin(mult, axis=1)
         add = ~back & (mult[np.arange(rows.size), j] < -tol)
@@ -157,7 +166,9 @@ def _simplex_block(A: np.ndarray, valid: np.ndarray, start: np.ndarray, max_roun
     out /= out.sum(axis=1, keepdims=True)
     unfinished = np.zeros(M, dtype=bool)
     unfinished[rows] = True
-    return out, unfinished
+    full = np.zeros((M, m0))
+    np.put_along_axis(full, cols, out, axis=1)
+    return full, unfinished
 
 
 class LocalConvexProjection(DataProjection):
