@@ -338,6 +338,37 @@ class AdmissibleProjection(DataProjection):
             return self.from_index(idx), dist, tie
         return self._nearest_combination(eps, sig, self.current if current is None else current)
 
+    # ------------------------------------------------------------------ the widening candidate search
+    def _widening_search(self, r: int, committed: MaterialStates, sel: np.ndarray, z: np.ndarray, k: int,
+                         take: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+                         bound: np.ndarray | None = None) -> np.ndarray:
+        """The k nearest data points of the queries ``z`` of the points ``sel`` of region ``r``
+        (nearer than ``bound``, if given), with their admissibility from ``committed``, handed
+        to ``take(todo, d, i, adm)`` (rows ``todo`` of ``sel``; distances, data indices and
+        valid-and-admissible masks, (n, k)), which consumes them and returns the rows that
+        need more candidates. Those rows are searched again with 4k candidates, up to
+        ``k_max``; rows that still need more when every candidate was seen are done. Returns
+        the counters (rounds, widened rows, capped rows)."""
+        N, n_distinct = len(self.regions[r].dataset), self._rep[r].size
+        todo = np.arange(sel.size)
+        rounds = widened = capped = 0
+        while todo.size:
+            rounds += 1
+            b = None if bound is None else bound[todo]
+            d, i = self._nearest(r, z[todo], b, k=k)
+            d, i = d.reshape(todo.size, -1), i.reshape(todo.size, -1)
+            valid = (i < N) if b is None else (i < N) & (d <= b[:, None])
+            ic = np.minimum(i, N - 1)
+            adm = self._reachable(r, committed, sel[todo], ic) & valid
+            more = take(todo, d, ic, adm) & valid[:, -1] & (k < n_distinct)   # nearer candidates may remain unseen
+            if k >= self.k_max:
+                capped += int(more.sum())
+                break
+            todo = todo[more]
+            widened += todo.size
+            k = min(4 * k, n_distinct, self.k_max)
+        return np.array([rounds, widened, capped])
+
     # ------------------------------------------------------------------ nearest admissible point
     def _nearest_point(self, eps: np.ndarray, sig: np.ndarray, previous: np.ndarray | None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -346,11 +377,10 @@ class AdmissibleProjection(DataProjection):
         idx = cur_all.copy()
         dist = np.empty(M)
         tie_move = np.zeros(M, dtype=bool)
-        rounds = widened = capped = 0
+        counts = np.zeros(3, dtype=np.int64)
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
-            N = len(reg.dataset)
             n_distinct = self._rep[r].size
             z = reg.metric.whiten(eps[sel], sig[sel])
             cur = cur_all[sel]
@@ -367,16 +397,10 @@ class AdmissibleProjection(DataProjection):
             idx[sel], dist[sel] = own[rows_all, j], d_own[rows_all, j]
             d_best = d_own[rows_all, j]
             prev = cur if previous is None else previous[sel]
-            todo = np.arange(sel.size)
-            k = min(self.k0, n_distinct)
-            while todo.size:
-                rounds += 1
-                bound = d_best[todo] * (1.0 + 1e-9) + 1e-300
-                d, i = self._nearest(r, z[todo], bound, k=k)
-                d, i = d.reshape(todo.size, -1), i.reshape(todo.size, -1)
-                valid = (i < N) & (d <= bound[:, None])
-                ic = np.minimum(i, N - 1)
-                adm = self._reachable(r, self.current, sel[todo], ic) & valid
+            bound = d_best * (1.0 + 1e-9) + 1e-300
+
+            def take(todo, d, ic, adm):
+                """The nearest admissible candidate (ties: not the previous one); more where none."""
                 has = adm.any(axis=1)
                 rows = np.flatnonzero(has)
                 first = np.argmax(adm, axis=1)[rows]
@@ -391,16 +415,11 @@ class AdmissibleProjection(DataProjection):
                     tie = (has2 & ~self.distinct(r, best, prev[todo[rows]]) & (d2 <= d1 * (1 + self.tie_tolerance)))
                     pick = np.where(tie, second, first)
                     tie_move[sel[todo[rows]]] = tie
-                idx[sel[todo[rows]]] = i[rows, pick]
+                idx[sel[todo[rows]]] = ic[rows, pick]
                 dist[sel[todo[rows]]] = d[rows, pick]
-                more = ~has & valid[:, -1] & (k < n_distinct)   # closer candidates may remain unseen
-                if k >= self.k_max:
-                    capped += int(more.sum())
-                    break
-                todo = todo[more]
-                widened += todo.size
-                k = min(4 * k, n_distinct, self.k_max)
-        self.stats = {"rounds": rounds, "widened": widened, "capped": capped}
+                return ~has
+            counts += self._widening_search(r, self.current, sel, z, min(self.k0, n_distinct), take, bound)
+        self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist()))
         return idx, dist, tie_move
 
     # ------------------------------------------------------------------ nearest admissible combination
@@ -411,32 +430,21 @@ class AdmissibleProjection(DataProjection):
         committed = self.current
         blocks, dist = [], np.empty(M)
         e_out, s_out = np.empty_like(eps), np.empty_like(sig)
-        rounds = widened = capped = unfinished = 0
+        counts, unfinished = np.zeros(3, dtype=np.int64), 0
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
-            ds, N = reg.dataset, len(reg.dataset)
-            n_distinct = self._rep[r].size
+            ds = reg.dataset
             z = reg.metric.whiten(eps[sel], sig[sel])
             # the k nearest admissible data points (widened where fewer qualified)
             chosen = np.full((sel.size, k), -1, dtype=np.int64)
-            todo, kk = np.arange(sel.size), min(4 * k, n_distinct)
-            while todo.size:
-                rounds += 1
-                _, i = self._nearest(r, z[todo], None, k=kk)
-                i = i.reshape(todo.size, -1)
-                valid = i < N
-                ic = np.minimum(i, N - 1)
-                adm = self._reachable(r, committed, sel[todo], ic) & valid
+
+            def take(todo, d, ic, adm):
                 order = np.argsort(~adm, axis=1, kind="stable")[:, :k]   # fewer than k if the set is small
-                chosen[todo, :order.shape[1]] = np.where(np.take_along_axis(adm, order, axis=1), np.take_along_axis(ic, order, axis=1), -1)
-                more = (adm.sum(axis=1) < k) & valid[:, -1] & (kk < n_distinct)
-                if kk >= self.k_max:
-                    capped += int(more.sum())
-                    break
-                todo = todo[more]
-                widened += todo.size
-                kk = min(4 * kk, n_distinct, self.k_max)
+                chosen[todo, :order.shape[1]] = np.where(np.take_along_axis(adm, order, axis=1),
+                                                         np.take_along_axis(ic, order, axis=1), -1)
+                return adm.sum(axis=1) < k
+            counts += self._widening_search(r, committed, sel, z, min(4 * k, self._rep[r].size), take)
             # candidates: the iterate's support (the start), the successors of the committed
             # support, the admissible nearest; duplicates enter once
             inb, iw = current.neighbours[sel], current.weights[sel]
@@ -470,7 +478,7 @@ class AdmissibleProjection(DataProjection):
             nb_all[sel, :nb.shape[1]] = nb
             nb_all[sel, nb.shape[1]:] = nb[:, :1]
             w_all[sel, :nb.shape[1]] = ww
-        self.stats = {"rounds": rounds, "widened": widened, "capped": capped, "unfinished": unfinished}
+        self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist())) | {"unfinished": unfinished}
         return MaterialStates(nb_all, w_all, e_out, s_out), dist, np.zeros(M, dtype=bool)
 
 
