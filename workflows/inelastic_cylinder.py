@@ -76,13 +76,16 @@ from ddfenics.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager, DruckerPragerOracle
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
+from ddfenics.materials.ideal_data import strain_path_data
 from ddfenics.metric import Metric
 from ddfenics.reference import ErrorHistory
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
+from ddfenics.sampling.efficiency import Efficiency, points_needed
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
+from ddfenics.sampling.random_paths import random_strain_paths
 from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, monotonic_path
 from ddfenics import plotting
 from ddfenics.notation import deviatoric_strain
@@ -92,6 +95,8 @@ from meshes import COARSE, PAPER, BandSpec, create_cylinder
 
 P0, H, EPS_A = 100.0, 2.3, 0.15
 SIG0 = isotropic_stress(P0)
+#: final Mandel strain norm of the random paths of --baselines: 1.5 x the axial strain of the test
+RANDOM_PATH_NORM = 1.5 * EPS_A
 BAND_MATERIALS = {"outside": DruckerPrager(friction_angle=35.0), "inside": DruckerPrager(friction_angle=30.0)}
 MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
              "localise": {"outside": DruckerPrager(friction_angle=35.0, cohesion=20.0),
@@ -135,6 +140,10 @@ def parse_args() -> argparse.Namespace:
                          "clusters of this coarse problem empty after the first expansion; the most poorly "
                          "covered noise paths keep the loop going)")
     ap.add_argument("--max-noise-samples", type=int, default=10)
+    ap.add_argument("--baselines", action="store_true",
+                    help="band cases: after the loop, random-path data sets of growing size until they reach "
+                         "the adaptive run's final stress error (data efficiency, error_vs_size.png)")
+    ap.add_argument("--max-baseline-size", type=int, default=40000, help="largest random-path data set")
     return ap.parse_args()
 
 
@@ -203,15 +212,54 @@ def oracle_reference(case: TriaxialCase, oracle: DruckerPragerOracle) -> Referen
     return Reference({"stress_ratio": r.stress[1:, 2] / r.stress[1:, 0], "volumetric_strain": r.strain[1:, :3].sum(axis=1)})
 
 
+def random_path_baseline(case: TriaxialCase, materials: dict, ref: Reference, out: Path, increments: int,
+                         log) -> Callable[[int], dict]:
+    """``run(n)``: the DD solution with n random-path data points (n / regions per region:
+    paths of ``increments`` increments from the consolidated state in directions uniform on
+    the unit sphere, to a strain norm of RANDOM_PATH_NORM; :mod:`ddfenics.sampling.random_paths`),
+    its errors against the direct FE solution. Runs are kept in out/random_paths/N<n>/."""
+    simulate = case.simulation(log, "inelastic_cylinder", ref.writers, ref.finish)
+    evaluate = case.evaluation(ref.curves, ref.extra)
+
+    def run(n: int) -> dict:
+        d = out / "random_paths" / f"N{n}"
+        if (d / "record.json").exists():
+            return json.loads((d / "record.json").read_text())
+        d.mkdir(parents=True, exist_ok=True)
+        per_region = n // len(case.region_names)
+        sets = {nm: strain_path_data(materials[nm], random_strain_paths(max(1, per_region // (increments + 1)),
+                                                                        increments, RANDOM_PATH_NORM, seed=r),
+                                     SIG0, per_region, seed=r)
+                for r, nm in enumerate(case.region_names)}
+        rec = evaluate(0, DDResults(simulate(sets, 0, d)), sets)
+        keep = ("stress_error", "displacement_error", "response_error", "volumetric_error")
+        out_rec = {"database_size": sum(len(s) for s in sets.values())} | {k: rec[k] for k in keep}
+        if MPI.COMM_WORLD.rank == 0:
+            (d / "record.json").write_text(json.dumps(out_rec))
+        return out_rec
+    return run
+
+
 def report(args, case: TriaxialCase, loop: AdaptiveSampling, records: list[dict], ref: Reference, materials: dict,
-           log, seconds: float) -> None:
+           log, seconds: float, efficiency: Efficiency | None = None) -> None:
     """summary.json, the figures of §4.2 (and Fig. 8b of the FE solution), the closing line."""
     names = case.region_names
     reference = {"case": args.case, "stress_ratio": ref.curves["stress_ratio"].tolist(),
                  "volumetric_strain": ref.curves["volumetric_strain"].tolist(),
                  "axial_strain": (EPS_A * case.times).tolist()} | ref.summary
-    loop.write_summary(records, reference=reference, materials={n: m.parameters for n, m in materials.items() if n in names})
+    loop.write_summary(records, reference=reference, materials={n: m.parameters for n, m in materials.items() if n in names},
+                       data_efficiency=None if efficiency is None else efficiency.as_dict())
     case.figures(args.out, loop, records, ref.curves)
+    if efficiency is not None:   # the §4.1 figure for history data: error against data-set size
+        series = {"adaptive (path sampling)": (np.array([r["database_size"] for r in records]),
+                                               np.array([r["stress_error"] for r in records])),
+                  "random paths": (np.array([r["database_size"] for r in efficiency.runs]),
+                                   np.array([r["stress_error"] for r in efficiency.runs]))}
+        plotting.plot_error_vs_size(series, args.out / "error_vs_size.png", "stress error against direct FE")
+        needed = (f"{efficiency.points_needed} ({efficiency.ratio:.1f}x)" if efficiency.points_needed
+                  else f"more than {efficiency.max_size} (> {efficiency.ratio_lower_bound:.1f}x)")
+        log(f"data efficiency: random paths need {needed} points for the adaptive stress error "
+            f"{efficiency.target_error:.3e} reached with {efficiency.adaptive_size}")
     last = records[-1]
     if ref.fe_strain is not None:   # Fig. 8b of the FE solution, on the cells of the DD results
         res = DDResults(loop.iteration_dir(last["iteration"]) / "results.h5")
@@ -258,10 +306,16 @@ def main() -> None:
                             run_options=options_of(args))
     t0 = time.perf_counter()
     records = loop.run()
+    efficiency = None
+    if args.baselines and band:   # the data efficiency against random-path sampling (§4.1)
+        last = records[-1]
+        efficiency = points_needed(last["stress_error"], last["database_size"],
+                                   random_path_baseline(case, materials, ref, args.out, cfg["data_increments"], log),
+                                   error_key="stress_error", max_size=args.max_baseline_size, log=log)
 
     # plot and report (Figs. 8b, 10-14)
     if comm.rank == 0:
-        report(args, case, loop, records, ref, materials, log, time.perf_counter() - t0)
+        report(args, case, loop, records, ref, materials, log, time.perf_counter() - t0, efficiency)
 
 
 if __name__ == "__main__":

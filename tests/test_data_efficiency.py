@@ -1,0 +1,58 @@
+"""Random-path sampling and the data-efficiency search (ddfenics.sampling.random_paths,
+ddfenics.sampling.efficiency)."""
+
+import numpy as np
+import pytest
+
+from ddfenics.sampling.efficiency import points_needed
+from ddfenics.sampling.random_paths import random_strain_paths
+
+
+def test_random_strain_paths_are_monotonic_rays_of_the_given_norm():
+    p = random_strain_paths(500, 10, 0.2, seed=3)
+    assert p.shape == (500, 10, 6)
+    norms = np.linalg.norm(p, axis=2)
+    np.testing.assert_allclose(norms[:, -1], 0.2, rtol=1e-12)
+    np.testing.assert_allclose(norms, np.broadcast_to(0.2 * np.arange(1, 11) / 10, norms.shape), rtol=1e-12)
+    d = p[:, -1] / 0.2
+    np.testing.assert_allclose(p, 0.2 * np.arange(1, 11)[None, :, None] / 10 * d[:, None, :], atol=1e-15)
+    # uniform on the sphere: every component has mean ~0 and variance 1/6 (500 samples: 4 sigma)
+    assert np.abs(d.mean(axis=0)).max() < 4 * np.sqrt(1 / 6 / 500)
+    np.testing.assert_allclose((d**2).mean(axis=0), 1 / 6, atol=0.05)
+    np.testing.assert_array_equal(p, random_strain_paths(500, 10, 0.2, seed=3))
+    assert not np.array_equal(p, random_strain_paths(500, 10, 0.2, seed=4))
+
+
+@pytest.mark.parametrize("args", [(0, 10, 0.1), (5, 0, 0.1), (5, 10, 0.0), (5, 10, -1.0)])
+def test_random_strain_paths_refuse_bad_input(args):
+    with pytest.raises(ValueError):
+        random_strain_paths(*args)
+
+
+def test_points_needed_finds_the_first_size_reaching_the_target():
+    calls = []
+
+    def run(n):   # error 10 / n: reaches 0.01 at n >= 1000
+        calls.append(n)
+        return {"database_size": n, "err": 10.0 / n}
+
+    eff = points_needed(0.01, 100, run, error_key="err", max_size=10**5)
+    assert calls == [100, 200, 400, 800, 1600]
+    assert eff.points_needed == 1600 and eff.ratio == 16.0 and eff.ratio_lower_bound == 16.0
+    assert [r["database_size"] for r in eff.runs] == calls
+
+
+def test_points_needed_reports_a_lower_bound_when_never_reached():
+    eff = points_needed(1e-9, 100, lambda n: {"database_size": n, "err": 1.0}, error_key="err", max_size=1000)
+    assert eff.points_needed is None and eff.ratio is None
+    assert eff.ratio_lower_bound == 8.0   # 800 was the largest size tried (1600 > max_size)
+    assert eff.as_dict()["ratio_lower_bound"] == 8.0
+
+
+def test_points_needed_validates():
+    with pytest.raises(ValueError):
+        points_needed(0.1, 0, lambda n: {}, error_key="err", max_size=10)
+    with pytest.raises(ValueError):
+        points_needed(0.1, 10, lambda n: {}, error_key="err", max_size=100, factor=1.0)
+    with pytest.raises(KeyError, match="err"):
+        points_needed(0.1, 10, lambda n: {"database_size": n}, error_key="err", max_size=100)
