@@ -1,4 +1,5 @@
-"""Shared set-ups of the test suite: tagged box meshes and triaxial boundary conditions."""
+"""Shared set-ups of the test suite: tagged box meshes, triaxial boundary conditions, the
+workflows' definitions."""
 
 from __future__ import annotations
 
@@ -11,6 +12,22 @@ from ddfenics.bcs import Dirichlet, Pressure
 from ddfenics.metric import isotropic_stiffness
 from ddfenics.triaxial import rigid_body_pins
 from meshes.tags import BOTTOM, LATERAL, TOP
+
+
+def workflow_module(name: str):
+    """The module of ``workflows/<name>.py`` (its materials, initial data: one definition)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    key = f"workflow_{name}"
+    if key not in sys.modules:
+        path = Path(__file__).resolve().parents[1] / "workflows" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(key, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module   # the workflow's dataclasses resolve their module
+        spec.loader.exec_module(module)
+    return sys.modules[key]
 
 
 def tagged_box(n=(3, 3, 6), size=(1.0, 1.0, 2.3), cell=mesh.CellType.hexahedron, comm=MPI.COMM_WORLD):

@@ -322,7 +322,7 @@ def test_oracle_strain_origin():
 
 
 # ---------------------------------------------------------------------------- cohesion softening
-#: the softening band of ``workflows/inelastic_cylinder.py --case localise`` (kPa)
+#: a softening band without hardening, whose residual is the Mohr-Coulomb limit with c_r (kPa)
 BAND = dict(friction_angle=20.0, dilatancy_angle=5.0, cohesion=40.0, hardening=0.0,
             residual_cohesion=10.0, softening_strain=0.3)
 #: steep softening for pointwise checks: random steps end on both branches, cone and apex
@@ -452,16 +452,24 @@ def test_softening_triaxial_peak_and_residual(hardening):
 
 
 def test_softening_oracle_runs_the_workflow_histories():
-    """The localise case's initial data: triaxial to 5 % and simple shear (eps_xz) to 15 %
-    under mixed control, with the other stresses held; D never decreases."""
-    oracle = DruckerPragerOracle(DruckerPrager(**BAND), initial_stress=SIG0, substeps=4)
-    assert oracle.parameters["residual_cohesion"] == 10.0
-    inc = np.zeros((30, 6))
-    inc[:, 4] = np.sqrt(2) * 0.15 / 30
-    shear = oracle.run(LoadingPath(inc, [1, 1, 1, 1, 0, 1]))
-    tri = oracle.run(triaxial(30, -0.05 / 30))
-    for r in (shear, tri):
+    """The localise case's initial data (``workflows/inelastic_cylinder.py``): triaxial to 5 %,
+    simple shear (eps_xz) to 15 % and plane-strain compression to 15 % under mixed control,
+    the other stresses held; the energy balance closes per increment, D never decreases,
+    the held stresses are held and the band's shear stress softens from its peak."""
+    from support import workflow_module
+
+    wf = workflow_module("inelastic_cylinder")
+    band = wf.MATERIALS["localise"]["inside"]
+    oracle = DruckerPragerOracle(band, initial_stress=SIG0, substeps=4)
+    runs = [oracle.run(p) for p in (wf.monotonic_path("zz", 30, -0.05), wf.monotonic_path("xz", 30, np.sqrt(2) * 0.15),
+                                     wf.plane_strain_path(30, -0.15))]
+    data = wf.initial_data(oracle, 30, plane_strain=True)
+    assert len(data) == 3 * 31                                        # three paths, each from the consolidated state
+    for r in runs:
         W, dA, dD = increments(r)
         assert dD.min() >= 0.0 and np.abs(W - dA - dD).max() <= 1e-12 * r.dissipation.max()
+    tri, shear, plane = runs
+    assert np.allclose(plane.strain[:, 1], 0.0, atol=1e-15) and np.allclose(plane.stress[:, 0], -P0, rtol=1e-10)
+    assert np.all(-plane.stress[1:, 1] > P0)                           # the plane-strain constraint loads yy
     tau = shear.stress[:, 4] / np.sqrt(2)
     assert tau.argmax() < 29 and tau[-1] < tau.max()                  # the shear stress softens

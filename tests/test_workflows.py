@@ -146,8 +146,10 @@ def test_sand_cylinder_smoke(tmp_path):
 
 @pytest.mark.slow
 def test_inelastic_cylinder_localise_records_both_ratios(tmp_path):
-    """``--case localise``: the FE reference localises (ratio ~79 at the end, --quick), every
-    record holds the FE and DD band/outside ratios and the response error, Fig. 8b for both."""
+    """``--case localise``: the FE reference localises (ratio 3.51 at the end, --quick), the DD
+    solution of the initial data localises too (measured 2.31; 1.00 without the plane-strain
+    history), every record holds the FE and DD band/outside ratios and the response error,
+    Fig. 8b for both."""
     out = tmp_path / "loc"
     _run("inelastic_cylinder.py", "--quick", "--case", "localise", "--iterations", "1", "--out", str(out))
     summary = json.loads((out / "summary.json").read_text())
@@ -156,7 +158,7 @@ def test_inelastic_cylinder_localise_records_both_ratios(tmp_path):
             "response_error"} <= set(rec[0])
     fe = summary["reference"]["localisation_ratio_fe_per_step"]
     assert len(fe) == 10 and fe[-1] == rec[0]["localisation_ratio_fe"] >= 2.0
-    assert len(rec[0]["localisation_ratio_dd_per_step"]) == 10
-    assert summary["materials"]["inside"]["residual_cohesion"] == 10.0
+    assert len(rec[0]["localisation_ratio_dd_per_step"]) == 10 and rec[0]["localisation_ratio_dd"] >= 2.0
+    assert summary["materials"]["inside"]["softening_strain"] == 0.15
     for fig in ("fig8b_localisation", "fig8b_localisation_fe"):
         assert (out / f"{fig}.png").stat().st_size > 10_000

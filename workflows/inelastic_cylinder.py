@@ -73,6 +73,7 @@ from mpi4py import MPI
 from ddfenics.admissible import Admissibility
 from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex
 from ddfenics.dataset import MaterialDataSet
+from ddfenics.loading_path import LoadingPath
 from ddfenics.materials import DruckerPrager, DruckerPragerOracle
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
@@ -94,20 +95,38 @@ P0, H, EPS_A = 100.0, 2.3, 0.15
 SIG0 = isotropic_stress(P0)
 BAND_MATERIALS = {"outside": DruckerPrager(friction_angle=35.0), "inside": DruckerPrager(friction_angle=30.0)}
 MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
-             "localise": {"outside": DruckerPrager(friction_angle=35.0, cohesion=20.0),
-                          "inside": DruckerPrager(friction_angle=20.0, dilatancy_angle=5.0, cohesion=40.0,
-                                                  hardening=0.0, residual_cohesion=10.0, softening_strain=0.3)}}
+             "localise": {"outside": DruckerPrager(friction_angle=35.0),
+                          "inside": DruckerPrager(friction_angle=26.0, cohesion=20.0, hardening=100.0,
+                                                  residual_cohesion=0.0, softening_strain=0.15)}}
 CONTROL = {"outside": "zz", "inside": "zz"}
+#: DD update and interpolation per case: the softening band localises in the DD solution only
+#: with interpolated admissible states and the accelerated update (docstring, measured)
+DD_DEFAULTS = {"band": dict(update="plain", interpolation=0), "homogeneous": dict(update="plain", interpolation=0),
+               "localise": dict(update="accelerated", interpolation=8)}
 SIZES = {"quick": dict(mesh=COARSE, n_steps=10, iterations=6, data_increments=30),
          "full": dict(mesh=PAPER, n_steps=15, iterations=7, data_increments=30)}
 
 
-def initial_data(oracle: DruckerPragerOracle, n: int) -> MaterialDataSet:
-    """Two loading histories from the consolidated state: drained triaxial compression to
-    5 % only (a third of the test) and simple shear (eps_xz) to 15 % (tensor component), with
-    ``n`` increments each: the data do not contain the answer beyond eps_a = 5 %."""
+def plane_strain_path(n: int, total: float) -> LoadingPath:
+    """``n`` equal increments of eps_zz to ``total`` with eps_yy held at zero and the other
+    stresses at their consolidated values: drained plane-strain (biaxial) compression."""
+    inc = np.zeros((n, 6))
+    inc[:, 2] = total / n
+    return LoadingPath(inc, control_mask(["zz", "yy"]))
+
+
+def initial_data(oracle: DruckerPragerOracle, n: int, *, plane_strain: bool = False) -> MaterialDataSet:
+    """Loading histories from the consolidated state, ``n`` increments each: drained triaxial
+    compression to 5 % only (a third of the test) and simple shear (eps_xz) to 15 % (tensor
+    component), so the data do not contain the answer beyond eps_a = 5 %; with
+    ``plane_strain`` also drained plane-strain compression (eps_yy = 0) to 15 %, the
+    kinematics of a band in the x-z plane (see the localise case)."""
     paths = [monotonic_path("zz", n, -EPS_A / 3), monotonic_path("xz", n, np.sqrt(2) * EPS_A)]
-    return dataset_from_responses([oracle.run(p) for p in paths], ["triaxial history", "simple-shear history"])
+    labels = ["triaxial history", "simple-shear history"]
+    if plane_strain:
+        paths.append(plane_strain_path(n, -EPS_A))
+        labels.append("plane-strain history")
+    return dataset_from_responses([oracle.run(p) for p in paths], labels)
 
 
 def parse_args() -> argparse.Namespace:
@@ -119,11 +138,13 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--out", type=Path, default=Path("out/inelastic_cylinder"))
     ap.add_argument("--iterations", type=int)
     ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
-    ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
-                    help="DD update; docs/history.md compares the two on history-dependent problems")
-    ap.add_argument("--interpolation", type=int, default=0, metavar="K",
+    ap.add_argument("--update", choices=["plain", "accelerated"],
+                    help="DD update (default per case, DD_DEFAULTS); docs/history.md compares the two on "
+                         "history-dependent problems")
+    ap.add_argument("--interpolation", type=int, metavar="K",
                     help="interpolated admissible states from K data points (0: the nearest admissible "
-                         "data point); docs/history.md: with --update accelerated the error falls with N")
+                         "data point; default per case, DD_DEFAULTS); docs/history.md: with --update "
+                         "accelerated the error falls with N")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
     ap.add_argument("--control-outside", default=CONTROL["outside"], help="strain-controlled component outside")
@@ -135,7 +156,11 @@ def parse_args() -> argparse.Namespace:
                          "clusters of this coarse problem empty after the first expansion; the most poorly "
                          "covered noise paths keep the loop going)")
     ap.add_argument("--max-noise-samples", type=int, default=10)
-    return ap.parse_args()
+    args = ap.parse_args()
+    for name, value in DD_DEFAULTS[args.case].items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+    return args
 
 
 @dataclass
@@ -242,7 +267,8 @@ def main() -> None:
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
                         interpolation=interpolation)
     oracles = {n: DruckerPragerOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
-    initial = {nm: initial_data(oracles[nm], cfg["data_increments"]) for nm in names}
+    initial = {nm: initial_data(oracles[nm], cfg["data_increments"], plane_strain=args.case == "localise")
+               for nm in names}
     pb0 = case.problem(initial)
     ref = (fe_reference(case, pb0, materials, args.case == "localise", comm, log) if band
            else oracle_reference(case, oracles["outside"]))
