@@ -14,27 +14,37 @@ Cases (--case):
   model (:class:`~ddfenics.materials.fe.ConstitutiveFE`, Newton with return mapping).
 * ``homogeneous`` (Validation 1): one region, one material; the reference is the oracle's own
   drained triaxial response, which the DD response must approach.
-* ``localise``: the band mesh with a weaker band that softens (friction angle 20°, dilatancy
-  5°, cohesion 40 kPa softening linearly to 10 kPa over a plastic shear strain of 0.3, no
-  hardening) in a stronger outside (35°, 10°, cohesion 20 kPa, H = 500 kPa). The direct FE
-  solution peaks in the first load step (stress ratio 3.6 at eps_a = 1.5 % with --quick, 3.5
-  at 1 % on the paper mesh), softens to 3.0 and localises in the band, the outside unloading
-  elastically apart from a thin plastic layer along the band: the band/outside ratio of the
-  volume-averaged deviatoric strain eps_S = sqrt(2/3)|dev eps|
-  (:func:`ddfenics.triaxial.localisation_ratio`) grows every step to 79 (``--quick``) and 74
-  (paper mesh, one halved load step). The known answer the DD solution must reproduce:
-  summary.json holds per iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd``
-  (final step) with their per-step values, and Fig. 8b is drawn for both
-  (fig8b_localisation.png: DD, last iteration; fig8b_localisation_fe.png). The band's paths
-  are controlled in eps_zz here too: with eps_xz control and the other stresses held, nearly
-  all of the band's experiments fail (measured with --quick: 11-13 of 11-13 per iteration),
-  because the held stresses of the DD band paths alone (tau_xz = 0) already lie beyond the
-  band's strength.
+* ``localise``: the band mesh with a weaker band that softens (friction angle 26°, cohesion
+  20 kPa softening linearly to 0 over a plastic shear strain of 0.15, H = 100 kPa: net
+  softening while the cohesion falls) in the band case's outside (35°, H = 500 kPa). The
+  direct FE solution: the whole band flows from the first step and reaches its residual
+  strength, the outside keeps loading plastically (every point plastic, the stress ratio rises
+  every step, 3.57 -> 4.29 with --quick), and the band/outside ratio of the volume-averaged
+  deviatoric strain eps_S = sqrt(2/3)|dev eps| (:func:`ddfenics.triaxial.localisation_ratio`)
+  grows while the band softens: 2.63 -> 3.51 (``--quick``), 3.06 -> 4.79 -> 4.45 (paper mesh).
+  At 48° the band's simple shear is, in the x-z axes, nearly a plane-strain compression
+  (eps_xx ~ -eps_zz, eps_yy small; the FE band ends at eps = (0.30, 0.16, -0.32)), which
+  neither initial history contains: without a third, plane-strain initial history (eps_zz to
+  15 %, eps_yy = 0, the other stresses held) the DD solution does not localise at all (ratio
+  1.00 ± 0.04 over 6 iterations, response error 0.055-0.060, measured); with it, and the
+  case's defaults ``--update accelerated --interpolation 8`` (DD_DEFAULTS), it localises
+  after the FE's first steps. Measured with --quick, iterations 0-3: DD ratio 2.31, 2.27,
+  2.49, 2.07 against FE 3.51 (35-40 % short: the DD band stays homogeneous over the first
+  4 steps, 1.1-1.5 against FE 2.6-3.3), response error 0.050, 0.048, 0.040, 0.032; no failed
+  experiment. With ideal data (every Gauss point's own FE path, N = 1e3 / 1e4) the same DD
+  solver gives 3.18 / 3.43: the shortfall is in the sampled data, not the solver. The issue's
+  bar (ratio within 10 % of FE, response error <= 0.03) is not met yet. summary.json holds per
+  iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd`` (final step) with their
+  per-step values, and Fig. 8b is drawn for both (fig8b_localisation.png: DD, last
+  iteration; fig8b_localisation_fe.png). The band's paths are controlled in eps_zz here too:
+  ``--control-inside xz`` is worse (DD ratio 0.49, 0.40 at iterations 1-2, response error
+  0.09, measured).
 
 Initial data: per region, two loading histories from the consolidated state run by the oracle:
 drained triaxial compression to 5 % only (eps_zz controlled, the other stresses held) and
 simple shear to 15 % (eps_xz controlled, the other stresses held), 30 increments each (62
-points): scarce, and without the answer beyond a third of the test. Path
+points), and for ``localise`` also plane-strain compression to 15 % (93 points): scarce, and
+without the answer beyond a third of the test. Path
 sampling: elements above the median path distance are clustered by DBSCAN with the path metric
 of eq. (25) (r = 0.1 x mean path distance, s_min = ceil(n_p/10)); one path per cluster, the
 closest to the time-averaged cluster path, and the 10 most poorly covered noise paths, are run
