@@ -28,10 +28,11 @@ Cases (--case):
   15 %, eps_yy = 0, the other stresses held) the DD solution does not localise at all (ratio
   1.00 ± 0.04 over 6 iterations, response error 0.055-0.060, measured); with it, and the
   case's defaults ``--update accelerated --interpolation 8`` (DD_DEFAULTS), it localises
-  after the FE's first steps. Measured with --quick, iterations 0-3: DD ratio 2.31, 2.27,
-  2.49, 2.07 against FE 3.51 (35-40 % short: the DD band stays homogeneous over the first
-  4 steps, 1.1-1.5 against FE 2.6-3.3), response error 0.050, 0.048, 0.040, 0.032; no failed
-  experiment. With ideal data (every Gauss point's own FE path, N = 1e3 / 1e4) the same DD
+  after the FE's first steps. Measured with --quick, iterations 0-5 (466 s): DD ratio 2.31,
+  2.27, 2.49, 2.07, 1.95, 1.90 against FE 3.51 (30-46 % short, and falling after iteration 2:
+  the DD band stays homogeneous over the first 4 steps, 1.1-1.5 against FE 2.6-3.3), response
+  error 0.050, 0.048, 0.040, 0.032, 0.034, 0.044, pointwise stress error against FE 0.46-0.47
+  throughout; no failed experiment. With ideal data (every Gauss point's own FE path, N = 1e3 / 1e4) the same DD
   solver gives 3.18 / 3.43: the shortfall is in the sampled data, not the solver. The issue's
   bar (ratio within 10 % of FE, response error <= 0.03) is not met yet. summary.json holds per
   iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd`` (final step) with their
