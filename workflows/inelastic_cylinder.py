@@ -14,27 +14,38 @@ Cases (--case):
   model (:class:`~ddfenics.materials.fe.ConstitutiveFE`, Newton with return mapping).
 * ``homogeneous`` (Validation 1): one region, one material; the reference is the oracle's own
   drained triaxial response, which the DD response must approach.
-* ``localise``: the band mesh with a weaker band that softens (friction angle 20°, dilatancy
-  5°, cohesion 40 kPa softening linearly to 10 kPa over a plastic shear strain of 0.3, no
-  hardening) in a stronger outside (35°, 10°, cohesion 20 kPa, H = 500 kPa). The direct FE
-  solution peaks in the first load step (stress ratio 3.6 at eps_a = 1.5 % with --quick, 3.5
-  at 1 % on the paper mesh), softens to 3.0 and localises in the band, the outside unloading
-  elastically apart from a thin plastic layer along the band: the band/outside ratio of the
-  volume-averaged deviatoric strain eps_S = sqrt(2/3)|dev eps|
-  (:func:`ddfenics.triaxial.localisation_ratio`) grows every step to 79 (``--quick``) and 74
-  (paper mesh, one halved load step). The known answer the DD solution must reproduce:
-  summary.json holds per iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd``
-  (final step) with their per-step values, and Fig. 8b is drawn for both
-  (fig8b_localisation.png: DD, last iteration; fig8b_localisation_fe.png). The band's paths
-  are controlled in eps_zz here too: with eps_xz control and the other stresses held, nearly
-  all of the band's experiments fail (measured with --quick: 11-13 of 11-13 per iteration),
-  because the held stresses of the DD band paths alone (tau_xz = 0) already lie beyond the
-  band's strength.
+* ``localise``: the band mesh with a weaker band that softens (friction angle 26°, cohesion
+  20 kPa softening linearly to 0 over a plastic shear strain of 0.15, H = 100 kPa: net
+  softening while the cohesion falls) in the band case's outside (35°, H = 500 kPa). The
+  direct FE solution: the whole band flows from the first step and reaches its residual
+  strength, the outside keeps loading plastically (every point plastic, the stress ratio rises
+  every step, 3.57 -> 4.29 with --quick), and the band/outside ratio of the volume-averaged
+  deviatoric strain eps_S = sqrt(2/3)|dev eps| (:func:`ddfenics.triaxial.localisation_ratio`)
+  grows while the band softens: 2.63 -> 3.51 (``--quick``), 3.06 -> 4.79 -> 4.45 (paper mesh).
+  At 48° the band's simple shear is, in the x-z axes, nearly a plane-strain compression
+  (eps_xx ~ -eps_zz, eps_yy small; the FE band ends at eps = (0.30, 0.16, -0.32)), which
+  neither initial history contains: without a third, plane-strain initial history (eps_zz to
+  15 %, eps_yy = 0, the other stresses held) the DD solution does not localise at all (ratio
+  1.00 ± 0.04 over 6 iterations, response error 0.055-0.060, measured); with it, and the
+  case's defaults ``--update accelerated --interpolation 8`` (DD_DEFAULTS), it localises
+  after the FE's first steps. Measured with --quick, iterations 0-5 (466 s): DD ratio 2.31,
+  2.27, 2.49, 2.07, 1.95, 1.90 against FE 3.51 (30-46 % short, and falling after iteration 2:
+  the DD band stays homogeneous over the first 4 steps, 1.1-1.5 against FE 2.6-3.3), response
+  error 0.050, 0.048, 0.040, 0.032, 0.034, 0.044, pointwise stress error against FE 0.46-0.47
+  throughout; no failed experiment. With ideal data (every Gauss point's own FE path, N = 1e3 / 1e4) the same DD
+  solver gives 3.18 / 3.43: the shortfall is in the sampled data, not the solver. The issue's
+  bar (ratio within 10 % of FE, response error <= 0.03) is not met yet. summary.json holds per
+  iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd`` (final step) with their
+  per-step values, and Fig. 8b is drawn for both (fig8b_localisation.png: DD, last
+  iteration; fig8b_localisation_fe.png). The band's paths are controlled in eps_zz here too:
+  ``--control-inside xz`` is worse (DD ratio 0.49, 0.40 at iterations 1-2, response error
+  0.09, measured).
 
 Initial data: per region, two loading histories from the consolidated state run by the oracle:
 drained triaxial compression to 5 % only (eps_zz controlled, the other stresses held) and
 simple shear to 15 % (eps_xz controlled, the other stresses held), 30 increments each (62
-points): scarce, and without the answer beyond a third of the test. Path
+points), and for ``localise`` also plane-strain compression to 15 % (93 points): scarce, and
+without the answer beyond a third of the test. Path
 sampling: elements above the median path distance are clustered by DBSCAN with the path metric
 of eq. (25) (r = 0.1 x mean path distance, s_min = ceil(n_p/10)); one path per cluster, the
 closest to the time-averaged cluster path, and the 10 most poorly covered noise paths, are run
@@ -73,6 +84,7 @@ from mpi4py import MPI
 from ddfenics.admissible import Admissibility
 from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex
 from ddfenics.dataset import MaterialDataSet
+from ddfenics.loading_path import LoadingPath
 from ddfenics.materials import DruckerPrager, DruckerPragerOracle
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
@@ -99,20 +111,38 @@ SIG0 = isotropic_stress(P0)
 RANDOM_PATH_NORM = 1.5 * EPS_A
 BAND_MATERIALS = {"outside": DruckerPrager(friction_angle=35.0), "inside": DruckerPrager(friction_angle=30.0)}
 MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
-             "localise": {"outside": DruckerPrager(friction_angle=35.0, cohesion=20.0),
-                          "inside": DruckerPrager(friction_angle=20.0, dilatancy_angle=5.0, cohesion=40.0,
-                                                  hardening=0.0, residual_cohesion=10.0, softening_strain=0.3)}}
+             "localise": {"outside": DruckerPrager(friction_angle=35.0),
+                          "inside": DruckerPrager(friction_angle=26.0, cohesion=20.0, hardening=100.0,
+                                                  residual_cohesion=0.0, softening_strain=0.15)}}
 CONTROL = {"outside": "zz", "inside": "zz"}
+#: DD update and interpolation per case: the softening band localises in the DD solution only
+#: with interpolated admissible states and the accelerated update (docstring, measured)
+DD_DEFAULTS = {"band": dict(update="plain", interpolation=0), "homogeneous": dict(update="plain", interpolation=0),
+               "localise": dict(update="accelerated", interpolation=8)}
 SIZES = {"quick": dict(mesh=COARSE, n_steps=10, iterations=6, data_increments=30),
          "full": dict(mesh=PAPER, n_steps=15, iterations=7, data_increments=30)}
 
 
-def initial_data(oracle: DruckerPragerOracle, n: int) -> MaterialDataSet:
-    """Two loading histories from the consolidated state: drained triaxial compression to
-    5 % only (a third of the test) and simple shear (eps_xz) to 15 % (tensor component), with
-    ``n`` increments each: the data do not contain the answer beyond eps_a = 5 %."""
+def plane_strain_path(n: int, total: float) -> LoadingPath:
+    """``n`` equal increments of eps_zz to ``total`` with eps_yy held at zero and the other
+    stresses at their consolidated values: drained plane-strain (biaxial) compression."""
+    inc = np.zeros((n, 6))
+    inc[:, 2] = total / n
+    return LoadingPath(inc, control_mask(["zz", "yy"]))
+
+
+def initial_data(oracle: DruckerPragerOracle, n: int, *, plane_strain: bool = False) -> MaterialDataSet:
+    """Loading histories from the consolidated state, ``n`` increments each: drained triaxial
+    compression to 5 % only (a third of the test) and simple shear (eps_xz) to 15 % (tensor
+    component), so the data do not contain the answer beyond eps_a = 5 %; with
+    ``plane_strain`` also drained plane-strain compression (eps_yy = 0) to 15 %, the
+    kinematics of a band in the x-z plane (see the localise case)."""
     paths = [monotonic_path("zz", n, -EPS_A / 3), monotonic_path("xz", n, np.sqrt(2) * EPS_A)]
-    return dataset_from_responses([oracle.run(p) for p in paths], ["triaxial history", "simple-shear history"])
+    labels = ["triaxial history", "simple-shear history"]
+    if plane_strain:
+        paths.append(plane_strain_path(n, -EPS_A))
+        labels.append("plane-strain history")
+    return dataset_from_responses([oracle.run(p) for p in paths], labels)
 
 
 def parse_args() -> argparse.Namespace:
@@ -124,11 +154,13 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--out", type=Path, default=Path("out/inelastic_cylinder"))
     ap.add_argument("--iterations", type=int)
     ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
-    ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
-                    help="DD update; docs/history.md compares the two on history-dependent problems")
-    ap.add_argument("--interpolation", type=int, default=0, metavar="K",
+    ap.add_argument("--update", choices=["plain", "accelerated"],
+                    help="DD update (default per case, DD_DEFAULTS); docs/history.md compares the two on "
+                         "history-dependent problems")
+    ap.add_argument("--interpolation", type=int, metavar="K",
                     help="interpolated admissible states from K data points (0: the nearest admissible "
-                         "data point); docs/history.md: with --update accelerated the error falls with N")
+                         "data point; default per case, DD_DEFAULTS); docs/history.md: with --update "
+                         "accelerated the error falls with N")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
     ap.add_argument("--control-outside", default=CONTROL["outside"], help="strain-controlled component outside")
@@ -144,7 +176,11 @@ def parse_args() -> argparse.Namespace:
                     help="band cases: after the loop, random-path data sets of growing size until they reach "
                          "the adaptive run's final stress error (data efficiency, error_vs_size.png)")
     ap.add_argument("--max-baseline-size", type=int, default=40000, help="largest random-path data set")
-    return ap.parse_args()
+    args = ap.parse_args()
+    for name, value in DD_DEFAULTS[args.case].items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+    return args
 
 
 @dataclass
@@ -290,7 +326,8 @@ def main() -> None:
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
                         interpolation=interpolation)
     oracles = {n: DruckerPragerOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
-    initial = {nm: initial_data(oracles[nm], cfg["data_increments"]) for nm in names}
+    initial = {nm: initial_data(oracles[nm], cfg["data_increments"], plane_strain=args.case == "localise")
+               for nm in names}
     pb0 = case.problem(initial)
     ref = (fe_reference(case, pb0, materials, args.case == "localise", comm, log) if band
            else oracle_reference(case, oracles["outside"]))
