@@ -8,22 +8,23 @@ from ddfenics.sampling.efficiency import points_needed
 from ddfenics.sampling.random_paths import random_strain_paths
 
 
-def test_random_strain_paths_are_monotonic_rays_of_the_given_norm():
-    p = random_strain_paths(500, 10, 0.2, seed=3)
-    assert p.shape == (500, 10, 6)
-    norms = np.linalg.norm(p, axis=2)
-    np.testing.assert_allclose(norms[:, -1], 0.2, rtol=1e-12)
-    np.testing.assert_allclose(norms, np.broadcast_to(0.2 * np.arange(1, 11) / 10, norms.shape), rtol=1e-12)
-    d = p[:, -1] / 0.2
-    np.testing.assert_allclose(p, 0.2 * np.arange(1, 11)[None, :, None] / 10 * d[:, None, :], atol=1e-15)
-    # uniform on the sphere: every component has mean ~0 and variance 1/6 (500 samples: 4 sigma)
-    assert np.abs(d.mean(axis=0)).max() < 4 * np.sqrt(1 / 6 / 500)
-    np.testing.assert_allclose((d**2).mean(axis=0), 1 / 6, atol=0.05)
-    np.testing.assert_array_equal(p, random_strain_paths(500, 10, 0.2, seed=3))
-    assert not np.array_equal(p, random_strain_paths(500, 10, 0.2, seed=4))
+def test_random_strain_paths_are_monotonic_ramps_to_uniform_points_of_the_box():
+    lo, hi = np.array([-0.1, -0.1, -0.2, 0.0, -0.05, 0.0]), np.array([0.1, 0.1, 0.0, 0.0, 0.05, 0.02])
+    p = random_strain_paths(2000, 10, lo, hi, seed=3)
+    assert p.shape == (2000, 10, 6)
+    final = p[:, -1]
+    np.testing.assert_allclose(p, np.arange(1, 11)[None, :, None] / 10 * final[:, None, :], rtol=1e-12, atol=1e-15)
+    assert np.all(final >= lo) and np.all(final <= hi)
+    # uniform: mean (lo + hi) / 2 and variance (hi - lo)^2 / 12, per component (2000 samples: 4 sigma)
+    sd = (hi - lo) / np.sqrt(12)
+    assert np.all(np.abs(final.mean(axis=0) - (lo + hi) / 2) <= 4 * sd / np.sqrt(2000) + 1e-15)
+    np.testing.assert_allclose(final.std(axis=0), sd, rtol=0.05, atol=1e-15)
+    np.testing.assert_array_equal(p, random_strain_paths(2000, 10, lo, hi, seed=3))
+    assert not np.array_equal(p, random_strain_paths(2000, 10, lo, hi, seed=4))
 
 
-@pytest.mark.parametrize("args", [(0, 10, 0.1), (5, 0, 0.1), (5, 10, 0.0), (5, 10, -1.0)])
+@pytest.mark.parametrize("args", [(0, 10, [0.0], [1.0]), (5, 0, [0.0], [1.0]), (5, 10, [0.0, 0.0], [1.0]),
+                                  (5, 10, [1.0], [0.0])])
 def test_random_strain_paths_refuse_bad_input(args):
     with pytest.raises(ValueError):
         random_strain_paths(*args)

@@ -27,7 +27,7 @@ Cases (--case):
   neither initial history contains: without a third, plane-strain initial history (eps_zz to
   15 %, eps_yy = 0, the other stresses held) the DD solution does not localise at all (ratio
   1.00 ± 0.04 over 6 iterations, response error 0.055-0.060, measured); with it, and the
-  case's defaults ``--update accelerated --interpolation 8`` (DD_DEFAULTS), it localises
+  the defaults ``--update accelerated --interpolation 8``, it localises
   after the FE's first steps. Measured with --quick, iterations 0-5 (466 s): DD ratio 2.31,
   2.27, 2.49, 2.07, 1.95, 1.90 against FE 3.51 (30-46 % short, and falling after iteration 2:
   the DD band stays homogeneous over the first 4 steps, 1.1-1.5 against FE 2.6-3.3), response
@@ -107,8 +107,6 @@ from meshes import COARSE, PAPER, BandSpec, create_cylinder
 
 P0, H, EPS_A = 100.0, 2.3, 0.15
 SIG0 = isotropic_stress(P0)
-#: final Mandel strain norm of the random paths of --baselines: 1.5 x the axial strain of the test
-RANDOM_PATH_NORM = 1.5 * EPS_A
 BAND_MATERIALS = {"outside": DruckerPrager(friction_angle=35.0), "inside": DruckerPrager(friction_angle=30.0)}
 MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
              "localise": {"outside": DruckerPrager(friction_angle=35.0),
@@ -117,8 +115,6 @@ MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
 CONTROL = {"outside": "zz", "inside": "zz"}
 #: DD update and interpolation per case: the softening band localises in the DD solution only
 #: with interpolated admissible states and the accelerated update (docstring, measured)
-DD_DEFAULTS = {"band": dict(update="plain", interpolation=0), "homogeneous": dict(update="plain", interpolation=0),
-               "localise": dict(update="accelerated", interpolation=8)}
 SIZES = {"quick": dict(mesh=COARSE, n_steps=10, iterations=6, data_increments=30),
          "full": dict(mesh=PAPER, n_steps=15, iterations=7, data_increments=30)}
 
@@ -154,12 +150,12 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--out", type=Path, default=Path("out/inelastic_cylinder"))
     ap.add_argument("--iterations", type=int)
     ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
-    ap.add_argument("--update", choices=["plain", "accelerated"],
-                    help="DD update (default per case, DD_DEFAULTS); docs/history.md compares the two on "
-                         "history-dependent problems")
-    ap.add_argument("--interpolation", type=int, metavar="K",
+    ap.add_argument("--update", choices=["plain", "accelerated"], default="accelerated",
+                    help="DD update; docs/history.md compares the two on history-dependent problems (the plain "
+                         "update stops at fixed points away from the solution)")
+    ap.add_argument("--interpolation", type=int, default=8, metavar="K",
                     help="interpolated admissible states from K data points (0: the nearest admissible "
-                         "data point; default per case, DD_DEFAULTS); docs/history.md: with --update "
+                         "data point); docs/history.md: with --update "
                          "accelerated the error falls with N")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
@@ -176,11 +172,7 @@ def parse_args() -> argparse.Namespace:
                     help="band cases: after the loop, random-path data sets of growing size until they reach "
                          "the adaptive run's final stress error (data efficiency, error_vs_size.png)")
     ap.add_argument("--max-baseline-size", type=int, default=40000, help="largest random-path data set")
-    args = ap.parse_args()
-    for name, value in DD_DEFAULTS[args.case].items():
-        if getattr(args, name) is None:
-            setattr(args, name, value)
-    return args
+    return ap.parse_args()
 
 
 @dataclass
@@ -195,6 +187,7 @@ class Reference:
     extra: Callable | None = None
     summary: dict = field(default_factory=dict)
     fe_strain: list[np.ndarray] | None = None   # gathered FE strains per step (localise)
+    strain_box: tuple[np.ndarray, np.ndarray] | None = None   # the FE strains' range (all points, steps)
 
 
 def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm, log) -> Reference:
@@ -214,8 +207,10 @@ def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm,
         f"{time.perf_counter() - t_fe:.1f} s, {sum(halvings)} halving(s)")
     curves = macroscopic_response(np.array(strains), np.array(stresses), pb0.points.weights,
                                   pb0.points.coordinates[:, 2], H)
+    everywhere = np.concatenate(strains)
+    box = (comm.allreduce(everywhere.min(axis=0), op=MPI.MIN), comm.allreduce(everywhere.max(axis=0), op=MPI.MAX))
     ref = Reference(curves, writers=lambda pb, k, d: [ErrorHistory(pb, fields.__getitem__)],
-                    summary={"fe_halvings": halvings})
+                    summary={"fe_halvings": halvings}, strain_box=box)
     fe_ratio = None
     if localise:   # band/outside strain ratio of the FE solution, from all ranks' points
         ref.fe_strain = [pb0.points.gather_points(e) for e in strains]
@@ -251,9 +246,9 @@ def oracle_reference(case: TriaxialCase, oracle: DruckerPragerOracle) -> Referen
 def random_path_baseline(case: TriaxialCase, materials: dict, ref: Reference, out: Path, increments: int,
                          log) -> Callable[[int], dict]:
     """``run(n)``: the DD solution with n random-path data points (n / regions per region:
-    paths of ``increments`` increments from the consolidated state in directions uniform on
-    the unit sphere, to a strain norm of RANDOM_PATH_NORM; :mod:`ddfenics.sampling.random_paths`),
-    its errors against the direct FE solution. Runs are kept in out/random_paths/N<n>/."""
+    paths of ``increments`` increments from the consolidated state to final strains uniform in
+    the box of the FE solution's strains; :mod:`ddfenics.sampling.random_paths`), its errors
+    against the direct FE solution. Runs are kept in out/random_paths/N<n>/."""
     simulate = case.simulation(log, "inelastic_cylinder", ref.writers, ref.finish)
     evaluate = case.evaluation(ref.curves, ref.extra)
 
@@ -264,7 +259,7 @@ def random_path_baseline(case: TriaxialCase, materials: dict, ref: Reference, ou
         d.mkdir(parents=True, exist_ok=True)
         per_region = n // len(case.region_names)
         sets = {nm: strain_path_data(materials[nm], random_strain_paths(max(1, per_region // (increments + 1)),
-                                                                        increments, RANDOM_PATH_NORM, seed=r),
+                                                                        increments, *ref.strain_box, seed=r),
                                      SIG0, per_region, seed=r)
                 for r, nm in enumerate(case.region_names)}
         rec = evaluate(0, DDResults(simulate(sets, 0, d)), sets)
