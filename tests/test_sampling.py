@@ -285,3 +285,12 @@ def test_resume_with_changed_options_is_refused_and_a_damaged_summary_rebuilt(tm
     assert summary["iterations"] == [rec] and summary["options"] == recorded
     loop.write_summary(extra_field=[1, 2])
     assert json.loads((w / "summary.json").read_text())["extra_field"] == [1, 2]
+
+
+def test_control_mask_names_one_or_several_strain_controlled_components():
+    np.testing.assert_array_equal(control_mask("zz"), [True, True, False, True, True, True])
+    np.testing.assert_array_equal(control_mask("zz,xx"), [False, True, False, True, True, True])
+    np.testing.assert_array_equal(control_mask(["xx", "zx"]), [False, True, True, True, False, True])
+    assert not control_mask("all").any() and not control_mask(None).any()
+    with pytest.raises(ValueError, match="qq"):
+        control_mask("zz,qq")

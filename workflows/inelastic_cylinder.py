@@ -159,8 +159,8 @@ def parse_args() -> argparse.Namespace:
                          "accelerated the error falls with N")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
-    ap.add_argument("--control-outside", default=CONTROL["outside"], help="strain-controlled component outside")
-    ap.add_argument("--control-inside", default=CONTROL["inside"], help="strain-controlled component in the band")
+    ap.add_argument("--control-outside", default=CONTROL["outside"], help="strain-controlled component(s) outside, comma-separated (all: pure strain control)")
+    ap.add_argument("--control-inside", default=CONTROL["inside"], help="strain-controlled component(s) in the band, comma-separated")
     ap.add_argument("--radius-factor", type=float, default=0.1, help="DBSCAN r / mean path distance (§4.2.4)")
     ap.add_argument("--min-samples-fraction", type=float, default=0.1, help="DBSCAN s_min / n_p (§4.2.4)")
     ap.add_argument("--noise", choices=["ignore", "sample"], default="sample",

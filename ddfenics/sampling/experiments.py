@@ -26,12 +26,14 @@ def control_mask(strain_controlled: str | list[str] | None, ncomp: int = 6) -> n
     """Stress-control mask from the names of the strain-controlled components.
 
     ``control_mask("zz")`` -> eps_zz controlled, every other stress controlled (§4.2.5);
+    ``control_mask("zz,xx")`` or ``["zz", "xx"]`` -> eps_zz and eps_xx controlled;
     ``control_mask("all")`` or ``None`` -> pure strain control.
     """
     names = COMPONENTS[ncomp]
-    if strain_controlled in (None, "all"):
+    wanted = strain_controlled.split(",") if isinstance(strain_controlled, str) else strain_controlled
+    if wanted is None or list(wanted) == ["all"]:
         return np.zeros(ncomp, dtype=bool)
-    wanted = [strain_controlled] if isinstance(strain_controlled, str) else list(strain_controlled)
+    wanted = [w.strip() for w in wanted]
     aliases = {"zx": "xz", "yx": "xy", "zy": "yz"}
     wanted = [aliases.get(w, w) for w in wanted]
     unknown = [w for w in wanted if w not in names]
