@@ -12,8 +12,24 @@ Cases (--case):
   the material inside is weaker (friction angle 30° against 35°), each region has its own
   data set and oracle. The reference is the direct FE solution of the same problem with the
   model (:class:`~ddfenics.materials.fe.ConstitutiveFE`, Newton with return mapping).
+  Measured with --quick (defaults, 6 iterations, 124 -> 1059 data points): response error
+  0.132, 0.027, 0.0136, 0.0122, 0.0140, 0.0147; pointwise stress error against FE 0.205, then
+  0.171-0.172 in every later iteration. DD's stress field stays nearly homogeneous where the FE
+  one is not (docs/history.md, "Adaptive sampling on the band cylinder").
 * ``homogeneous`` (Validation 1): one region, one material; the reference is the oracle's own
-  drained triaxial response, which the DD response must approach.
+  drained triaxial response, which the DD response must approach (--quick: response error
+  0.123 -> 2.0e-4 in 3 iterations).
+
+DD: the accelerated update with interpolated admissible states of 8 data points (the
+configuration whose error falls with the data, docs/history.md); ``--update plain
+--interpolation 0`` gives the paper's plain scheme with nearest admissible points.
+
+Data efficiency (``--baselines``, band cases): after the loop, DD runs with random-path data
+sets (:mod:`ddfenics.sampling.random_paths`: monotonic strain paths to final strains uniform in
+the box of the FE strains, responses of the same model) at sizes doubling from the adaptive
+final size, until one reaches the adaptive final stress error
+(:func:`ddfenics.sampling.efficiency.points_needed`). The results go to summary.json
+``data_efficiency`` and error_vs_size.png.
 * ``localise``: the band mesh with a weaker band that softens (friction angle 26°, cohesion
   20 kPa softening linearly to 0 over a plastic shear strain of 0.15, H = 100 kPa: net
   softening while the cohesion falls) in the band case's outside (35°, H = 500 kPa). The
