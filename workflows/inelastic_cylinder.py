@@ -29,7 +29,9 @@ sets (:mod:`ddfenics.sampling.random_paths`: monotonic strain paths to final str
 the box of the FE strains, responses of the same model) at sizes doubling from the adaptive
 final size, until one reaches the adaptive final stress error
 (:func:`ddfenics.sampling.efficiency.points_needed`). The results go to summary.json
-``data_efficiency`` and error_vs_size.png.
+``data_efficiency`` and error_vs_size.png. Measured with --quick: none of 1054-33852
+random-path points reaches the adaptive 0.171 with 1059 points (errors 0.64-1.65; their DD
+steps end at the iteration cap), so adaptive sampling is at least 32x more data-efficient.
 * ``localise``: the band mesh with a weaker band that softens (friction angle 26°, cohesion
   20 kPa softening linearly to 0 over a plastic shear strain of 0.15, H = 100 kPa: net
   softening while the cohesion falls) in the band case's outside (35°, H = 500 kPa). The
