@@ -52,6 +52,7 @@ from mpi4py import MPI
 
 from ddfenics import plotting
 from ddfenics.admissible import Admissibility
+from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.metric import Metric, isotropic_stiffness
 from ddfenics.notation import axial_strain, volumetric_strain
@@ -127,6 +128,9 @@ def parse_args() -> argparse.Namespace:
                          "7 %% (median) to 24 %% (max), the cells accounting the work over every DEM step")
     ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
                     help="DD update; docs/history.md compares the two on history-dependent problems")
+    ap.add_argument("--interpolation", type=int, default=0, metavar="K",
+                    help="interpolated admissible states from K data points (0: the nearest admissible data "
+                         "point); docs/history.md: with --update accelerated the error falls with N")
     add_arguments(ap)                           # --dask [ADDRESS], --insecure, --tls-*
     return ap.parse_args()
 
@@ -218,7 +222,9 @@ def main() -> None:
     metric = elastic_metric(initial["outside"])
     case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
                         Admissibility(energy_tolerance=args.energy_tolerance),
-                        shared=lambda k: band and k >= shared_from, update=args.update)
+                        shared=lambda k: band and k >= shared_from, update=args.update,
+                        interpolation=LocalConvex(args.interpolation, tolerance=HISTORY_TOLERANCE)
+                        if args.interpolation else None)
     outside_curve = cell_curve(triaxial_responses["outside"], EPS_A * case.times)
     reference = None if band else outside_curve
     control_of = control_rule(args)
