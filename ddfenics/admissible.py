@@ -307,9 +307,8 @@ class AdmissibleProjection(DataProjection):
         out, z_mech = [], None
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             g = self._group[r]
-            counts = np.bincount(g, minlength=g.size)
             gc = g[states.neighbours[sel, 0]]
-            shared = counts[gc] > 1
+            shared = self._entries[r][3][states.neighbours[sel, 0]]
             for grp in np.unique(gc[shared]):
                 succ = np.unique(self._next[r][np.flatnonzero(g == grp)])
                 succ = succ[self.distinct(r, succ, np.full(succ.size, grp))]
