@@ -38,7 +38,7 @@ from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
 from ddfenics.metric import Metric
-from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex
+from ddfenics.convex import history_interpolation
 from ddfenics.reference import relative_l2_displacement_error, relative_l2_point_error
 from ddfenics.cases.triaxial import TriaxialCase
 from ddfenics.solver import DDSolver
@@ -82,7 +82,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
           f"({newton} iterations)", flush=True)
     for N, update, k in ((N, u, k) for N in sizes for u in updates for k in interpolations):
         sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
-        case.interpolation = LocalConvex(k, tolerance=HISTORY_TOLERANCE) if k else None
+        case.interpolation = history_interpolation(k)
         t0 = time.perf_counter()
         pb = problem(sets)
         solver = DDSolver(pb, max_iterations=max_iterations, update=update)

@@ -53,6 +53,15 @@ from .states import MaterialStates
 HISTORY_TOLERANCE = 1e-3
 
 
+def history_interpolation(k: int) -> "LocalConvex | None":
+    """The interpolated admissible states of history-dependent problems from ``k`` data points
+    (``LocalConvex(k, tolerance=HISTORY_TOLERANCE)``), or None for ``k = 0`` (the nearest
+    admissible data point): what the workflows' and benchmarks' ``--interpolation K`` means."""
+    if k < 0:
+        raise ValueError(f"the interpolation k must be >= 0, got {k}")
+    return LocalConvex(k, tolerance=HISTORY_TOLERANCE) if k else None
+
+
 @dataclass(frozen=True)
 class LocalConvex:
     """Options of the local convex-combination search.

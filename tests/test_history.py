@@ -218,3 +218,12 @@ def test_expansion_and_search_agree_on_the_same_state():
         probe = ds.appended(r.strain[1:], r.stress[1:], r.free_energy[1:], r.dissipation[1:], [99], [1])
         proj = AdmissibleProjection([Region(probe, METRIC)], np.zeros(1, int), np.zeros(1, int))
         assert (proj._group[0][len(ds)] == proj._group[0][0]) == same
+
+
+def test_history_interpolation_is_the_meaning_of_interpolation_k():
+    from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex, history_interpolation
+
+    assert history_interpolation(0) is None
+    assert history_interpolation(8) == LocalConvex(8, tolerance=HISTORY_TOLERANCE)
+    with pytest.raises(ValueError, match="-1"):
+        history_interpolation(-1)

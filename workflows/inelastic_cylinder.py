@@ -100,7 +100,7 @@ import numpy as np
 from mpi4py import MPI
 
 from ddfenics.admissible import Admissibility
-from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex
+from ddfenics.convex import history_interpolation
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.loading_path import LoadingPath
 from ddfenics.materials import DruckerPrager, DruckerPragerOracle
@@ -131,8 +131,6 @@ MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
                           "inside": DruckerPrager(friction_angle=26.0, cohesion=20.0, hardening=100.0,
                                                   residual_cohesion=0.0, softening_strain=0.15)}}
 CONTROL = {"outside": "zz", "inside": "zz"}
-#: DD update and interpolation per case: the softening band localises in the DD solution only
-#: with interpolated admissible states and the accelerated update (docstring, measured)
 SIZES = {"quick": dict(mesh=COARSE, n_steps=10, iterations=6, data_increments=30),
          "full": dict(mesh=PAPER, n_steps=15, iterations=7, data_increments=30)}
 
@@ -173,12 +171,13 @@ def parse_args() -> argparse.Namespace:
                          "update stops at fixed points away from the solution)")
     ap.add_argument("--interpolation", type=int, default=8, metavar="K",
                     help="interpolated admissible states from K data points (0: the nearest admissible "
-                         "data point); docs/history.md: with --update "
-                         "accelerated the error falls with N")
+                         "data point); docs/history.md: with --update accelerated the error falls with N")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
-    ap.add_argument("--control-outside", default=CONTROL["outside"], help="strain-controlled component(s) outside, comma-separated (all: pure strain control)")
-    ap.add_argument("--control-inside", default=CONTROL["inside"], help="strain-controlled component(s) in the band, comma-separated")
+    ap.add_argument("--control-outside", default=CONTROL["outside"],
+                    help="strain-controlled component(s) outside, comma-separated (all: pure strain control)")
+    ap.add_argument("--control-inside", default=CONTROL["inside"],
+                    help="strain-controlled component(s) in the band, comma-separated")
     ap.add_argument("--radius-factor", type=float, default=0.1, help="DBSCAN r / mean path distance (§4.2.4)")
     ap.add_argument("--min-samples-fraction", type=float, default=0.1, help="DBSCAN s_min / n_p (§4.2.4)")
     ap.add_argument("--noise", choices=["ignore", "sample"], default="sample",
@@ -283,7 +282,7 @@ def random_path_baseline(case: TriaxialCase, materials: dict, ref: Reference, ou
         rec = evaluate(0, DDResults(simulate(sets, 0, d)), sets)
         keep = ("stress_error", "displacement_error", "response_error", "volumetric_error")
         out_rec = {"database_size": sum(len(s) for s in sets.values())} | {k: rec[k] for k in keep}
-        if MPI.COMM_WORLD.rank == 0:
+        if case.mesh.comm.rank == 0:
             (d / "record.json").write_text(json.dumps(out_rec))
         return out_rec
     return run
@@ -334,7 +333,7 @@ def main() -> None:
     names = ["outside", "inside"] if band else ["outside"]
     mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
                                                   band=BandSpec() if band else None)
-    interpolation = LocalConvex(args.interpolation, tolerance=HISTORY_TOLERANCE) if args.interpolation else None
+    interpolation = history_interpolation(args.interpolation)
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(materials["outside"].elastic_stiffness(6)),
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
                         interpolation=interpolation)

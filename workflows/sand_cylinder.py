@@ -52,7 +52,7 @@ from mpi4py import MPI
 
 from ddfenics import plotting
 from ddfenics.admissible import Admissibility
-from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex
+from ddfenics.convex import history_interpolation
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.metric import Metric, isotropic_stiffness
 from ddfenics.notation import axial_strain, volumetric_strain
@@ -223,8 +223,7 @@ def main() -> None:
     case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
                         Admissibility(energy_tolerance=args.energy_tolerance),
                         shared=lambda k: band and k >= shared_from, update=args.update,
-                        interpolation=LocalConvex(args.interpolation, tolerance=HISTORY_TOLERANCE)
-                        if args.interpolation else None)
+                        interpolation=history_interpolation(args.interpolation))
     outside_curve = cell_curve(triaxial_responses["outside"], EPS_A * case.times)
     reference = None if band else outside_curve
     control_of = control_rule(args)
