@@ -117,15 +117,31 @@ class Admissibility:
         if not (self.energy_tolerance >= 0 and self.dissipation_tolerance >= 0):
             raise ValueError("admissibility tolerances must be non-negative")
 
-    def admissible(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
-                   eps: np.ndarray, sig: np.ndarray, A: np.ndarray, D: np.ndarray, s0: float) -> np.ndarray:
-        """Broadcasting test: current states (..., ncomp)/(...), candidates (..., ncomp)/(...)."""
+    def _terms(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
+               eps: np.ndarray, sig: np.ndarray, A: np.ndarray, D: np.ndarray, s0: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Mid-point stress power W, dA, dD and the energy scale s of the transitions (eq. 16)."""
         W = 0.5 * np.einsum("...i,...i->...", sig_n + sig, eps - eps_n)
         dA = A - A_n
         dD = D - D_n
         s = np.abs(W) + np.abs(dA) + np.abs(dD) + s0
         if self.scale == "state":
             s = s + np.abs(A_n) + np.abs(D_n)
+        return W, dA, dD, s
+
+    def balance_residual(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
+                         eps: np.ndarray, sig: np.ndarray, A: np.ndarray, D: np.ndarray,
+                         s0: float = 0.0) -> np.ndarray:
+        """The relative residual r / s of the discrete energy balance (eq. 16) of the
+        transitions from the current states to the candidates: "balance" admits
+        ``|r / s| <= tau_E``. Broadcasting as :meth:`admissible`."""
+        W, dA, dD, s = self._terms(eps_n, sig_n, A_n, D_n, eps, sig, A, D, s0)
+        return (dD - (W - dA)) / s
+
+    def admissible(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
+                   eps: np.ndarray, sig: np.ndarray, A: np.ndarray, D: np.ndarray, s0: float) -> np.ndarray:
+        """Broadcasting test: current states (..., ncomp)/(...), candidates (..., ncomp)/(...)."""
+        W, dA, dD, s = self._terms(eps_n, sig_n, A_n, D_n, eps, sig, A, D, s0)
         ok = dD >= -self.dissipation_tolerance * s
         if self.mode == "balance":
             return ok & (np.abs(dD - (W - dA)) <= self.energy_tolerance * s)

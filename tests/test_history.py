@@ -72,6 +72,22 @@ def test_admissibility_rules():
     assert rule.energy_tolerance > 0
 
 
+def test_balance_residual_is_the_quantity_tau_e_bounds():
+    """r / s of eq. (16) by hand for a 1-D transition (W = 1, dA = 0.5, dD = 0.1: r = -0.4,
+    s = 1.6), zero for an elastic step, and ``admissible`` is ``|r / s| <= tau_E``."""
+    z = np.zeros(1)
+    r = Admissibility().balance_residual(z, z, 0.0, 0.0, np.ones(1), 2.0 * np.ones(1), 0.5, 0.1)
+    assert r == pytest.approx(-0.25, rel=1e-14)
+    for tau, expected in ((0.26, True), (0.24, False)):
+        assert bool(Admissibility(energy_tolerance=tau).admissible(z, z, 0.0, 0.0, np.ones(1), 2.0 * np.ones(1),
+                                                                   0.5, 0.1, 0.0)) is expected
+    e0, s0, de = np.zeros(6), isotropic_stress(P0), np.array([0, 0, -1e-3, 0, 0, 0])
+    s1 = s0 + METRIC.C @ de
+    A0 = 0.5 * s0 @ np.linalg.solve(METRIC.C, s0)
+    elastic = Admissibility().balance_residual(e0, s0, A0, 0.0, de, s1, A0 + 0.5 * (s0 + s1) @ de, 0.0)
+    assert abs(elastic) < 1e-12
+
+
 def _triaxial_problem(ds: MaterialDataSet, ea: np.ndarray, history: bool) -> DDProblem:
     """The box under lateral pressure P0, its top displaced to axial strain ``ea[t - 1]`` at
     step t; history-dependent (from data point 0) or not."""
