@@ -112,9 +112,24 @@ def test_inelastic_cylinder_band_validation_2(tmp_path):
     rec = _records(out)
     assert {"database_size", "global_distance", "response_error", "displacement_error", "stress_error"} <= set(rec[0])
     assert set(rec[0]["dataset_sizes"]) == {"inside", "outside"}
+    ratio = rec[-1]["localisation_ratio_dd_per_step"]
+    assert len(ratio) == 6 and rec[-1]["localisation_ratio_dd"] == ratio[-1] > 0.0
     assert rec[-1]["response_error"] < rec[0]["response_error"] / 4
     assert rec[-1]["volumetric_error"] < rec[0]["volumetric_error"] / 4
     assert rec[-1]["global_distance"] < rec[0]["global_distance"] / 5
+
+
+def test_sand_cylinder_void_ratio_option():
+    """``--void-ratio REGION=E``: parsed for the case's regions, bad input named."""
+    from support import workflow_module
+    wf = workflow_module("sand_cylinder")
+    assert wf.parse_void_ratios(["inside=0.5", "outside=0.45"], ["outside", "inside"]) == {"inside": 0.5, "outside": 0.45}
+    with pytest.raises(SystemExit, match="no region 'inside'"):
+        wf.parse_void_ratios(["inside=0.5"], ["outside"])
+    with pytest.raises(SystemExit, match="REGION=E"):
+        wf.parse_void_ratios(["inside"], ["outside", "inside"])
+    with pytest.raises(SystemExit, match=r"\[0.2, 2\]"):
+        wf.parse_void_ratios(["inside=5"], ["outside", "inside"])
 
 
 @pytest.mark.yade
@@ -134,6 +149,8 @@ def test_sand_cylinder_smoke(tmp_path):
         assert key in rec[0]
     assert rec[0]["unit_cell_jobs"] > 0 and rec[1]["database_size"] > rec[0]["database_size"]
     assert set(rec[0]["dataset_sizes"]) == {"inside", "outside"}
+    ratio = rec[-1]["localisation_ratio_dd_per_step"]
+    assert len(ratio) == 6 and rec[-1]["localisation_ratio_dd"] == ratio[-1] > 0.0
     assert rec[1]["global_distance"] < rec[0]["global_distance"]
     for fig in ("fig8b_localisation", "fig10_clustered_paths", "fig11_mechanical_response_stress_ratio",
                 "fig12_material_response_volumetric_strain", "fig13a_path_distances", "fig13b_global_distance",

@@ -28,7 +28,10 @@ realisation of the DEM response, interpolated at the DD steps).
 Sizes: ``--smoke`` (CI: 200-sphere cells, coarse mesh, 6 steps, 2 iterations, a few minutes),
 default (300-clump cells at the target void ratios, coarse mesh, 10 steps, 5 iterations,
 well under an hour on 2 cores), ``--full`` (1000-clump cells, the paper's mesh, 15 steps,
-7 iterations).
+7 iterations). ``--mesh paper`` puts a size on the paper's mesh, and ``--void-ratio
+inside=0.5`` consolidates a region's cell to another void ratio (a looser
+band); summary.json then records per iteration ``localisation_ratio_dd``, the band/outside ratio
+of the deviatoric strain at the last step (Fig. 8b's measure).
 
     .venv/bin/python workflows/sand_cylinder.py --smoke --out out/sand_smoke
     .venv/bin/python workflows/sand_cylinder.py --out out/sand
@@ -58,6 +61,7 @@ from ddfenics.metric import Metric, isotropic_stiffness
 from ddfenics.notation import axial_strain, volumetric_strain
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
+from ddfenics.triaxial import localisation_ratio
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
@@ -68,6 +72,7 @@ from micro_yade.cluster import add_arguments, close_executor, executor_from_args
 from micro_yade.errors import ClusterError
 
 P0_KPA, H, EPS_A = 100.0, 2.3, 0.15
+MESHES = {"coarse": COARSE, "paper": PAPER}
 SIZES = {
     "smoke": dict(mesh=COARSE, n_steps=6, iterations=2, increments=12, max_experiments=2,
                   cell=dict(shape="spheres", n_particles=200), void_ratio={"outside": None, "inside": None}),
@@ -103,6 +108,24 @@ def parse_changes(items: list[str]) -> list[tuple[int, str, str]]:
     return out
 
 
+def parse_void_ratios(items: list[str], regions: list[str]) -> dict[str, float]:
+    """``REGION=E`` -> {region: E}, for the regions of the case; E in [0.2, 2] (the cell spec's range)."""
+    out = {}
+    for item in items:
+        region, _, value = item.partition("=")
+        region = region.strip()
+        try:
+            e = float(value)
+        except ValueError:
+            raise SystemExit(f"--void-ratio expects REGION=E (e.g. inside=0.5), got {item!r}") from None
+        if region not in regions:
+            raise SystemExit(f"--void-ratio {item!r}: no region {region!r} in this case (regions: {', '.join(regions)})")
+        if not 0.2 <= e <= 2.0:
+            raise SystemExit(f"--void-ratio {item!r}: the void ratio must lie in [0.2, 2], got {e:g}")
+        out[region] = e
+    return out
+
+
 def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     size = ap.add_mutually_exclusive_group()
@@ -115,6 +138,11 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--yade-workdir", type=Path,
                     help="folder of the saved cells and unit-cell job folders (default: OUT/yade); runs that "
                          "share it share their cells and read back each other's finished experiments")
+    ap.add_argument("--void-ratio", action="append", default=[], metavar="REGION=E",
+                    help="target void ratio of a region's cell after consolidation (default: the size's, "
+                         "outside 0.43 and inside 0.41), e.g. inside=0.5 for a looser band")
+    ap.add_argument("--mesh", choices=sorted(MESHES), help="the cylinder mesh (default: the size's; coarse "
+                                                          "except --full)")
     ap.add_argument("--control-outside", default="zz")
     ap.add_argument("--control-inside", default="xz")
     ap.add_argument("--control-change", action="append", default=[], metavar="ITER:REGION=COMPONENT")
@@ -191,11 +219,21 @@ def control_rule(args: argparse.Namespace):
     return control_of
 
 
+def localisation(k: int, results) -> dict:
+    """The band/outside deviatoric strain ratio of the DD solution (Fig. 8b's measure), final
+    step and per step (:func:`ddfenics.triaxial.localisation_ratio`; region 1 is the band)."""
+    ratio = localisation_ratio(results.field("eps"), results.weight, results.region == 1)
+    return {"localisation_ratio_dd": float(ratio[-1]), "localisation_ratio_dd_per_step": ratio.tolist()}
+
+
 def main() -> None:
     # configure
     args = parse_args()
     name = "smoke" if args.smoke else "full" if args.full else "default"
-    cfg = SIZES[name]
+    band = args.case == "band"
+    regions = ["outside", "inside"] if band else ["outside"]
+    cfg = dict(SIZES[name], mesh=MESHES[args.mesh] if args.mesh else SIZES[name]["mesh"])
+    cfg["void_ratio"] = cfg["void_ratio"] | parse_void_ratios(args.void_ratio, regions)
     comm = MPI.COMM_WORLD
     if comm.size > 1:
         raise SystemExit("sand_cylinder.py runs the unit cells from one process: start it without mpiexec")
@@ -207,8 +245,6 @@ def main() -> None:
         executor = executor_from_args(args, args.workers)
     except ClusterError as exc:
         raise SystemExit(f"sand_cylinder.py: {exc}") from None
-    band = args.case == "band"
-    regions = ["outside", "inside"] if band else ["outside"]
     max_exp = args.max_experiments or cfg["max_experiments"]
 
     # call the library: the cells, the initial database, the case and the adaptive loop
@@ -231,7 +267,7 @@ def main() -> None:
     options = SamplingOptions(mode="path", max_iterations=iterations,
                               clustering=Clustering(noise="sample", max_noise_samples=max_exp))
     loop = AdaptiveSampling(args.out, case.simulation(log, "sand_cylinder"), sampling, initial, options,
-                            case.evaluation(reference, lambda k, res: {}), log,
+                            case.evaluation(reference, localisation if band else None), log,
                             run_options=options_of(args, ignore=("out", "fresh", "workers", "dask", "yade_workdir")))
     records = loop.run()
 
@@ -250,6 +286,8 @@ def main() -> None:
            f"{sum(r['n_experiments'] for r in records)} unit-cell jobs, database {records[0]['database_size']} -> "
            f"{last['database_size']} points, global distance {records[0]['global_distance']:.3e} -> "
            f"{last['global_distance']:.3e}")
+    if band:
+        msg += f", band/outside deviatoric strain {last['localisation_ratio_dd']:.2f}"
     if reference is not None:
         msg += f", response error {records[0]['response_error']:.3e} -> {last['response_error']:.3e}"
     log(msg + f"; {time.perf_counter() - t_start:.0f} s in all")
