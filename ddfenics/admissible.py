@@ -79,6 +79,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -157,21 +158,29 @@ def _successors(ds) -> np.ndarray:
     return nxt
 
 
-def _path_entries(ds, group: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
-    """Where the paths pass through states that several data points share: sorted keys
-    ``group * n_paths + path_id``, the first step of that path at that state, the number of
-    paths, and per data point whether its state is shared."""
+class PathEntries(NamedTuple):
+    """Where the paths of a data set pass through states that several data points share."""
+
+    keys: np.ndarray        #: sorted ``group * n_paths + path_id`` of every (shared state, path)
+    first_step: np.ndarray  #: the first step of that path at that state
+    n_paths: int            #: the number of paths
+    shared: np.ndarray      #: per data point, whether its state is shared
+
+
+def _path_entries(ds, group: np.ndarray) -> PathEntries:
+    """The :class:`PathEntries` of data set ``ds`` whose data points have the state groups
+    ``group`` (the first data point of the same state)."""
     n_paths = int(ds.path_id.max()) + 1 if len(ds) else 1
     _, inverse, counts = np.unique(group, return_inverse=True, return_counts=True)
     shared = counts[inverse] > 1
     multi = np.flatnonzero(shared)
     if multi.size == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), n_paths, shared
+        return PathEntries(np.zeros(0, np.int64), np.zeros(0, np.int64), n_paths, shared)
     key = group[multi] * n_paths + ds.path_id[multi]
     order = np.lexsort((ds.step[multi], key))
     key, step = key[order], ds.step[multi][order]
     first = np.concatenate([[True], key[1:] != key[:-1]])
-    return key[first], step[first], n_paths, shared
+    return PathEntries(key[first], step[first], n_paths, shared)
 
 
 class AdmissibleProjection(DataProjection):
@@ -324,7 +333,7 @@ class AdmissibleProjection(DataProjection):
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             g = self._group[r]
             gc = g[states.neighbours[sel, 0]]
-            shared = self._entries[r][3][states.neighbours[sel, 0]]
+            shared = self._entries[r].shared[states.neighbours[sel, 0]]
             for grp in np.unique(gc[shared]):
                 succ = np.unique(self._next[r][np.flatnonzero(g == grp)])
                 succ = succ[self.distinct(r, succ, np.full(succ.size, grp))]
