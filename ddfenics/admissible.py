@@ -158,7 +158,7 @@ def _successors(ds) -> np.ndarray:
     return nxt
 
 
-class PathEntries(NamedTuple):
+class _PathEntries(NamedTuple):
     """Where the paths of a data set pass through states that several data points share."""
 
     keys: np.ndarray        #: sorted ``group * n_paths + path_id`` of every (shared state, path)
@@ -167,20 +167,20 @@ class PathEntries(NamedTuple):
     shared: np.ndarray      #: per data point, whether its state is shared
 
 
-def _path_entries(ds, group: np.ndarray) -> PathEntries:
-    """The :class:`PathEntries` of data set ``ds`` whose data points have the state groups
+def _path_entries(ds, group: np.ndarray) -> _PathEntries:
+    """The :class:`_PathEntries` of data set ``ds`` whose data points have the state groups
     ``group`` (the first data point of the same state)."""
     n_paths = int(ds.path_id.max()) + 1 if len(ds) else 1
     _, inverse, counts = np.unique(group, return_inverse=True, return_counts=True)
     shared = counts[inverse] > 1
     multi = np.flatnonzero(shared)
     if multi.size == 0:
-        return PathEntries(np.zeros(0, np.int64), np.zeros(0, np.int64), n_paths, shared)
+        return _PathEntries(np.zeros(0, np.int64), np.zeros(0, np.int64), n_paths, shared)
     key = group[multi] * n_paths + ds.path_id[multi]
     order = np.lexsort((ds.step[multi], key))
     key, step = key[order], ds.step[multi][order]
     first = np.concatenate([[True], key[1:] != key[:-1]])
-    return PathEntries(key[first], step[first], n_paths, shared)
+    return _PathEntries(key[first], step[first], n_paths, shared)
 
 
 class AdmissibleProjection(DataProjection):

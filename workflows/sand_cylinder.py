@@ -152,8 +152,9 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--workers", type=int, default=2, help="parallel unit-cell jobs")
     ap.add_argument("--energy-tolerance", type=float, default=0.25,
                     help="tau_E of the admissible set (docs/history.md); DEM data need more than the 5 %% "
-                         "default: adjacent increments of a cell's own path miss the mid-point balance by "
-                         "7 %% (median) to 24 %% (max), the cells accounting the work over every DEM step")
+                         "default: the mid-point rule of eq. (16) over the experiments' 1.5 %% increments "
+                         "misses their balance by up to 0.19 (0.37 across the first), while the cells' own "
+                         "account closes to 0.14 %% (bench/energy_balance.py)")
     ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
                     help="DD update; docs/history.md compares the two on history-dependent problems")
     ap.add_argument("--interpolation", type=int, default=0, metavar="K",
