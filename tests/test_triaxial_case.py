@@ -117,3 +117,22 @@ def test_restricted_and_shared_data_sets(box):
         TriaxialCase(msh, None, ft, ["outside", "inside"], METRIC, P0, EPS_A, H, N_STEPS)
     with pytest.raises(ValueError, match="regions must be among"):
         TriaxialCase(msh, ct, ft, ["band"], METRIC, P0, EPS_A, H, N_STEPS)
+
+
+def test_localisation_record_of_a_homogeneous_solution_is_one(box, tmp_path):
+    """``TriaxialCase.localisation``: the exact homogeneous path in both regions gives a
+    band/outside deviatoric strain ratio of 1 at every step; one region has no band."""
+    msh, _, ft = box
+    n = msh.topology.index_map(3).size_local
+    mid = msh.geometry.x[msh.geometry.dofmaps[0][:n], 2].mean(axis=1) > H / 2
+    tags = np.where(mid, REGION_TAGS["inside"], REGION_TAGS["outside"]).astype(np.int32)
+    ct = dmesh.meshtags(msh, 3, np.arange(n, dtype=np.int32), tags)
+    case = TriaxialCase(msh, ct, ft, ["outside", "inside"], METRIC, P0, EPS_A, H, N_STEPS)
+    res = DDResults(case.simulation(lambda s: None, "test")({"outside": exact_dataset(), "inside": exact_dataset()},
+                                                            0, tmp_path))
+    rec = case.localisation(res)
+    assert len(rec["localisation_ratio_dd_per_step"]) == N_STEPS
+    assert np.allclose(rec["localisation_ratio_dd_per_step"], 1.0, rtol=1e-9)
+    assert rec["localisation_ratio_dd"] == rec["localisation_ratio_dd_per_step"][-1]
+    with pytest.raises(ValueError, match="needs a band"):
+        TriaxialCase(msh, None, ft, ["outside"], METRIC, P0, EPS_A, H, N_STEPS).localisation(res)

@@ -245,9 +245,7 @@ def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm,
     def extra(k, results):
         out = json.loads((Path(results.path).parent / "errors.json").read_text())
         if localise:
-            dd_ratio = localisation_ratio(results.field("eps"), results.weight, results.region == 1)
-            out |= {"localisation_ratio_fe": fe_ratio[-1], "localisation_ratio_dd": float(dd_ratio[-1]),
-                    "localisation_ratio_dd_per_step": dd_ratio.tolist()}
+            out |= {"localisation_ratio_fe": fe_ratio[-1]} | case.localisation(results)
         return out
 
     ref.finish, ref.extra = finish, extra

@@ -61,7 +61,6 @@ from ddfenics.metric import Metric, isotropic_stiffness
 from ddfenics.notation import axial_strain, volumetric_strain
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
-from ddfenics.triaxial import localisation_ratio
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
@@ -220,13 +219,6 @@ def control_rule(args: argparse.Namespace):
     return control_of
 
 
-def localisation(k: int, results) -> dict:
-    """The band/outside deviatoric strain ratio of the DD solution (Fig. 8b's measure), final
-    step and per step (:func:`ddfenics.triaxial.localisation_ratio`; region 1 is the band)."""
-    ratio = localisation_ratio(results.field("eps"), results.weight, results.region == 1)
-    return {"localisation_ratio_dd": float(ratio[-1]), "localisation_ratio_dd_per_step": ratio.tolist()}
-
-
 def main() -> None:
     # configure
     args = parse_args()
@@ -268,7 +260,7 @@ def main() -> None:
     options = SamplingOptions(mode="path", max_iterations=iterations,
                               clustering=Clustering(noise="sample", max_noise_samples=max_exp))
     loop = AdaptiveSampling(args.out, case.simulation(log, "sand_cylinder"), sampling, initial, options,
-                            case.evaluation(reference, localisation if band else None), log,
+                            case.evaluation(reference, (lambda k, res: case.localisation(res)) if band else None), log,
                             run_options=options_of(args, ignore=("out", "fresh", "workers", "dask", "yade_workdir")))
     records = loop.run()
 

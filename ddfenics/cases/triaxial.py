@@ -42,7 +42,7 @@ from ..run import run_dd
 from ..sampling.analysis import FILENAME as ANALYSIS_FILE, Analysis
 from ..sampling.experiments import control_mask
 from ..sampling.orchestrator import AdaptiveSampling
-from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, macroscopic_response, rigid_body_pins
+from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, localisation_ratio, macroscopic_response, rigid_body_pins
 
 #: region name -> cell tag of the band mesh (:mod:`meshes.tags`)
 REGION_TAGS = {"outside": OUTSIDE, "inside": BAND}
@@ -175,6 +175,16 @@ class TriaxialCase:
         mat = macroscopic_response(results.field("eps_star"), results.field("sig_star"), results.weight, z,
                                    self.height)
         return mech, mat
+
+    def localisation(self, results: DDResults) -> dict[str, Any]:
+        """The band/outside ratio of the DD solution's deviatoric strain (Fig. 8b's measure,
+        :func:`ddfenics.triaxial.localisation_ratio`): ``localisation_ratio_dd`` at the last
+        step and ``localisation_ratio_dd_per_step``. Needs the "inside" region."""
+        if "inside" not in self.region_names:
+            raise ValueError(f"the localisation ratio needs a band (an 'inside' region), got {self.region_names}")
+        ratio = localisation_ratio(results.field("eps"), results.weight,
+                                   results.region == self.region_names.index("inside"))
+        return {"localisation_ratio_dd": float(ratio[-1]), "localisation_ratio_dd_per_step": ratio.tolist()}
 
     def evaluation(self, reference: Mapping[str, np.ndarray] | None,
                    extra: Callable[[int, DDResults], dict] | None = None):
