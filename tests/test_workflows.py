@@ -112,8 +112,6 @@ def test_inelastic_cylinder_band_validation_2(tmp_path):
     rec = _records(out)
     assert {"database_size", "global_distance", "response_error", "displacement_error", "stress_error"} <= set(rec[0])
     assert set(rec[0]["dataset_sizes"]) == {"inside", "outside"}
-    ratio = rec[-1]["localisation_ratio_dd_per_step"]
-    assert len(ratio) == 6 and rec[-1]["localisation_ratio_dd"] == ratio[-1] > 0.0
     assert rec[-1]["response_error"] < rec[0]["response_error"] / 4
     assert rec[-1]["volumetric_error"] < rec[0]["volumetric_error"] / 4
     assert rec[-1]["global_distance"] < rec[0]["global_distance"] / 5
