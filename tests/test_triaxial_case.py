@@ -40,6 +40,14 @@ def exact_dataset() -> MaterialDataSet:
     return dataset_from_responses([ResponsePath(eps, sig, A, np.zeros(len(A)))], ["exact"])
 
 
+def upper_half_inside(msh) -> dmesh.MeshTags:
+    """Cell tags of two regions: the cells above mid-height inside, the others outside."""
+    n = msh.topology.index_map(3).size_local
+    mid = msh.geometry.x[msh.geometry.dofmaps[0][:n], 2].mean(axis=1) > H / 2
+    tags = np.where(mid, REGION_TAGS["inside"], REGION_TAGS["outside"]).astype(np.int32)
+    return dmesh.meshtags(msh, 3, np.arange(n, dtype=np.int32), tags)
+
+
 @pytest.fixture(scope="module")
 def box():
     return create_box(MPI.COMM_WORLD, lz=H, nx=2, ny=2, nz=4)
@@ -99,10 +107,7 @@ def test_restricted_and_shared_data_sets(box):
     set and starts at its index 0; shared (§4.2.6), both search the union and start at their
     own region's consolidated state (its offset in the union)."""
     msh, _, ft = box
-    n = msh.topology.index_map(3).size_local
-    mid = msh.geometry.x[msh.geometry.dofmaps[0][:n], 2].mean(axis=1) > H / 2
-    tags = np.where(mid, REGION_TAGS["inside"], REGION_TAGS["outside"]).astype(np.int32)
-    ct = dmesh.meshtags(msh, 3, np.arange(n, dtype=np.int32), tags)
+    ct = upper_half_inside(msh)
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], METRIC, P0, EPS_A, H, N_STEPS)
     ds = exact_dataset()
     sets = {"outside": ds, "inside": union([ds, ds])[0]}
@@ -123,10 +128,7 @@ def test_localisation_record_of_a_homogeneous_solution_is_one(box, tmp_path):
     """``TriaxialCase.localisation``: the exact homogeneous path in both regions gives a
     band/outside deviatoric strain ratio of 1 at every step; one region has no band."""
     msh, _, ft = box
-    n = msh.topology.index_map(3).size_local
-    mid = msh.geometry.x[msh.geometry.dofmaps[0][:n], 2].mean(axis=1) > H / 2
-    tags = np.where(mid, REGION_TAGS["inside"], REGION_TAGS["outside"]).astype(np.int32)
-    ct = dmesh.meshtags(msh, 3, np.arange(n, dtype=np.int32), tags)
+    ct = upper_half_inside(msh)
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], METRIC, P0, EPS_A, H, N_STEPS)
     res = DDResults(case.simulation(lambda s: None, "test")({"outside": exact_dataset(), "inside": exact_dataset()},
                                                             0, tmp_path))
