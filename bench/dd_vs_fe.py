@@ -18,7 +18,7 @@ iterations and the stress error.
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
         [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
-        [--interpolation 0,8] [--max-iterations 100]
+        [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5]
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.
 
 
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(8,), *,
-          max_iterations: int = 100) -> dict:
+          max_iterations: int = 100, shifted_candidates: float = 0.0) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
                         STEPS)
@@ -82,7 +82,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
           f"({newton} iterations)", flush=True)
     for N, update, k in ((N, u, k) for N in sizes for u in updates for k in interpolations):
         sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
-        case.interpolation = history_interpolation(k)
+        case.interpolation = history_interpolation(k, shifted_candidates=shifted_candidates if k else 0.0)
         t0 = time.perf_counter()
         pb = problem(sets)
         solver = DDSolver(pb, max_iterations=max_iterations, update=update)
@@ -97,7 +97,8 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         u_ref = fem.Function(V)
         u_ref.x.array[:] = u_fe
         u_err = relative_l2_displacement_error(pb.constraint.u, u_ref)
-        row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k, "dd_time_s": t_dd,
+        row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k,
+               "shifted_candidates": case.interpolation.shifted_candidates if k else 0.0, "dd_time_s": t_dd,
                "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe, "stress_error_final": err,
                "displacement_error_final": u_err, "global_distance_final": solver.steps[-1].global_distance,
                "max_iterations": max_iterations, "per_step": per_step,
@@ -119,6 +120,9 @@ def main() -> None:
     ap.add_argument("--max-iterations", type=int, default=100, help="DD iterations per load step at most")
     ap.add_argument("--interpolation", default="8", help="k of the interpolated admissible states "
                     "(comma-separated; 0: nearest admissible data points)")
+    ap.add_argument("--shifted-candidates", type=float, default=0.0, metavar="A",
+                    help="with interpolated states: the nearest admissible data of z + A J(z - y) join the hull "
+                         "candidates (LocalConvex.shifted_candidates; 0: none)")
     args = ap.parse_args()
     names = ["paper"] if args.quick else args.meshes.split(",")
     unknown = sorted(set(names) - set(MESHES))
@@ -127,7 +131,8 @@ def main() -> None:
     sizes = [10**4] if args.quick else [int(float(n)) for n in args.sizes.split(",")]
     updates = tuple(args.updates.split(","))
     ks = tuple(int(k) for k in args.interpolation.split(","))
-    res = [bench(n, *MESHES[n], sizes, updates, ks, max_iterations=args.max_iterations) for n in names]
+    res = [bench(n, *MESHES[n], sizes, updates, ks, max_iterations=args.max_iterations,
+                 shifted_candidates=args.shifted_candidates) for n in names]
     if args.json:
         print(json.dumps({"benchmark": "dd_vs_fe", "results": res}, indent=1))
 

@@ -72,15 +72,17 @@ PATIENCE = 10
 
 
 def shifted_state(eps: np.ndarray, sig: np.ndarray, eps_star: np.ndarray, sig_star: np.ndarray,
-                  metrics: Sequence[Metric], point_region: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(eps~, sig~) = (eps + C^{-1}(sig - sig*)/2, sig + C(eps - eps*)/2), each material
-    point with its region's metric (``metrics[point_region[e]]``)."""
+                  metrics: Sequence[Metric], point_region: np.ndarray, *, factor: float = 0.5
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(eps~, sig~) = (eps + a C^{-1}(sig - sig*), sig + a C(eps - eps*)), i.e. z + a J(z - y),
+    each material point with its region's metric (``metrics[point_region[e]]``); the
+    accelerated update searches from ``factor`` a = 1/2."""
     de = eps - eps_star
     ds = sig - sig_star
     eps_t = np.empty_like(eps)
     sig_t = np.empty_like(sig)
     for r, m in enumerate(metrics):
         sel = point_region == r
-        eps_t[sel] = eps[sel] + 0.5 * ds[sel] @ m.C_inv.T
-        sig_t[sel] = sig[sel] + 0.5 * de[sel] @ m.C.T
+        eps_t[sel] = eps[sel] + factor * ds[sel] @ m.C_inv.T
+        sig_t[sel] = sig[sel] + factor * de[sel] @ m.C.T
     return eps_t, sig_t

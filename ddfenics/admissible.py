@@ -84,6 +84,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .accelerated import shifted_state
 from .convex import LocalConvex, moved_beyond, simplex_least_squares
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
@@ -455,6 +456,9 @@ class AdmissibleProjection(DataProjection):
         blocks, dist = [], np.empty(M)
         e_out, s_out = np.empty_like(eps), np.empty_like(sig)
         counts, unfinished = np.zeros(3, dtype=np.int64), 0
+        a = self.interpolation.shifted_candidates
+        shifted = shifted_state(eps, sig, current.eps, current.sig, [r.metric for r in self.regions],
+                                self.point_region, factor=a) if a else None
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
@@ -469,6 +473,12 @@ class AdmissibleProjection(DataProjection):
                                                          np.take_along_axis(ic, order, axis=1), -1)
                 return adm.sum(axis=1) < k
             counts += self._widening_search(r, committed, sel, z, min(4 * k, self._rep[r].size), take)
+            if shifted is not None:   # and the admissible nearest of the shifted point z + a J(z - y)
+                near_z = chosen.copy()
+                chosen[:] = -1
+                counts += self._widening_search(r, committed, sel, reg.metric.whiten(*(c[sel] for c in shifted)),
+                                                min(4 * k, self._rep[r].size), take)
+                chosen = np.concatenate([near_z, chosen], axis=1)
             # candidates: the iterate's support (the start), the successors of the committed
             # support, the admissible nearest; duplicates enter once
             inb, iw = current.neighbours[sel], current.weights[sel]

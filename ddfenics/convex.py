@@ -53,13 +53,16 @@ from .states import MaterialStates
 HISTORY_TOLERANCE = 1e-3
 
 
-def history_interpolation(k: int) -> "LocalConvex | None":
+def history_interpolation(k: int, *, shifted_candidates: float = 0.0) -> "LocalConvex | None":
     """The interpolated admissible states of history-dependent problems from ``k`` data points
-    (``LocalConvex(k, tolerance=HISTORY_TOLERANCE)``), or None for ``k = 0`` (the nearest
-    admissible data point): what the workflows' and benchmarks' ``--interpolation K`` means."""
+    (``LocalConvex(k, tolerance=HISTORY_TOLERANCE, shifted_candidates=...)``), or None for
+    ``k = 0`` (the nearest admissible data point): what the workflows' and benchmarks'
+    ``--interpolation K`` means."""
     if k < 0:
         raise ValueError(f"the interpolation k must be >= 0, got {k}")
-    return LocalConvex(k, tolerance=HISTORY_TOLERANCE) if k else None
+    if not k and shifted_candidates:
+        raise ValueError("shifted_candidates needs interpolated states (k >= 2)")
+    return LocalConvex(k, tolerance=HISTORY_TOLERANCE, shifted_candidates=shifted_candidates) if k else None
 
 
 @dataclass(frozen=True)
@@ -73,11 +76,18 @@ class LocalConvex:
         the RMS norm of the material states (both in the metric of eq. 8); the staggered
         iteration stops when no state moves. The default 1e-4 leaves the errors against FE
         unchanged to three digits against 1e-8 (bench/variants.py box).
+    shifted_candidates : a >= 0. With a > 0 the k nearest admissible data points of the
+        shifted point z + a J(z - y) (:func:`ddfenics.accelerated.shifted_state`, y the
+        current iterate) join the candidates of the plain update's hull, which then reaches
+        towards the solution of the step (docs/history.md); the state is still the nearest
+        combination to z, so the global distance still never increases. History-dependent
+        data only (:class:`~ddfenics.admissible.AdmissibleProjection`); 0 (default): none.
     """
 
     k: int = 8
     max_rounds: int | None = None
     tolerance: float = 1e-4
+    shifted_candidates: float = 0.0
 
     def __post_init__(self) -> None:
         if not 2 <= self.k <= 32:
@@ -86,6 +96,8 @@ class LocalConvex:
             raise ValueError(f"LocalConvex: max_rounds must be >= 1, got {self.max_rounds}")
         if not 0.0 < self.tolerance < 1.0:
             raise ValueError(f"LocalConvex: tolerance must lie in (0, 1), got {self.tolerance}")
+        if not 0.0 <= self.shifted_candidates <= 1.0:
+            raise ValueError(f"LocalConvex: shifted_candidates must lie in [0, 1], got {self.shifted_candidates}")
 
 
 def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start: np.ndarray | None = None,
@@ -194,6 +206,9 @@ class LocalConvexProjection(DataProjection):
                  backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8) -> None:
         super().__init__(regions, point_region, backend=backend, workers=workers, tie_tolerance=tie_tolerance)
         self.options = options or LocalConvex()
+        if self.options.shifted_candidates:
+            raise ValueError("LocalConvex.shifted_candidates is for history-dependent data "
+                             "(ddfenics.admissible.AdmissibleProjection); use update='accelerated' here")
         #: counters of the last search: points whose active set was cut at max_rounds
         self.stats = {"unfinished": 0}
 

@@ -243,3 +243,19 @@ def test_history_interpolation_is_the_meaning_of_interpolation_k():
     assert history_interpolation(8) == LocalConvex(8, tolerance=HISTORY_TOLERANCE)
     with pytest.raises(ValueError, match="-1"):
         history_interpolation(-1)
+
+
+def test_shifted_candidates_are_validated_and_for_history_data_only():
+    from ddfenics.convex import LocalConvex, LocalConvexProjection, history_interpolation
+    from ddfenics.projection import Region
+
+    assert history_interpolation(8, shifted_candidates=0.5).shifted_candidates == 0.5
+    with pytest.raises(ValueError, match="k >= 2"):
+        history_interpolation(0, shifted_candidates=0.5)
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="shifted_candidates"):
+            LocalConvex(8, shifted_candidates=bad)
+    ds = MaterialDataSet(np.eye(6), np.eye(6))
+    with pytest.raises(ValueError, match="history-dependent"):
+        LocalConvexProjection([Region(ds, Metric(np.eye(6)))], np.zeros(3, dtype=int),
+                              LocalConvex(4, shifted_candidates=0.5))

@@ -43,11 +43,11 @@ def case():
     return case, np.array(strains).transpose(1, 0, 2), stresses, pb0.points.region
 
 
-def _error(case, n_per_region: int, update: str) -> float:
+def _error(case, n_per_region: int, update: str, max_iterations: int = 100) -> float:
     case, paths, stresses, region = case
     sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, n_per_region, seed=r) for r in (0, 1)]
     pb = case.problem(dict(zip(case.region_names, sets)))
-    solver = DDSolver(pb, update=update)
+    solver = DDSolver(pb, update=update, max_iterations=max_iterations)
     errors = []
     for t, ref in zip(case.times, stresses):
         solver.solve_step(t)
@@ -64,3 +64,23 @@ def test_history_dd_error_falls_as_the_data_grow(case):
     errors = [_error(case, n, "accelerated") for n in sizes]
     assert errors[0] > errors[1] > errors[2], errors
     assert errors[2] < 0.02, errors
+
+
+def test_plain_update_error_falls_as_the_data_grow_with_shifted_candidates(case):
+    """The plain update with interpolated states (k = 8) stops at fixed points away from the
+    solution: with every point's own path in the data its largest error is 0.13 here, above
+    the 0.043 of 20 paths. With the admissible nearest of z + J(z - y)/2 among the hull's
+    candidates (``shifted_candidates=0.5``) it falls strictly with the data and ends below
+    3.5 % (measured 0.145, 0.042, 0.0275)."""
+    n_points = int((case[3] == 0).sum()), int((case[3] == 1).sum())
+    sizes = [2 * (STEPS + 1), 20 * (STEPS + 1), max(n_points) * (STEPS + 1)]
+    dd_case = case[0]
+    try:
+        dd_case.interpolation = history_interpolation(8)
+        without = _error(case, sizes[2], "plain", max_iterations=400)
+        dd_case.interpolation = history_interpolation(8, shifted_candidates=0.5)
+        errors = [_error(case, n, "plain", max_iterations=400) for n in sizes]
+    finally:
+        dd_case.interpolation = history_interpolation(8)
+    assert errors[0] > errors[1] > errors[2], errors
+    assert errors[2] < 0.035 and without > 2 * errors[2], (errors, without)
