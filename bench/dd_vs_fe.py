@@ -82,7 +82,8 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
           f"({newton} iterations)", flush=True)
     for N, update, k in ((N, u, k) for N in sizes for u in updates for k in interpolations):
         sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
-        case.interpolation = history_interpolation(k, shifted_candidates=shifted_candidates if k else 0.0)
+        a = shifted_candidates if k else 0.0   # no hull without interpolation
+        case.interpolation = history_interpolation(k, shifted_candidates=a)
         t0 = time.perf_counter()
         pb = problem(sets)
         solver = DDSolver(pb, max_iterations=max_iterations, update=update)
@@ -98,7 +99,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         u_ref.x.array[:] = u_fe
         u_err = relative_l2_displacement_error(pb.constraint.u, u_ref)
         row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k,
-               "shifted_candidates": case.interpolation.shifted_candidates if k else 0.0, "dd_time_s": t_dd,
+               "shifted_candidates": a, "dd_time_s": t_dd,
                "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe, "stress_error_final": err,
                "displacement_error_final": u_err, "global_distance_final": solver.steps[-1].global_distance,
                "max_iterations": max_iterations, "per_step": per_step,

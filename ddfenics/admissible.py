@@ -464,21 +464,21 @@ class AdmissibleProjection(DataProjection):
                 continue
             ds = reg.dataset
             z = reg.metric.whiten(eps[sel], sig[sel])
-            # the k nearest admissible data points (widened where fewer qualified)
-            chosen = np.full((sel.size, k), -1, dtype=np.int64)
+            # the k nearest admissible data points (widened where fewer qualified) of z, and of
+            # the shifted point z + a J(z - y) if asked
+            queries = [z] if shifted is None else [z, reg.metric.whiten(shifted[0][sel], shifted[1][sel])]
+            found = []
+            for q in queries:
+                chosen = np.full((sel.size, k), -1, dtype=np.int64)
+                found.append(chosen)
 
-            def take(todo, d, ic, adm):
-                order = np.argsort(~adm, axis=1, kind="stable")[:, :k]   # fewer than k if the set is small
-                chosen[todo, :order.shape[1]] = np.where(np.take_along_axis(adm, order, axis=1),
-                                                         np.take_along_axis(ic, order, axis=1), -1)
-                return adm.sum(axis=1) < k
-            counts += self._widening_search(r, committed, sel, z, min(4 * k, self._rep[r].size), take)
-            if shifted is not None:   # and the admissible nearest of the shifted point z + a J(z - y)
-                near_z = chosen.copy()
-                chosen[:] = -1
-                counts += self._widening_search(r, committed, sel, reg.metric.whiten(*(c[sel] for c in shifted)),
-                                                min(4 * k, self._rep[r].size), take)
-                chosen = np.concatenate([near_z, chosen], axis=1)
+                def take(todo, d, ic, adm, chosen=chosen):
+                    order = np.argsort(~adm, axis=1, kind="stable")[:, :k]   # fewer than k if the set is small
+                    chosen[todo, :order.shape[1]] = np.where(np.take_along_axis(adm, order, axis=1),
+                                                             np.take_along_axis(ic, order, axis=1), -1)
+                    return adm.sum(axis=1) < k
+                counts += self._widening_search(r, committed, sel, q, min(4 * k, self._rep[r].size), take)
+            chosen = np.concatenate(found, axis=1)
             # candidates: the iterate's support (the start), the successors of the committed
             # support, the admissible nearest; duplicates enter once
             inb, iw = current.neighbours[sel], current.weights[sel]
