@@ -18,7 +18,12 @@ iterations and the stress error.
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
         [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
-        [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5]
+        [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5] [--screening on,off]
+
+``--screening off`` searches every point at every iteration; ``on`` (the default, as
+``DDProblem``'s) reuses the candidate lists that prove a point's k nearest admissible data
+points unchanged (:mod:`ddfenics.candidates`; interpolated states only). Both give the same
+iterates; ``on,off`` runs both in turn, for their time ratio in one run.
 """
 
 from __future__ import annotations
@@ -51,7 +56,7 @@ MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.
 
 
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(8,), *,
-          max_iterations: int = 100, shifted_candidates: float = 0.0) -> dict:
+          max_iterations: int = 100, shifted_candidates: float = 0.0, screenings=(True,)) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
                         STEPS)
@@ -80,10 +85,12 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
            "steps": STEPS, "fe_time_s": t_fe, "fe_newton_iterations": newton, "fe_timings": fe.timings, "dd": []}
     print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
           f"({newton} iterations)", flush=True)
-    for N, update, k in ((N, u, k) for N in sizes for u in updates for k in interpolations):
+    for N, update, k, screening in ((N, u, k, s) for N in sizes for u in updates for k in interpolations
+                                    for s in screenings):
         sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
         a = shifted_candidates if k else 0.0   # no hull without interpolation
         case.interpolation = history_interpolation(k, shifted_candidates=a)
+        case.search_screening = screening
         t0 = time.perf_counter()
         pb = problem(sets)
         solver = DDSolver(pb, max_iterations=max_iterations, update=update)
@@ -99,13 +106,13 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         u_ref.x.array[:] = u_fe
         u_err = relative_l2_displacement_error(pb.constraint.u, u_ref)
         row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k,
-               "shifted_candidates": a, "dd_time_s": t_dd,
+               "shifted_candidates": a, "screening": screening, "dd_time_s": t_dd,
                "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe, "stress_error_final": err,
                "displacement_error_final": u_err, "global_distance_final": solver.steps[-1].global_distance,
                "max_iterations": max_iterations, "per_step": per_step,
                "timings": {k: sum(h.timings[k] for h in solver.steps) for k in solver.steps[0].timings}}
         out["dd"].append(row)
-        print(f"  DD N={row['N']:7d} {update:>11s} k={k}: {t_dd:.2f} s ({its} iterations), DD/FE = "
+        print(f"  DD N={row['N']:7d} {update:>11s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s ({its} iterations), DD/FE = "
               f"{row['ratio_dd_over_fe']:.2f}, stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
               f"search {row['timings']['search']:.2f} s, solves {row['timings']['solve']:.2f} s", flush=True)
     return out
@@ -124,6 +131,9 @@ def main() -> None:
     ap.add_argument("--shifted-candidates", type=float, default=0.0, metavar="A",
                     help="with interpolated states: the nearest admissible data of z + A J(z - y) join the hull "
                          "candidates (LocalConvex.shifted_candidates; 0: none)")
+    ap.add_argument("--screening", default="on", choices=("on", "off", "on,off", "off,on"),
+                    help="reuse the proven candidate lists (on, DDProblem's default) or search every point "
+                         "every iteration (off); both: one row each, in this order")
     args = ap.parse_args()
     names = ["paper"] if args.quick else args.meshes.split(",")
     unknown = sorted(set(names) - set(MESHES))
@@ -133,7 +143,8 @@ def main() -> None:
     updates = tuple(args.updates.split(","))
     ks = tuple(int(k) for k in args.interpolation.split(","))
     res = [bench(n, *MESHES[n], sizes, updates, ks, max_iterations=args.max_iterations,
-                 shifted_candidates=args.shifted_candidates) for n in names]
+                 shifted_candidates=args.shifted_candidates,
+                 screenings=tuple(x == "on" for x in args.screening.split(","))) for n in names]
     if args.json:
         print(json.dumps({"benchmark": "dd_vs_fe", "results": res}, indent=1))
 

@@ -57,8 +57,11 @@ Two projections onto the admissible set (:class:`AdmissibleProjection`):
   admissible data points, the successors along their paths of the points the current state
   is made of, and the current iterate's support; the weights solve the simplex least-squares
   problem of :mod:`ddfenics.convex`, and the material state carries the combined free energy
-  and dissipation. The next load step starts from the same combination of the successors
-  (:meth:`AdmissibleProjection.predict`): the interpolated path. With discrete path data a
+  and dissipation. Within a load step the admissible set does not change, so every point
+  keeps its admissible candidates and is searched again only when they no longer prove its k
+  nearest (``screening``, :mod:`ddfenics.candidates`; exact). The next load step starts from
+  the same combination of the successors (:meth:`AdmissibleProjection.predict`): the
+  interpolated path. With discrete path data a
   nearest-point assignment can only follow data paths, so its error is the spacing of the
   paths; interpolated states follow the path between them, and the error falls as the
   paths refine (docs/history.md).
@@ -77,6 +80,7 @@ step: 91 DD iterations and stress error 0.0037 against FE, against 189 and 0.017
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -85,6 +89,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .accelerated import shifted_state
+from .candidates import CandidateLists
 from .convex import LocalConvex, moved_beyond, simplex_least_squares
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
@@ -201,19 +206,23 @@ class AdmissibleProjection(DataProjection):
     k_max : the widest candidate list.
     lookahead : the next ``lookahead`` states of the own path are tried first (nearest-point
         search); the nearest of them (or staying) bounds the tree search.
+    screening : with interpolation, keep every point's admissible candidates between the
+        iterations of a load step and search only the points whose list does not prove their
+        k nearest admissible data points (:mod:`ddfenics.candidates`; exact, the same states).
     """
 
     def __init__(self, regions: Sequence[Region], point_region: np.ndarray, initial_state: np.ndarray,
                  rule: Admissibility | None = None, interpolation: LocalConvex | None = None, *,
                  backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8, k0: int = 16,
-                 k_max: int = 1024, lookahead: int = 4) -> None:
+                 k_max: int = 1024, lookahead: int = 4, screening: bool = True) -> None:
         for r in regions:
             if not r.dataset.has_history:
                 raise ValueError(f"region {r.name!r}: history-dependent DD needs data with free energy and "
                                  "dissipation (MaterialDataSet.free_energy / .dissipation)")
         if interpolation is not None and not isinstance(interpolation, LocalConvex):
             raise TypeError(f"interpolation must be None or a ddfenics.LocalConvex, got {type(interpolation).__name__}")
-        super().__init__(regions, point_region, backend=backend, workers=workers, tie_tolerance=tie_tolerance)
+        super().__init__(regions, point_region, backend=backend, workers=workers, tie_tolerance=tie_tolerance,
+                         screening=screening)
         self.rule = rule or Admissibility()
         self.interpolation = interpolation
         if not 2 <= k0 <= k_max:
@@ -230,6 +239,8 @@ class AdmissibleProjection(DataProjection):
         self.current = self.from_index(self._checked_index(initial_state))
         #: counters of the last projection: candidate rounds, widened and capped points
         self.stats = {"rounds": 0, "widened": 0, "capped": 0}
+        #: per (region, query): the candidate lists of the interpolated search (screening)
+        self._lists: dict[tuple[int, int], CandidateLists] = {}
 
     # ------------------------------------------------------------------ states and paths
     def _key_of(self, region: Region) -> StateKey:
@@ -293,9 +304,12 @@ class AdmissibleProjection(DataProjection):
 
     # ------------------------------------------------------------------ the interface
     def advance(self, states: MaterialStates) -> None:
-        """Commit the material states of a converged load step as the current states."""
+        """Commit the material states of a converged load step as the current states (the
+        admissible set changes: the candidate lists are dropped)."""
         self.current = MaterialStates(states.neighbours.copy(), states.weights.copy(), states.eps.copy(),
                                       states.sig.copy())
+        for lists in self._lists.values():
+            lists.clear()
 
     def successor(self, index: np.ndarray) -> np.ndarray:
         """The next state on each point's own data path (the same state at a path's end)."""
@@ -455,7 +469,7 @@ class AdmissibleProjection(DataProjection):
         committed = self.current
         blocks, dist = [], np.empty(M)
         e_out, s_out = np.empty_like(eps), np.empty_like(sig)
-        counts, unfinished = np.zeros(3, dtype=np.int64), 0
+        counts, unfinished, proven_total = np.zeros(3, dtype=np.int64), 0, 0
         a = self.interpolation.shifted_candidates
         shifted = shifted_state(eps, sig, current.eps, current.sig, [r.metric for r in self.regions],
                                 self.point_region, factor=a) if a else None
@@ -468,16 +482,34 @@ class AdmissibleProjection(DataProjection):
             # the shifted point z + a J(z - y) if asked
             queries = [z] if shifted is None else [z, reg.metric.whiten(shifted[0][sel], shifted[1][sel])]
             found = []
-            for q in queries:
+            for kind, q in enumerate(queries):
                 chosen = np.full((sel.size, k), -1, dtype=np.int64)
                 found.append(chosen)
+                rows, lists = np.arange(sel.size), None
+                if self.screening:   # the points whose last candidate list proves the answer
+                    lists = self._lists.get((r, kind))
+                    if lists is None:
+                        lists = self._lists[(r, kind)] = CandidateLists(sel.size, z.shape[1], 4 * k)
+                    proven, known = lists.recall(q, self._z[r], k)
+                    chosen[proven] = known
+                    rows = np.flatnonzero(~proven)
+                    proven_total += int(proven.sum())
 
-                def take(todo, d, ic, adm, chosen=chosen):
+                def take(todo, d, ic, adm, rows, chosen=chosen, lists=lists, q=q):
                     order = np.argsort(~adm, axis=1, kind="stable")[:, :k]   # fewer than k if the set is small
-                    chosen[todo, :order.shape[1]] = np.where(np.take_along_axis(adm, order, axis=1),
-                                                             np.take_along_axis(ic, order, axis=1), -1)
-                    return adm.sum(axis=1) < k
-                counts += self._widening_search(r, committed, sel, q, min(4 * k, self._rep[r].size), take)
+                    chosen[rows[todo], :order.shape[1]] = np.where(np.take_along_axis(adm, order, axis=1),
+                                                                   np.take_along_axis(ic, order, axis=1), -1)
+                    need = adm.sum(axis=1) < k
+                    if lists is not None:
+                        lists.keep(rows[todo], q[rows[todo]], d, ic, adm, ~need | ~np.isfinite(d[:, -1]))
+                    return need
+                # a point searched again starts with as many candidates as answered it last time
+                first = min(4 * k, self._rep[r].size)
+                reach = np.full(rows.size, first) if lists is None else np.maximum(lists.reach[rows], first)
+                for kk in np.unique(reach):
+                    part = np.flatnonzero(reach == kk)
+                    counts += self._widening_search(r, committed, sel[rows[part]], q[rows[part]], int(kk),
+                                                    functools.partial(take, rows=rows[part]))
             chosen = np.concatenate(found, axis=1)
             # candidates: the iterate's support (the start), the successors of the committed
             # support, the admissible nearest; duplicates enter once
@@ -512,7 +544,8 @@ class AdmissibleProjection(DataProjection):
             nb_all[sel, :nb.shape[1]] = nb
             nb_all[sel, nb.shape[1]:] = nb[:, :1]
             w_all[sel, :nb.shape[1]] = ww
-        self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist())) | {"unfinished": unfinished}
+        self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist())) | {"unfinished": unfinished,
+                                                                                  "proven": proven_total}
         return MaterialStates(nb_all, w_all, e_out, s_out), dist, np.zeros(M, dtype=bool)
 
 

@@ -44,7 +44,9 @@ class DDProblem:
     search_backend : nearest-neighbour backend (``ddfenics.search.BACKENDS``).
     search_workers : threads per search query (keep 1 under MPI).
     search_screening : search only the material points not proven to keep their nearest
-        data point (exact; :meth:`~ddfenics.projection.DataProjection.project`).
+        data point (exact; :meth:`~ddfenics.projection.DataProjection.project`); with history
+        and interpolated states, those whose kept candidate list does not prove their k nearest
+        admissible data points (exact; :mod:`ddfenics.candidates`).
     tie_tolerance : relative distance within which data points tie (see
         :mod:`ddfenics.projection`); 0 leaves ties to round-off.
     history : an :class:`~ddfenics.admissible.Admissibility` rule makes the problem history
@@ -110,7 +112,7 @@ class DDProblem:
                 state = state[self.points.region]
             self.projection = AdmissibleProjection(regions, self.points.region, state, history, local_convex,
                                                    backend=search_backend, workers=search_workers,
-                                                   tie_tolerance=tie_tolerance)
+                                                   tie_tolerance=tie_tolerance, screening=search_screening)
         self.history = history
 
 

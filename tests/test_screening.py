@@ -122,3 +122,42 @@ def test_projection_holds_one_copy_of_the_data():
     d, i = proj._nearest(0, z)
     brute = np.sqrt(((z[:, None, :] - METRIC.whiten(data.strain, data.stress)[None]) ** 2).sum(axis=2))
     assert np.array_equal(i, brute.argmin(axis=1)) and np.allclose(d, brute.min(axis=1), rtol=1e-12)
+
+
+def test_candidate_lists_prove_the_k_nearest_admissible_points():
+    """CandidateLists (the interpolated history search, ddfenics.candidates): a list kept from
+    the m nearest data points of q answers a moved query z only when the triangle inequality
+    proves it, and then gives exactly the k nearest admissible points of z (brute force), in
+    distance order; a query moved far is not proven."""
+    from ddfenics.candidates import CandidateLists
+
+    rng = np.random.default_rng(3)
+    n_data, n, dim, k, m = 3000, 400, 12, 8, 32
+    data = rng.normal(size=(n_data, dim))
+    admissible = rng.random((n, n_data)) < 0.5     # per point, fixed within a load step
+    q = rng.normal(size=(n, dim))
+
+    def brute(z, width):
+        d = np.sqrt(((data[None] - z[:, None]) ** 2).sum(axis=2))
+        order = np.argsort(d, axis=1, kind="stable")[:, :width]
+        return np.take_along_axis(d, order, axis=1), order
+
+    lists = CandidateLists(n, dim, 4 * k)
+    d, i = brute(q, m)
+    rows = np.arange(n)
+    lists.keep(rows, q, d, i, np.take_along_axis(admissible, i, axis=1), np.ones(n, dtype=bool))
+    shares = []
+    for step in (0.0, 0.01, 0.05, 0.2, 3.0):
+        z = q + step * rng.normal(size=(n, dim))
+        proven, known = lists.recall(z, data, k)
+        dz = np.sqrt(((data[None] - z[:, None]) ** 2).sum(axis=2))
+        dz[~admissible] = np.inf
+        truth = np.argsort(dz, axis=1, kind="stable")[:, :k]
+        assert np.array_equal(known, truth[proven]), step
+        shares.append(proven.mean())
+    assert shares[0] == 1.0 and 0.0 < shares[2] < 1.0 and shares[-1] == 0.0, shares
+    # a round that did not answer its rows (cut before k admissible points) proves nothing
+    lists.keep(rows, q, d, i, np.take_along_axis(admissible, i, axis=1), np.zeros(n, dtype=bool))
+    assert not lists.recall(q, data, k)[0].any()
+    with pytest.raises(ValueError, match="exceeds the width"):
+        lists.recall(q, data, 4 * k + 1)

@@ -100,6 +100,8 @@ class TriaxialCase:
     update : the DD update, "plain" (eq. 9-14) or "accelerated" (:class:`ddfenics.solver.DDSolver`).
     interpolation : None (nearest admissible data points) or a :class:`~ddfenics.convex.LocalConvex`
         (interpolated admissible states, :mod:`ddfenics.admissible`).
+    search_screening : skip the searches whose answer is proven unchanged (exact;
+        :class:`~ddfenics.problem.DDProblem`).
     """
 
     mesh: dmesh.Mesh
@@ -115,6 +117,7 @@ class TriaxialCase:
     shared: Callable[[int], bool] = lambda iteration: False
     update: str = "plain"
     interpolation: LocalConvex | None = None
+    search_screening: bool = True
 
     def __post_init__(self) -> None:
         unknown = set(self.region_names) - set(REGION_TAGS)
@@ -148,7 +151,7 @@ class TriaxialCase:
         dirichlet, loads = self.conditions()
         return DDProblem(self.V, regions, dirichlet, loads, facet_tags=self.facet_tags,
                          cell_tags=self.cell_tags if two else None, history=self.admissibility,
-                         local_convex=self.interpolation,
+                         local_convex=self.interpolation, search_screening=self.search_screening,
                          initial_state=initial)
 
     def simulation(self, log: Callable[[str], None], workflow: str,
