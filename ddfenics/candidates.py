@@ -14,7 +14,9 @@ From a query z with |z - q| = delta, every admissible point it does not know is 
 than R' - delta from z (triangle inequality). So if the k-th nearest known admissible point
 of z is within R' - delta of z, the known list, ordered by the distance to z, gives exactly
 the k nearest admissible data points that a new search of z would give. A margin covers
-the round-off of the distances. The lists are dropped when the committed states change
+the round-off of the distances. Not every known point needs its distance to z: if the k
+known points nearest to q are all within U of z, a known point farther than U + delta from q
+is farther than U from z, behind those k. The lists are dropped when the committed states change
 (:meth:`CandidateLists.clear`, at every ``advance``).
 """
 
@@ -40,6 +42,8 @@ class CandidateLists:
             raise ValueError(f"width must be >= 1, got {width}")
         self.query = np.zeros((n, dim))
         self.index = np.full((n, width), -1, dtype=np.int64)
+        #: their distances from the query (inf where no point is kept)
+        self.distance = np.full((n, width), np.inf)
         #: R' per point; -inf: nothing proven (no list, or a search cut at its widest)
         self.radius = np.full(n, -np.inf)
         #: per point, the candidates of the search round that answered it last (0: none yet);
@@ -67,6 +71,8 @@ class CandidateLists:
         kept = np.take_along_axis(admissible, first, axis=1)
         self.index[rows] = -1
         self.index[rows, :w] = np.where(kept, np.take_along_axis(index, first, axis=1), -1)
+        self.distance[rows] = np.inf
+        self.distance[rows, :w] = np.where(kept, np.take_along_axis(d, first, axis=1), np.inf)
         radius = d[:, -1].copy()   # inf where the round ran out of data points
         n_adm = admissible.sum(axis=1)
         dropped = np.flatnonzero(n_adm > self.width)
@@ -91,17 +97,26 @@ class CandidateLists:
         for s in range(0, have.size, block):
             rows = have[s:s + block]
             ids = self.index[rows]
-            ok = ids >= 0
-            d = np.full(ids.shape, np.inf)
-            r_ok, c_ok = np.nonzero(ok)
-            d[r_ok, c_ok] = np.sqrt(((points[ids[r_ok, c_ok]] - z[rows[r_ok]]) ** 2).sum(axis=1))
-            order = np.argsort(d, axis=1, kind="stable")[:, :k]
-            dk = np.take_along_axis(d, order[:, -1:], axis=1)[:, 0]
             delta = np.sqrt(((z[rows] - self.query[rows]) ** 2).sum(axis=1))
             radius = self.radius[rows]
             margin = ROUND_OFF * (np.sqrt((z[rows] ** 2).sum(axis=1)) + np.where(np.isfinite(radius), radius, 0.0))
+            # the k kept nearest to q first; then only the kept points that can come nearer
+            d = np.full(ids.shape, np.inf)
+            near = (ids >= 0) & (np.arange(self.width) < k)
+            self._distances(d, near, ids, rows, z, points)
+            bound = d[:, :k].max(axis=1) + delta + margin
+            self._distances(d, (ids >= 0) & ~near & (self.distance[rows] <= bound[:, None]), ids, rows, z, points)
+            order = np.argsort(d, axis=1, kind="stable")[:, :k]
+            dk = np.take_along_axis(d, order[:, -1:], axis=1)[:, 0]
             good = np.isposinf(radius) | (dk + delta + margin < radius)
             proven[rows[good]] = True
             chosen.append(np.take_along_axis(ids[good], order[good], axis=1))
         out = np.concatenate(chosen, axis=0) if chosen else np.zeros((0, k), dtype=np.int64)
         return proven, out
+
+    @staticmethod
+    def _distances(d: np.ndarray, mask: np.ndarray, ids: np.ndarray, rows: np.ndarray, z: np.ndarray,
+                   points) -> None:
+        """Fill ``d`` where ``mask``: the distances of the kept points ``ids`` to ``z[rows]``."""
+        r, c = np.nonzero(mask)
+        d[r, c] = np.sqrt(((points[ids[r, c]] - z[rows[r]]) ** 2).sum(axis=1))

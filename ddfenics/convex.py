@@ -141,7 +141,9 @@ def _simplex_block(A: np.ndarray, valid: np.ndarray, start: np.ndarray, max_roun
     """Lawson-Hanson on the simplex for one block of rows (see :func:`simplex_least_squares`).
 
     The valid candidates of every row are moved to its first columns and the block is cut to
-    the widest row's count (the work of a round grows as the cube of the width)."""
+    the widest row's count. Each round solves only on the free set (its columns gathered
+    first, the block cut to the largest free set): the work of a solve grows as the cube of
+    its width, and a free set rarely exceeds the dimension plus one."""
     M, m0, _ = A.shape
     cols = np.argsort(~valid, axis=1, kind="stable")
     m = int(valid.sum(axis=1).max(initial=1))
@@ -156,14 +158,22 @@ def _simplex_block(A: np.ndarray, valid: np.ndarray, start: np.ndarray, max_roun
     out = np.zeros((M, m))
     # the working rows, compacted as they finish: ids, G, free set, weights, valid, tolerance
     rows, F, w, ok, tol = np.arange(M), start > 0, start.astype(float, copy=True), valid, 1e-12 * scale + 1e-300
+    # finished rows are written out at once and dropped from the working set only once a
+    # quarter of it has finished (dropping copies G, m x m per row)
+    done = np.zeros(M, dtype=bool)
     for _ in range(max_rounds):
-        if rows.size == 0:
+        if done.all():
             break
         # equality-constrained minimiser on the free set: G_FF p = 1, v = p / sum(p)
-        H = G * (F[:, :, None] & F[:, None, :])
-        H[:, ar, ar] += ~F
-        p = np.linalg.solve(H, F[:, :, None].astype(float))[:, :, 0]
-        v = p / p.sum(axis=1, keepdims=True)
+        nf = int(F.sum(axis=1).max(initial=1))
+        free = np.argsort(~F, axis=1, kind="stable")[:, :nf]   # the free columns first
+        Ff = np.take_along_axis(F, free, axis=1)
+        H = G[np.arange(rows.size)[:, None, None], free[:, :, None], free[:, None, :]]
+        H *= Ff[:, :, None] & Ff[:, None, :]
+        H[:, ar[:nf], ar[:nf]] += ~Ff
+        p = np.linalg.solve(H, Ff[:, :, None].astype(float))[:, :, 0]
+        v = np.zeros(F.shape)
+        np.put_along_axis(v, free, np.where(Ff, p / p.sum(axis=1, keepdims=True), 0.0), axis=1)
         neg = F & (v <= 0.0)
         back = neg.any(axis=1)
         # infeasible: step from w towards v until the first weight reaches zero; unfree it
@@ -180,9 +190,13 @@ def _simplex_block(A: np.ndarray, valid: np.ndarray, start: np.ndarray, max_roun
         w = np.where(back[:, None], w_back, w_ok)
         F = F & ~hit
         F[np.flatnonzero(add), j[add]] = True
-        keep = back | add
-        out[rows[~keep]] = w[~keep]
-        rows, G, F, w, ok, tol = rows[keep], G[keep], F[keep], w[keep], ok[keep], tol[keep]
+        finished = ~(back | add) & ~done
+        out[rows[finished]] = w[finished]
+        done |= finished
+        if done.sum() >= 0.25 * rows.size:
+            keep = ~done
+            rows, G, F, w, ok, tol, done = rows[keep], G[keep], F[keep], w[keep], ok[keep], tol[keep], done[keep]
+    rows, w = rows[~done], w[~done]
     out[rows] = w
     out /= out.sum(axis=1, keepdims=True)
     unfinished = np.zeros(M, dtype=bool)
