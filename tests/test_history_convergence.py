@@ -87,22 +87,30 @@ def test_plain_update_error_falls_as_the_data_grow_with_shifted_candidates(case)
 
 
 
+def _problems_with_and_without_screening(case):
+    """The problem with 20 paths per region, plain update's shifted candidates, k = 8: first
+    searching every point every time, then reusing the candidate lists."""
+    dd_case, paths, _, region = case
+    sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, 20 * (STEPS + 1), seed=r) for r in (0, 1)]
+    out = []
+    for screening in (False, True):
+        dd_case.search_screening = screening
+        dd_case.interpolation = history_interpolation(8, shifted_candidates=0.5)
+        try:
+            out.append(dd_case.problem(dict(zip(dd_case.region_names, sets))))
+        finally:
+            dd_case.search_screening, dd_case.interpolation = True, history_interpolation(8)
+    return out
+
+
 def test_candidate_lists_give_the_searched_states(case):
     """Reusing the candidate lists between iterations (``search_screening``, the default;
     ddfenics.candidates) gives the states of searching every point every time: the same
     projection of queries that converge on the FE states of the first step, then jump to those
     of the last step, then come back; most searches of the converging queries are proven, few
     of the jumped ones."""
-    dd_case, paths, stresses, region = case
-    sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, 20 * (STEPS + 1), seed=r) for r in (0, 1)]
-    projections = []
-    for screening in (False, True):
-        dd_case.search_screening = screening
-        dd_case.interpolation = history_interpolation(8, shifted_candidates=0.5)
-        try:
-            projections.append(dd_case.problem(dict(zip(dd_case.region_names, sets))).projection)
-        finally:
-            dd_case.search_screening, dd_case.interpolation = True, history_interpolation(8)
+    _, paths, stresses, _ = case
+    projections = [pb.projection for pb in _problems_with_and_without_screening(case)]
     rng = np.random.default_rng(0)
     eps, sig = paths[:, 1], stresses[0]
     de, ds = rng.normal(size=eps.shape) * np.abs(eps).max(), rng.normal(size=sig.shape) * np.abs(sig).max()
@@ -125,18 +133,10 @@ def test_candidate_lists_keep_the_iterates(case):
     """A DD solve (plain update, shifted candidates) with the candidate lists reused has the
     iterations per step and the material states (to round-off) of one that searches every
     point every time."""
-    dd_case, paths, _, region = case
-    sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, 20 * (STEPS + 1), seed=r) for r in (0, 1)]
     runs = []
-    for screening in (False, True):
-        dd_case.search_screening = screening
-        dd_case.interpolation = history_interpolation(8, shifted_candidates=0.5)
-        try:
-            pb = dd_case.problem(dict(zip(dd_case.region_names, sets)))
-        finally:
-            dd_case.search_screening, dd_case.interpolation = True, history_interpolation(8)
+    for pb in _problems_with_and_without_screening(case):
         solver = DDSolver(pb, update="plain", max_iterations=400)
-        runs.append([(solver.solve_step(t).iterations, solver.sig.copy(), solver.eps.copy()) for t in dd_case.times])
+        runs.append([(solver.solve_step(t).iterations, solver.sig.copy(), solver.eps.copy()) for t in case[0].times])
     for (it_a, sig_a, eps_a), (it_b, sig_b, eps_b) in zip(*runs):
         assert it_a == it_b
         assert np.allclose(sig_a, sig_b, rtol=1e-10, atol=1e-10 * np.abs(sig_a).max())
