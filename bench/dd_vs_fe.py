@@ -88,7 +88,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     for N, update, k, screening in ((N, u, k, s) for N in sizes for u in updates for k in interpolations
                                     for s in screenings):
         sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
-        a = shifted_candidates if k else 0.0   # no hull without interpolation
+        a = shifted_candidates if k and update == "plain" else 0.0   # the plain update's hull only
         case.interpolation = history_interpolation(k, shifted_candidates=a)
         case.search_screening = screening
         t0 = time.perf_counter()
@@ -130,7 +130,7 @@ def main() -> None:
                     "(comma-separated; 0: nearest admissible data points)")
     ap.add_argument("--shifted-candidates", type=float, default=0.0, metavar="A",
                     help="with interpolated states: the nearest admissible data of z + A J(z - y) join the hull "
-                         "candidates (LocalConvex.shifted_candidates; 0: none)")
+                         "candidates of the plain update (LocalConvex.shifted_candidates; 0: none)")
     ap.add_argument("--screening", default="on", choices=("on", "off", "on,off", "off,on"),
                     help="reuse the proven candidate lists (on, DDProblem's default) or search every point "
                          "every iteration (off); both: one row each, in this order")

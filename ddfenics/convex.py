@@ -81,7 +81,9 @@ class LocalConvex:
         current iterate) join the candidates of the plain update's hull, which then reaches
         towards the solution of the step (docs/history.md); the state is still the nearest
         combination to z, so the global distance still never increases. History-dependent
-        data only (:class:`~ddfenics.admissible.AdmissibleProjection`); 0 (default): none.
+        data only (:class:`~ddfenics.admissible.AdmissibleProjection`) and the plain update
+        (``DDSolver(update="accelerated")`` refuses it: its search point is already shifted);
+        0 (default): none.
     """
 
     k: int = 8

@@ -114,6 +114,7 @@ class DDProblem:
                                                    backend=search_backend, workers=search_workers,
                                                    tie_tolerance=tie_tolerance, screening=search_screening)
         self.history = history
+        self.local_convex = local_convex
 
 
 def cell_regions(msh: dmesh.Mesh, tags: Sequence[int | None], cell_tags: dmesh.MeshTags | None,

@@ -154,6 +154,11 @@ class DDSolver:
             raise ValueError(f"predictor must be one of {PREDICTORS}, got {predictor!r}")
         if update not in UPDATES:
             raise ValueError(f"unknown update {update!r}; choose one of {UPDATES}")
+        lc = problem.local_convex
+        if update == "accelerated" and lc is not None and lc.shifted_candidates:
+            raise ValueError(f"LocalConvex.shifted_candidates={lc.shifted_candidates} shows the plain update the "
+                             "accelerated update's search point; with update='accelerated' the search point is "
+                             "already shifted: use shifted_candidates=0 or update='plain'")
         if int(restarts) != restarts or restarts < 1:
             raise ValueError(f"restarts must be an integer >= 1, got {restarts}")
         self.problem = problem

@@ -88,14 +88,15 @@ def test_balance_residual_is_the_quantity_tau_e_bounds():
     assert abs(elastic) < 1e-12
 
 
-def _triaxial_problem(ds: MaterialDataSet, ea: np.ndarray, history: bool) -> DDProblem:
+def _triaxial_problem(ds: MaterialDataSet, ea: np.ndarray, history: bool, **options) -> DDProblem:
     """The box under lateral pressure P0, its top displaced to axial strain ``ea[t - 1]`` at
-    step t; history-dependent (from data point 0) or not."""
+    step t; history-dependent (from data point 0) or not; ``options`` for DDProblem."""
     msh, ft = tagged_box((2, 2, 2), (1.0, 1.0, H))
     bcs = [Dirichlet(BOTTOM, 0.0, 2), Dirichlet(TOP, lambda t: -ea[int(round(t)) - 1] * H, 2),
            *rigid_body_pins()]
     kw = dict(history=Admissibility(), initial_state=[0]) if history else {}
-    return DDProblem(vector_space(msh), [Region(ds, METRIC)], bcs, [Pressure(LATERAL, P0)], facet_tags=ft, **kw)
+    return DDProblem(vector_space(msh), [Region(ds, METRIC)], bcs, [Pressure(LATERAL, P0)], facet_tags=ft,
+                     **kw, **options)
 
 
 def _run(history):
@@ -259,3 +260,15 @@ def test_shifted_candidates_are_validated_and_for_history_data_only():
     with pytest.raises(ValueError, match="history-dependent"):
         LocalConvexProjection([Region(ds, Metric(np.eye(6)))], np.zeros(3, dtype=int),
                               LocalConvex(4, shifted_candidates=0.5))
+
+
+def test_shifted_candidates_are_refused_with_the_accelerated_update():
+    """The accelerated update already searches from the shifted point: shifting the hull's
+    candidates again is refused with a named error; the plain update takes them."""
+    from ddfenics.convex import history_interpolation
+
+    pb = _triaxial_problem(_data(), np.arange(1, 4) * 1e-3, True,
+                           local_convex=history_interpolation(4, shifted_candidates=0.5))
+    with pytest.raises(ValueError, match="shifted_candidates=0.5.*update='plain'"):
+        DDSolver(pb, update="accelerated")
+    assert DDSolver(pb, update="plain").update == "plain"
