@@ -17,7 +17,9 @@ the k nearest admissible data points that a new search of z would give. A margin
 the round-off of the distances. Not every known point needs its distance to z: if the k
 known points nearest to q are all within U of z, a known point farther than U + delta from q
 is farther than U from z, behind those k. The lists are dropped when the committed states change
-(:meth:`CandidateLists.clear`, at every ``advance``).
+(:meth:`CandidateLists.clear`, at every ``advance``). Memory: a data index and a distance
+per kept point, 16 x width bytes per material point and query (width 4k; k = 8 on 42 240
+points: 22 MB per query).
 """
 
 from __future__ import annotations
