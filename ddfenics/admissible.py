@@ -496,12 +496,13 @@ class AdmissibleProjection(DataProjection):
                     proven_total += int(proven.sum())
 
                 def take(todo, d, ic, adm, rows, chosen=chosen, lists=lists, q=q):
-                    order = np.argsort(~adm, axis=1, kind="stable")[:, :k]   # fewer than k if the set is small
-                    chosen[rows[todo], :order.shape[1]] = np.where(np.take_along_axis(adm, order, axis=1),
-                                                                   np.take_along_axis(ic, order, axis=1), -1)
+                    order = np.argsort(~adm, axis=1, kind="stable")   # the admissible first
+                    first = order[:, :k]   # fewer than k if the set is small
+                    chosen[rows[todo], :first.shape[1]] = np.where(np.take_along_axis(adm, first, axis=1),
+                                                                   np.take_along_axis(ic, first, axis=1), -1)
                     need = adm.sum(axis=1) < k
                     if lists is not None:
-                        lists.keep(rows[todo], q[rows[todo]], d, ic, adm, ~need | ~np.isfinite(d[:, -1]))
+                        lists.keep(rows[todo], q[rows[todo]], d, ic, adm, order, ~need | ~np.isfinite(d[:, -1]))
                     return need
                 # a point searched again starts with as many candidates as answered it last time
                 first = min(4 * k, self._rep[r].size)

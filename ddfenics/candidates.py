@@ -62,12 +62,13 @@ class CandidateLists:
         self.reach[:] = 0
 
     def keep(self, rows: np.ndarray, z: np.ndarray, d: np.ndarray, index: np.ndarray, admissible: np.ndarray,
-             complete: np.ndarray) -> None:
+             order: np.ndarray, complete: np.ndarray) -> None:
         """Record a search round of the points ``rows`` from the queries ``z``: distances
-        ``d`` and data indices ``index`` (n, m) in distance order, their admissibility, and
-        whether the round ``complete``-ly answered each row (otherwise nothing is proven for
-        it until a wider round answers it)."""
-        order = np.argsort(~admissible, axis=1, kind="stable")
+        ``d`` and data indices ``index`` (n, m) in distance order, their admissibility, the
+        columns of each row with the admissible ones first (``argsort(~admissible,
+        kind="stable")``, which the caller has already), and whether the round
+        ``complete``-ly answered each row (otherwise nothing is proven for it until a wider
+        round answers it)."""
         w = min(self.width, order.shape[1])
         first = order[:, :w]
         kept = np.take_along_axis(admissible, first, axis=1)
