@@ -14,7 +14,7 @@ with the plain (eq. 9-14) and the accelerated update, and nearest admissible dat
 (``--interpolation 0``) or interpolated admissible states of k points (``--interpolation k``,
 default 8; docs/history.md). Both on the same mesh and load steps, in one process; prints the
 wall times, their ratio and the DD errors against (a), and per step (``per_step``) the DD
-iterations and the stress error.
+iterations and the stress error (and, as it goes, one line per load step on stderr).
 
     OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
         [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 import ddfenics  # noqa: F401  (MPI before dolfinx)
@@ -99,6 +100,9 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
             info = solver.solve_step(t)
             per_step.append({"iterations": info.iterations, "converged": info.converged,
                              "stress_error": relative_l2_point_error(pb, solver.sig, fe_sig[j])})
+            print(f"    step {j + 1}/{len(times)}: {info.iterations} iterations"
+                  f"{'' if info.converged else ' (not converged)'}, stress error vs FE "
+                  f"{per_step[-1]['stress_error']:.3e}, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
         its = sum(s["iterations"] for s in per_step)
         t_dd = time.perf_counter() - t0
         err = relative_l2_point_error(pb, solver.sig, fe_sig[-1])

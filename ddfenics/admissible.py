@@ -235,6 +235,11 @@ class AdmissibleProjection(DataProjection):
         self._entries = [_path_entries(r.dataset, g) for r, g in zip(self.regions, self._group)]
         self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), np.abs(r.dataset.dissipation).max(), 1e-300)
                     for r in self.regions]
+        # the whitened data points, kept: the search, the candidate lists and the hulls read
+        # them many times per iteration (made on demand they cost a tenth of the DD time);
+        # 8 x 2 ncomp bytes per data point, 9.6 MB for 1e5 points in 3D (history data sets are
+        # small: every point stands for a step of a response path)
+        self._z = [z[0:len(z)] for z in self._z]
         #: the committed material states (the initial state until the first advance)
         self.current = self.from_index(self._checked_index(initial_state))
         #: counters of the last projection: candidate rounds, widened and capped points

@@ -31,7 +31,9 @@ last iterations search only the few that still move.
 
 Memory. The whitened data are not stored: :class:`RowView` makes the rows asked for (the
 whitening is row by row, so they are the same numbers); the search tree holds the only copy,
-rotated onto the principal axes and written block by block (:mod:`ddfenics.search`).
+rotated onto the principal axes and written block by block (:mod:`ddfenics.search`). The
+history-dependent projection (:class:`~ddfenics.admissible.AdmissibleProjection`), whose data
+sets are small and read many times per iteration, keeps a whitened copy.
 
 Every projection of the package (this one, :class:`~ddfenics.convex.LocalConvexProjection`,
 :class:`~ddfenics.admissible.AdmissibleProjection`) has the interface of
