@@ -22,7 +22,7 @@ from ddfenics.run import run_dd
 from ddfenics.sampling.analysis import Analysis
 from ddfenics.sampling.clustering import Clustering, path_distance_matrix
 from ddfenics.sampling.coverage import Coverage
-from ddfenics.sampling.experiments import control_mask, state_path
+from ddfenics.sampling.experiments import ControlRule, control_mask, parse_control_changes, state_path
 from ddfenics.sampling.expansion import expand
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.triaxial import TriaxialTest
@@ -294,3 +294,26 @@ def test_control_mask_names_one_or_several_strain_controlled_components():
     assert not control_mask("all").any() and not control_mask(None).any()
     with pytest.raises(ValueError, match="qq"):
         control_mask("zz,qq")
+
+
+def test_control_rule_changes_the_control_from_an_iteration_on():
+    """Mixed control (eps_zz) in iterations 0-1, pure strain control from 2, eps_xx from 4; the
+    changes apply in iteration order whatever order they are given in; bad names, iterations
+    and items are refused with the item named."""
+    rule = ControlRule("zz", ((4, "xx"), (2, "all")))
+    assert not RegionSampling(None, Metric.isotropic(1.0, 0.3), rule).mask(2, 0).any()   # the form it takes
+    for it, expected in ((0, control_mask("zz")), (1, control_mask("zz")), (2, np.zeros(6, bool)),
+                         (3, np.zeros(6, bool)), (4, control_mask("xx")), (9, control_mask("xx"))):
+        np.testing.assert_array_equal(rule(it, 5), expected)
+    with pytest.raises(ValueError, match="qq"):
+        ControlRule("zz", ((2, "qq"),))
+    with pytest.raises(ValueError, match="iteration >= 0"):
+        ControlRule("zz", ((-1, "all"),))
+    regions = ["outside", "inside"]
+    assert parse_control_changes(["2:inside=all", "4: inside = xz", "3:outside=zz,xx"], regions) == \
+        {"outside": ((3, "zz,xx"),), "inside": ((2, "all"), (4, "xz"))}
+    for item, what in (("2inside=all", "ITER:REGION"), ("x:inside=all", "ITER:REGION"),
+                       ("2:band=all", "no region 'band'"), ("2:inside=zw", "zw")):
+        with pytest.raises(ValueError, match=what) as e:
+            parse_control_changes([item], regions)
+        assert item in str(e.value)

@@ -130,6 +130,23 @@ def test_sand_cylinder_void_ratio_option():
         wf.parse_void_ratios(["inside=5"], ["outside", "inside"])
 
 
+@pytest.mark.parametrize("name", ["sand_cylinder", "inelastic_cylinder"])
+def test_control_change_option(name):
+    """``--control-change ITER:REGION=COMPONENTS`` gives each region its ControlRule; bad input
+    is a SystemExit naming the item (the parsing itself: tests/test_sampling.py)."""
+    import argparse
+
+    from support import workflow_module
+    wf = workflow_module(name)
+    args = argparse.Namespace(control_outside="zz", control_inside="xz", control_change=["2:inside=all"], case="band")
+    rules = wf.control_rules(args, ["outside", "inside"])
+    assert rules["outside"].components(5) == "zz" and rules["inside"].components(1) == "xz"
+    assert rules["inside"].components(2) == "all"
+    for bad in (["2:inside=qq"], ["2:band=all"], ["two:inside=all"]):
+        with pytest.raises(SystemExit, match=bad[0]):
+            wf.control_rules(argparse.Namespace(**(vars(args) | {"control_change": bad})), ["outside", "inside"])
+
+
 @pytest.mark.yade
 def test_sand_cylinder_smoke(tmp_path):
     """The §4.2 loop closed with YADE unit cells, CI size: two cells, their initial histories,

@@ -112,7 +112,7 @@ from ddfenics.reference import ErrorHistory
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
-from ddfenics.sampling.experiments import control_mask
+from ddfenics.sampling.experiments import ControlRule, control_mask, parse_control_changes
 from ddfenics.sampling.efficiency import Efficiency, points_needed
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.sampling.random_paths import random_strain_paths
@@ -131,6 +131,8 @@ MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
                           "inside": DruckerPrager(friction_angle=26.0, cohesion=20.0, hardening=100.0,
                                                   residual_cohesion=0.0, softening_strain=0.15)}}
 CONTROL = {"outside": "zz", "inside": "zz"}
+#: per case, the default ``--control-change`` items
+CONTROL_CHANGES: dict[str, list[str]] = {"band": [], "homogeneous": [], "localise": []}
 SIZES = {"quick": dict(mesh=COARSE, n_steps=10, iterations=6, data_increments=30),
          "full": dict(mesh=PAPER, n_steps=15, iterations=7, data_increments=30)}
 
@@ -178,6 +180,9 @@ def parse_args() -> argparse.Namespace:
                     help="strain-controlled component(s) outside, comma-separated (all: pure strain control)")
     ap.add_argument("--control-inside", default=CONTROL["inside"],
                     help="strain-controlled component(s) in the band, comma-separated")
+    ap.add_argument("--control-change", action="append", default=None, metavar="ITER:REGION=COMPONENTS",
+                    help="from sampling iteration ITER on, REGION's experiments control COMPONENTS "
+                         "(e.g. 2:inside=all; repeatable)")
     ap.add_argument("--radius-factor", type=float, default=0.1, help="DBSCAN r / mean path distance (§4.2.4)")
     ap.add_argument("--min-samples-fraction", type=float, default=0.1, help="DBSCAN s_min / n_p (§4.2.4)")
     ap.add_argument("--noise", choices=["ignore", "sample"], default="sample",
@@ -320,6 +325,17 @@ def report(args, case: TriaxialCase, loop: AdaptiveSampling, records: list[dict]
         f"{records[0]['global_distance']:.3e} -> {last['global_distance']:.3e}")
 
 
+def control_rules(args: argparse.Namespace, regions: list[str]) -> dict[str, ControlRule]:
+    """region -> the control of its experiments (§4.2.5-4.2.6): ``--control-outside/--control-inside``,
+    changed from an iteration on by ``--control-change`` (default: :data:`CONTROL_CHANGES`)."""
+    items = CONTROL_CHANGES[args.case] if args.control_change is None else args.control_change
+    try:
+        changes = parse_control_changes(items, regions)
+        return {r: ControlRule(getattr(args, f"control_{r}"), changes[r]) for r in regions}
+    except ValueError as e:
+        raise SystemExit(f"--control-change / --control-{{outside,inside}}: {e}") from None
+
+
 def main() -> None:
     # configure (§4.2.1): the cylinder, its materials, the initial data and the reference
     args = parse_args()
@@ -343,8 +359,7 @@ def main() -> None:
            else oracle_reference(case, oracles["outside"]))
 
     # call: the adaptive path-sampling loop (§4.2.3-4.2.6)
-    control = {"outside": args.control_outside, "inside": args.control_inside}
-    sampling = {nm: RegionSampling(oracles[nm], case.metric, control_mask(control[nm])) for nm in names}
+    sampling = {nm: RegionSampling(oracles[nm], case.metric, rule) for nm, rule in control_rules(args, names).items()}
     clustering = Clustering(args.radius_factor, args.min_samples_fraction, noise=args.noise,
                             max_noise_samples=args.max_noise_samples)
     options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering)

@@ -62,7 +62,7 @@ from ddfenics.notation import axial_strain, volumetric_strain
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
-from ddfenics.sampling.experiments import control_mask
+from ddfenics.sampling.experiments import ControlRule, parse_control_changes
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, monotonic_path
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
@@ -92,19 +92,6 @@ def elastic_metric(triaxial: MaterialDataSet) -> Metric:
     if not E > 0:
         raise RuntimeError(f"the triaxial history gives a non-positive stiffness E = {E:g}")
     return Metric(isotropic_stiffness(E, nu))
-
-
-def parse_changes(items: list[str]) -> list[tuple[int, str, str]]:
-    """``ITER:REGION=COMPONENT`` -> (iteration, region, component)."""
-    out = []
-    for item in items:
-        try:
-            it, rest = item.split(":", 1)
-            region, comp = rest.split("=", 1)
-            out.append((int(it), region.strip(), comp.strip()))
-        except ValueError:
-            raise SystemExit(f"--control-change expects ITER:REGION=COMPONENT (e.g. 4:outside=xz), got {item!r}")
-    return out
 
 
 def parse_void_ratios(items: list[str], regions: list[str]) -> dict[str, float]:
@@ -202,21 +189,14 @@ def cell_curve(response, axial: np.ndarray) -> dict[str, np.ndarray]:
             "volumetric_strain": np.interp(axial, ea, volumetric_strain(response.strain))}
 
 
-def control_rule(args: argparse.Namespace):
-    """region -> the control ``(iteration, step) -> mask`` of its experiments (§4.2.6):
-    ``--control-outside/--control-inside``, changed from an iteration on by ``--control-change``."""
-    changes = parse_changes(args.control_change)
-    base = {"outside": args.control_outside, "inside": args.control_inside}
-
-    def control_of(region: str):
-        def control(iteration: int, step: int) -> np.ndarray:
-            comp = base[region]
-            for it, reg, c in sorted(changes):
-                if reg == region and iteration >= it:
-                    comp = c
-            return control_mask(comp)
-        return control
-    return control_of
+def control_rules(args: argparse.Namespace, regions: list[str]) -> dict[str, ControlRule]:
+    """region -> the control of its experiments (§4.2.6): ``--control-outside/--control-inside``,
+    changed from an iteration on by ``--control-change``."""
+    try:
+        changes = parse_control_changes(args.control_change, regions)
+        return {r: ControlRule(getattr(args, f"control_{r}"), changes[r]) for r in regions}
+    except ValueError as e:
+        raise SystemExit(f"--control-change / --control-{{outside,inside}}: {e}") from None
 
 
 def main() -> None:
@@ -255,8 +235,8 @@ def main() -> None:
                         interpolation=history_interpolation(args.interpolation))
     outside_curve = cell_curve(triaxial_responses["outside"], EPS_A * case.times)
     reference = None if band else outside_curve
-    control_of = control_rule(args)
-    sampling = {r: RegionSampling(oracles[r], metric, control_of(r), max_experiments=max_exp) for r in regions}
+    control = control_rules(args, regions)
+    sampling = {r: RegionSampling(oracles[r], metric, control[r], max_experiments=max_exp) for r in regions}
     options = SamplingOptions(mode="path", max_iterations=iterations,
                               clustering=Clustering(noise="sample", max_noise_samples=max_exp))
     loop = AdaptiveSampling(args.out, case.simulation(log, "sand_cylinder"), sampling, initial, options,

@@ -13,6 +13,8 @@ controlled quantity follows the DD mechanical solution, the others are the model
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -40,6 +42,63 @@ def control_mask(strain_controlled: str | list[str] | None, ncomp: int = 6) -> n
     if unknown:
         raise ValueError(f"unknown component(s) {unknown}; components are {names}")
     return np.array([n not in wanted for n in names])
+
+
+@dataclass(frozen=True)
+class ControlRule:
+    """The control of one region's experiments, per sampling iteration (§4.2.6): the
+    strain-controlled component(s) ``initial`` (named as :func:`control_mask` names them, e.g.
+    "zz" or "all"), replaced from iteration ``it`` on by the components of each ``(it,
+    components)`` of ``changes``. Called as ``(iteration, step) -> mask``, the form
+    :class:`~ddfenics.sampling.orchestrator.RegionSampling` takes.
+
+    Mixed control first and pure strain control later (``ControlRule("zz", ((2, "all"),))``)
+    lets the first experiments follow the DD solution while its strains are still far off
+    (their responses along those strains would be far from equilibrium), and the later ones
+    bring the heterogeneous states its strain field asks for (docs/history.md).
+    """
+
+    initial: str
+    changes: tuple[tuple[int, str], ...] = ()
+
+    def __post_init__(self) -> None:
+        for it, comp in ((0, self.initial), *self.changes):
+            if int(it) != it or it < 0:
+                raise ValueError(f"ControlRule: a change needs an iteration >= 0, got {it!r}")
+            control_mask(comp)   # names checked now, not at the first experiment
+
+    def components(self, iteration: int) -> str:
+        """The strain-controlled component(s) at sampling iteration ``iteration``."""
+        comp = self.initial
+        for it, c in sorted(self.changes):
+            if iteration >= it:
+                comp = c
+        return comp
+
+    def __call__(self, iteration: int, step: int) -> np.ndarray:
+        return control_mask(self.components(iteration))
+
+
+def parse_control_changes(items: Sequence[str], regions: Sequence[str]) -> dict[str, tuple[tuple[int, str], ...]]:
+    """``ITER:REGION=COMPONENTS`` items (e.g. "2:inside=all") -> per region of ``regions``
+    its ``(iteration, components)`` changes for :class:`ControlRule`. A malformed item, an
+    unknown region or component names the item (ValueError)."""
+    out: dict[str, list[tuple[int, str]]] = {r: [] for r in regions}
+    for item in items:
+        try:
+            it, rest = item.split(":", 1)
+            region, comp = (x.strip() for x in rest.split("=", 1))
+            it = int(it)
+        except ValueError:
+            raise ValueError(f"a control change is ITER:REGION=COMPONENTS (e.g. 2:inside=all), got {item!r}") from None
+        if region not in out:
+            raise ValueError(f"control change {item!r}: no region {region!r} (regions: {', '.join(regions)})")
+        try:
+            ControlRule(comp, ((it, comp),))
+        except ValueError as e:
+            raise ValueError(f"control change {item!r}: {e}") from None
+        out[region].append((it, comp))
+    return {r: tuple(c) for r, c in out.items()}
 
 
 def state_path(strain: npt.ArrayLike, stress: npt.ArrayLike, stress_controlled: npt.ArrayLike,
