@@ -70,7 +70,9 @@ closest to the time-averaged cluster path, and the 10 most poorly covered noise 
 by the region's oracle with mixed control: eps_zz and the other stresses (§4.2.5). The paper
 controls eps_xz inside the band, where its sand localises in simple shear; this hardening
 Drucker-Prager band does not localise, its elements deform triaxially, and eps_zz control
-serves them better (``--control-inside xz`` gives the paper's choice). The oracle integrates
+serves them better (``--control-inside xz`` gives the paper's choice; ``--control-change
+2:inside=all`` changes a region's control from a sampling iteration on, and docs/history.md
+measures mixed control followed by pure strain control). The oracle integrates
 each path increment in 4 sub-steps; an experiment it cannot integrate (a load reversal within
 one increment) is skipped and recorded in ``failed_experiments``.
 
