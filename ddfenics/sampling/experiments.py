@@ -52,10 +52,10 @@ class ControlRule:
     components)`` of ``changes``. Called as ``(iteration, step) -> mask``, the form
     :class:`~ddfenics.sampling.orchestrator.RegionSampling` takes.
 
-    Mixed control first and pure strain control later (``ControlRule("zz", ((2, "all"),))``)
-    lets the first experiments follow the DD solution while its strains are still far off
-    (their responses along those strains would be far from equilibrium), and the later ones
-    bring the heterogeneous states its strain field asks for (docs/history.md).
+    For example mixed control first and pure strain control later (``ControlRule("zz", ((2,
+    "all"),))``): pure strain control from the start follows DD strains that are still far
+    off, and its responses are far from equilibrium. docs/history.md measures it on the band
+    cylinder (the global distance falls, the pointwise error a little, the response error rises).
     """
 
     initial: str
