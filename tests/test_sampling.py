@@ -22,7 +22,8 @@ from ddfenics.run import run_dd
 from ddfenics.sampling.analysis import Analysis
 from ddfenics.sampling.clustering import Clustering, path_distance_matrix
 from ddfenics.sampling.coverage import Coverage
-from ddfenics.sampling.experiments import ControlRule, control_mask, parse_control_changes, state_path
+from ddfenics.sampling.experiments import (ControlRule, control_mask, parse_control_changes, region_controls,
+                                             state_path)
 from ddfenics.sampling.expansion import expand
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.triaxial import TriaxialTest
@@ -312,6 +313,8 @@ def test_control_rule_changes_the_control_from_an_iteration_on():
     regions = ["outside", "inside"]
     assert parse_control_changes(["2:inside=all", "4: inside = xz", "3:outside=zz,xx"], regions) == \
         {"outside": ((3, "zz,xx"),), "inside": ((2, "all"), (4, "xz"))}
+    rules = region_controls({"outside": "zz", "inside": "xz"}, ["2:inside=all"])
+    assert rules == {"outside": ControlRule("zz"), "inside": ControlRule("xz", ((2, "all"),))}
     for item, what in (("2inside=all", "ITER:REGION"), ("x:inside=all", "ITER:REGION"),
                        ("2:band=all", "no region 'band'"), ("2:inside=zw", "zw")):
         with pytest.raises(ValueError, match=what) as e:

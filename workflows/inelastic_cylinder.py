@@ -114,7 +114,7 @@ from ddfenics.reference import ErrorHistory
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
-from ddfenics.sampling.experiments import ControlRule, control_mask, parse_control_changes
+from ddfenics.sampling.experiments import ControlRule, control_mask, region_controls
 from ddfenics.sampling.efficiency import Efficiency, points_needed
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.sampling.random_paths import random_strain_paths
@@ -133,8 +133,6 @@ MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
                           "inside": DruckerPrager(friction_angle=26.0, cohesion=20.0, hardening=100.0,
                                                   residual_cohesion=0.0, softening_strain=0.15)}}
 CONTROL = {"outside": "zz", "inside": "zz"}
-#: per case, the default ``--control-change`` items
-CONTROL_CHANGES: dict[str, list[str]] = {"band": [], "homogeneous": [], "localise": []}
 SIZES = {"quick": dict(mesh=COARSE, n_steps=10, iterations=6, data_increments=30),
          "full": dict(mesh=PAPER, n_steps=15, iterations=7, data_increments=30)}
 
@@ -182,7 +180,7 @@ def parse_args() -> argparse.Namespace:
                     help="strain-controlled component(s) outside, comma-separated (all: pure strain control)")
     ap.add_argument("--control-inside", default=CONTROL["inside"],
                     help="strain-controlled component(s) in the band, comma-separated")
-    ap.add_argument("--control-change", action="append", default=None, metavar="ITER:REGION=COMPONENTS",
+    ap.add_argument("--control-change", action="append", default=[], metavar="ITER:REGION=COMPONENTS",
                     help="from sampling iteration ITER on, REGION's experiments control COMPONENTS "
                          "(e.g. 2:inside=all; repeatable)")
     ap.add_argument("--radius-factor", type=float, default=0.1, help="DBSCAN r / mean path distance (§4.2.4)")
@@ -329,11 +327,9 @@ def report(args, case: TriaxialCase, loop: AdaptiveSampling, records: list[dict]
 
 def control_rules(args: argparse.Namespace, regions: list[str]) -> dict[str, ControlRule]:
     """region -> the control of its experiments (§4.2.5-4.2.6): ``--control-outside/--control-inside``,
-    changed from an iteration on by ``--control-change`` (default: :data:`CONTROL_CHANGES`)."""
-    items = CONTROL_CHANGES[args.case] if args.control_change is None else args.control_change
+    changed from an iteration on by ``--control-change``."""
     try:
-        changes = parse_control_changes(items, regions)
-        return {r: ControlRule(getattr(args, f"control_{r}"), changes[r]) for r in regions}
+        return region_controls({r: getattr(args, f"control_{r}") for r in regions}, args.control_change)
     except ValueError as e:
         raise SystemExit(f"--control-change / --control-{{outside,inside}}: {e}") from None
 

@@ -62,7 +62,7 @@ from ddfenics.notation import axial_strain, volumetric_strain
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
-from ddfenics.sampling.experiments import ControlRule, parse_control_changes
+from ddfenics.sampling.experiments import ControlRule, region_controls
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, monotonic_path
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
@@ -193,8 +193,7 @@ def control_rules(args: argparse.Namespace, regions: list[str]) -> dict[str, Con
     """region -> the control of its experiments (§4.2.6): ``--control-outside/--control-inside``,
     changed from an iteration on by ``--control-change``."""
     try:
-        changes = parse_control_changes(args.control_change, regions)
-        return {r: ControlRule(getattr(args, f"control_{r}"), changes[r]) for r in regions}
+        return region_controls({r: getattr(args, f"control_{r}") for r in regions}, args.control_change)
     except ValueError as e:
         raise SystemExit(f"--control-change / --control-{{outside,inside}}: {e}") from None
 

@@ -13,7 +13,7 @@ controlled quantity follows the DD mechanical solution, the others are the model
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -99,6 +99,14 @@ def parse_control_changes(items: Sequence[str], regions: Sequence[str]) -> dict[
             raise ValueError(f"control change {item!r}: {e}") from None
         out[region].append((it, comp))
     return {r: tuple(c) for r, c in out.items()}
+
+
+def region_controls(initial: Mapping[str, str], items: Sequence[str]) -> dict[str, ControlRule]:
+    """Per region of ``initial`` (region -> its strain-controlled components), its
+    :class:`ControlRule`, changed by the ``ITER:REGION=COMPONENTS`` ``items``
+    (:func:`parse_control_changes`; ValueError naming a bad item)."""
+    changes = parse_control_changes(items, list(initial))
+    return {r: ControlRule(comp, changes[r]) for r, comp in initial.items()}
 
 
 def state_path(strain: npt.ArrayLike, stress: npt.ArrayLike, stress_controlled: npt.ArrayLike,
