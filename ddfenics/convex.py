@@ -22,8 +22,11 @@ constrained problem on the free set (G_FF p = 1, v = p / sum p); if v has a nega
 it steps back to the boundary and drops the blocking weight, otherwise it frees the candidate
 of most negative KKT multiplier (G w)_i - w^T G w, until none is negative. It is exact (up to
 a ridge of 1e-10 max G_ii that keeps G_FF invertible when candidates are affinely dependent,
-as elastic data are: they span a 6-D subspace of the 12-D phase space) and vectorised: every
-round is one batched solve of the points still working, in cache-sized blocks.
+as elastic data are: they span a 6-D subspace of the 12-D phase space), one compiled loop
+over the points (numba): a problem of a few candidates is too small for batched numpy to pay
+(6-9x faster than the batched numpy rounds it replaces, on the band cylinder's problems). The
+first call of a fresh install compiles it (about 10 s on this machine kind; then cached in
+``__pycache__``, 0.5 s).
 
 The material state of a point is then no data point: it is carried as candidates and weights
 (:class:`~ddfenics.states.MaterialStates`); a state has moved when it changes by more than
@@ -39,6 +42,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .projection import DataProjection, Region
@@ -103,7 +107,7 @@ class LocalConvex:
 
 
 def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start: np.ndarray | None = None,
-                          max_rounds: int | None = None, block: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+                          max_rounds: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Batched min_w |sum_i w_i a_i|^2 over the simplex (w >= 0, sum w = 1).
 
     Parameters
@@ -114,12 +118,13 @@ def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start:
         valid); default all weight on column 0 (which must then be valid).
     max_rounds : active-set rounds (default 4 m); rows unfinished then keep their feasible,
         slightly suboptimal weights.
-    block : rows solved together (temporaries stay in cache: ~2x faster than all at once).
 
-    Returns (w (M, m), unfinished (M,) bool).
+    Returns (w (M, m), unfinished (M,) bool). One compiled loop over the rows
+    (:func:`_simplex_rows`).
     """
+    A = np.ascontiguousarray(A, dtype=float)
     M, m, _ = A.shape
-    valid = np.ones((M, m), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    valid = np.ones((M, m), dtype=bool) if valid is None else np.ascontiguousarray(valid, dtype=bool)
     if start is None:
         if M and not valid[:, 0].all():
             raise ValueError("simplex_least_squares: without a start, column 0 of every problem must be valid")
@@ -130,82 +135,142 @@ def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start:
     if max_rounds is not None and max_rounds < 1:
         raise ValueError(f"max_rounds must be >= 1, got {max_rounds}")
     rounds = 4 * m if max_rounds is None else int(max_rounds)
-    w = np.empty((M, m))
-    unfinished = np.empty(M, dtype=bool)
-    for s in range(0, M, block):
-        b = slice(s, s + block)
-        w[b], unfinished[b] = _simplex_block(A[b], valid[b], start[b], rounds)
+    w = np.zeros((M, m))
+    unfinished = np.zeros(M, dtype=bool)
+    if M:
+        _simplex_rows(A, valid, np.ascontiguousarray(start, dtype=float), rounds, w, unfinished)
     return w, unfinished
 
 
-def _simplex_block(A: np.ndarray, valid: np.ndarray, start: np.ndarray, max_rounds: int
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Lawson-Hanson on the simplex for one block of rows (see :func:`simplex_least_squares`).
+@numba.njit(cache=True, nogil=True)
+def _simplex_rows(A, valid, start, max_rounds, w_out, unfinished):  # pragma: no cover (compiled)
+    """Lawson-Hanson on the simplex, row by row (see :func:`simplex_least_squares`).
 
-    The valid candidates of every row are moved to its first columns and the block is cut to
-    the widest row's count. Each round solves only on the free set (its columns gathered
-    first, the block cut to the largest free set): the work of a solve grows as the cube of
-    its width, and a free set rarely exceeds the dimension plus one."""
-    M, m0, _ = A.shape
-    cols = np.argsort(~valid, axis=1, kind="stable")
-    m = int(valid.sum(axis=1).max(initial=1))
-    cols = cols[:, :m]
-    A = np.take_along_axis(A, cols[:, :, None], axis=1)
-    valid = np.take_along_axis(valid, cols, axis=1)
-    start = np.take_along_axis(start, cols, axis=1)
-    ar = np.arange(m)
-    G = np.matmul(A, A.transpose(0, 2, 1))
-    scale = np.einsum("mii->mi", G).max(axis=1, initial=0.0)
-    G[:, ar, ar] += 1e-10 * scale[:, None] + 1e-300
-    out = np.zeros((M, m))
-    # the working rows, compacted as they finish: ids, G, free set, weights, valid, tolerance
-    rows, F, w, ok, tol = np.arange(M), start > 0, start.astype(float, copy=True), valid, 1e-12 * scale + 1e-300
-    # finished rows are written out at once and dropped from the working set only once a
-    # quarter of it has finished (dropping copies G, m x m per row)
-    done = np.zeros(M, dtype=bool)
-    for _ in range(max_rounds):
-        if done.all():
+    Per row, on its valid columns only: G = (a_i . a_j) with a ridge of 1e-10 max G_ii (it
+    keeps G_FF invertible when candidates are affinely dependent) and the multiplier
+    tolerance 1e-12 max G_ii. Each round solves the equality-constrained problem on the free
+    set F (G_FF p = 1, v = p / sum p). If v has a weight <= 0 on F, step from w towards v
+    until the first weight reaches zero and drop it from F; otherwise accept v and free the
+    column of most negative multiplier (G v)_i - v . G v, if below -tolerance; none: done."""
+    M, m, d = A.shape
+    cols = np.empty(m, dtype=np.int64)
+    G = np.empty((m, m))
+    w = np.empty(m)
+    v = np.empty(m)
+    free = np.empty(m, dtype=np.bool_)
+    idx = np.empty(m, dtype=np.int64)
+    L = np.empty((m, m))
+    p = np.empty(m)
+    for row in range(M):
+        n = 0
+        for c in range(m):
+            if valid[row, c]:
+                cols[n] = c
+                n += 1
+        if n == 0:
+            continue
+        scale = 0.0
+        for i in range(n):
+            for j in range(i + 1):
+                s = 0.0
+                for t in range(d):
+                    s += A[row, cols[i], t] * A[row, cols[j], t]
+                G[i, j] = s
+                G[j, i] = s
+            scale = max(scale, G[i, i])
+        for i in range(n):
+            G[i, i] += 1e-10 * scale + 1e-300
+        tol = 1e-12 * scale + 1e-300
+        for i in range(n):
+            w[i] = start[row, cols[i]]
+            free[i] = w[i] > 0.0
+        finished = False
+        for _ in range(max_rounds):
+            nf = 0
+            for i in range(n):
+                if free[i]:
+                    idx[nf] = i
+                    nf += 1
+            _solve_ones(G, idx, nf, L, p)
+            total = 0.0
+            for a in range(nf):
+                total += p[a]
+            v[:n] = 0.0
+            for a in range(nf):
+                v[idx[a]] = p[a] / total
+            alpha = 1.0
+            back = False
+            for i in range(n):
+                if free[i] and v[i] <= 0.0:
+                    back = True
+                    alpha = min(alpha, w[i] / max(w[i] - v[i], 1e-300))
+            if back:
+                for i in range(n):
+                    if not free[i]:
+                        w[i] = 0.0
+                    elif v[i] <= 0.0 and w[i] / max(w[i] - v[i], 1e-300) <= alpha * (1.0 + 1e-12):
+                        w[i] = 0.0
+                        free[i] = False
+                    else:
+                        w[i] = max(w[i] + alpha * (v[i] - w[i]), 0.0)
+                continue
+            w[:n] = v[:n]
+            wgw = 0.0
+            best, j_best = np.inf, -1
+            for i in range(n):
+                if free[i]:
+                    gi = 0.0
+                    for a in range(nf):
+                        gi += G[i, idx[a]] * v[idx[a]]
+                    wgw += v[i] * gi
+            for i in range(n):
+                if not free[i]:
+                    gi = 0.0
+                    for a in range(nf):
+                        gi += G[i, idx[a]] * v[idx[a]]
+                    if gi < best:
+                        best, j_best = gi, i
+            if j_best >= 0 and best - wgw < -tol:
+                free[j_best] = True
+                continue
+            finished = True
             break
-        # equality-constrained minimiser on the free set: G_FF p = 1, v = p / sum(p)
-        nf = int(F.sum(axis=1).max(initial=1))
-        free = np.argsort(~F, axis=1, kind="stable")[:, :nf]   # the free columns first
-        Ff = np.take_along_axis(F, free, axis=1)
-        H = G[np.arange(rows.size)[:, None, None], free[:, :, None], free[:, None, :]]
-        H *= Ff[:, :, None] & Ff[:, None, :]
-        H[:, ar[:nf], ar[:nf]] += ~Ff
-        p = np.linalg.solve(H, Ff[:, :, None].astype(float))[:, :, 0]
-        v = np.zeros(F.shape)
-        np.put_along_axis(v, free, np.where(Ff, p / p.sum(axis=1, keepdims=True), 0.0), axis=1)
-        neg = F & (v <= 0.0)
-        back = neg.any(axis=1)
-        # infeasible: step from w towards v until the first weight reaches zero; unfree it
-        ratio = np.where(neg, w / np.maximum(w - v, 1e-300), np.inf)
-        alpha = np.minimum(ratio.min(axis=1), 1.0)
-        hit = neg & (ratio <= alpha[:, None] * (1.0 + 1e-12))
-        w_back = np.where(hit | ~F, 0.0, np.maximum(w + alpha[:, None] * (v - w), 0.0))
-        # feasible: accept v; free the candidate of most negative multiplier, if any
-        w_ok = np.where(F, v, 0.0)
-        g = np.matmul(G, w_ok[:, :, None])[:, :, 0]
-        mult = np.where(~F & ok, g - (w_ok * g).sum(axis=1, keepdims=True), np.inf)
-        j = np.argmin(mult, axis=1)
-        add = ~back & (mult[np.arange(rows.size), j] < -tol)
-        w = np.where(back[:, None], w_back, w_ok)
-        F = F & ~hit
-        F[np.flatnonzero(add), j[add]] = True
-        finished = ~(back | add) & ~done
-        out[rows[finished]] = w[finished]
-        done |= finished
-        if done.sum() >= 0.25 * rows.size:
-            keep = ~done
-            rows, G, F, w, ok, tol, done = rows[keep], G[keep], F[keep], w[keep], ok[keep], tol[keep], done[keep]
-    rows, w = rows[~done], w[~done]
-    out[rows] = w
-    out /= out.sum(axis=1, keepdims=True)
-    unfinished = np.zeros(M, dtype=bool)
-    unfinished[rows] = True
-    full = np.zeros((M, m0))
-    np.put_along_axis(full, cols, out, axis=1)
-    return full, unfinished
+        unfinished[row] = not finished
+        total = 0.0
+        for i in range(n):
+            total += w[i]
+        for i in range(n):
+            w_out[row, cols[i]] = w[i] / total
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve_ones(G, idx, nf, L, p):  # pragma: no cover (compiled)
+    """p = G_FF^{-1} 1 with F = idx[:nf], by Cholesky. G_FF is a Gram matrix plus the ridge
+    r = 1e-10 max G_ii, so its pivots are at least r less a round-off of about nf 1e-16
+    max G_ii; a pivot is kept at least 5e-11 max_F G_ii (<= r / 2) all the same."""
+    floor = 0.0
+    for a in range(nf):
+        floor = max(floor, G[idx[a], idx[a]])
+    floor *= 5e-11
+    for a in range(nf):
+        for b in range(a + 1):
+            s = G[idx[a], idx[b]]
+            for c in range(b):
+                s -= L[a, c] * L[b, c]
+            if a == b:
+                L[a, a] = np.sqrt(max(s, floor, 1e-300))
+            else:
+                L[a, b] = s / L[b, b]
+    for a in range(nf):   # L y = 1, then L^T p = y
+        s = 1.0
+        for c in range(a):
+            s -= L[a, c] * p[c]
+        p[a] = s / L[a, a]
+    for a in range(nf - 1, -1, -1):
+        s = p[a]
+        for c in range(a + 1, nf):
+            s -= L[c, a] * p[c]
+        p[a] = s / L[a, a]
 
 
 class LocalConvexProjection(DataProjection):
@@ -289,7 +354,7 @@ class LocalConvexProjection(DataProjection):
         cand = np.concatenate([near, sup], axis=1)
         valid = np.concatenate([near_ok, (sup_w > 0) & ~dup], axis=1)
         A = zr[cand] - z[:, None, :]
-        w, cut = simplex_least_squares(A, valid, start, self.options.max_rounds, block=cand.shape[0])
+        w, cut = simplex_least_squares(A, valid, start, self.options.max_rounds)
         d = np.sqrt((np.einsum("mk,mkd->md", w, A) ** 2).sum(axis=1))
         return cand, w, d, cut
 
