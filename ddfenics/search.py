@@ -53,9 +53,19 @@ class CKDTreeIndex:
         return d, i.astype(np.int64, copy=False)
 
 
+#: from this many neighbours on, :class:`PyKDTreeIndex` answers with a cKDTree of the same
+#: points: pykdtree keeps the k nearest in a sorted array (O(k) per insertion), cKDTree in a
+#: heap. One thread, 3 000 queries among 1e5 path-like points in 12-D: pykdtree 1.2x faster at
+#: k = 32 and 128, cKDTree 1.6x at k = 512 and 2.8x at k = 1024 (the widened admissible
+#: searches, :class:`~ddfenics.admissible.AdmissibleProjection`).
+LARGE_K = 256
+
+
 class PyKDTreeIndex:
     """pykdtree (OpenMP-parallel C k-d tree); ``workers`` OpenMP threads per query
-    (-1: all cores), enforced with threadpoolctl."""
+    (-1: all cores), enforced with threadpoolctl. Queries of :data:`LARGE_K` or more
+    neighbours go to a cKDTree of the same points (built at the first such query; it keeps a
+    reference to the points, not a copy)."""
 
     name = "pykdtree"
 
@@ -65,10 +75,17 @@ class PyKDTreeIndex:
 
         self.n = points.shape[0]
         self.workers = (os.cpu_count() or 1) if workers == -1 else max(1, int(workers))
-        self._tree = KDTree(np.ascontiguousarray(points), leafsize=leafsize)
+        self._points = np.ascontiguousarray(points)
+        self._leafsize = leafsize
+        self._tree = KDTree(self._points, leafsize=leafsize)
+        self._large: CKDTreeIndex | None = None
         self._threads = ThreadpoolController()
 
     def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        if k >= LARGE_K:
+            if self._large is None:
+                self._large = CKDTreeIndex(self._points, self.workers, self._leafsize)
+            return self._large.query(x, k=k, bound=bound)
         with self._threads.limit(limits=self.workers, user_api="openmp"):
             d, i = self._tree.query(np.ascontiguousarray(x), k=k,
                                     distance_upper_bound=None if not np.isfinite(bound) else float(bound))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ddfenics.metric import Metric, isotropic_stiffness, transversely_isotropic_stiffness
-from ddfenics.search import BACKENDS, build_index, nearest
+from ddfenics.search import BACKENDS, LARGE_K, build_index, nearest
 
 
 def test_isotropic_stiffness_uniaxial_stress():
@@ -84,6 +84,26 @@ def test_backends_agree_with_brute_force(backend):
     upper = d_ref[np.arange(len(queries)), prev]
     d2, i2 = nearest(index, queries, upper)
     assert np.array_equal(i2, i_ref)
+
+
+@pytest.mark.parametrize("k", [LARGE_K - 1, LARGE_K, LARGE_K + 44])
+def test_many_neighbours_agree_with_brute_force(k):
+    """The default backend on both sides of LARGE_K (pykdtree below, cKDTree from it on):
+    the k nearest of brute force, in order, and nothing beyond a bound."""
+    rng = np.random.default_rng(4)
+    data = rng.normal(size=(3000, 12))
+    queries = rng.normal(size=(60, 12))
+    d_ref = np.sqrt(((queries[:, None, :] - data[None]) ** 2).sum(axis=2))
+    order = np.argsort(d_ref, axis=1)[:, :k]
+    index = build_index(data)
+    d, i = index.query(queries, k=k)
+    assert np.array_equal(i, order)
+    assert np.allclose(d, np.take_along_axis(d_ref, order, axis=1), rtol=1e-12)
+    bound = float(np.median(d_ref[:, k // 2]))
+    d, i = index.query(queries, k=k, bound=bound)
+    inside = np.take_along_axis(d_ref, order, axis=1) <= bound
+    assert np.array_equal(np.isfinite(d), inside)
+    assert np.array_equal(np.where(inside, i, len(data)), np.where(inside, order, len(data)))
 
 
 def test_approximate_backend_has_high_recall():
