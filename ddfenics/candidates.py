@@ -24,9 +24,9 @@ points: 22 MB per query).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-from .search import BLOCK_ROWS
 
 #: relative margin on the proof (round-off of distances computed in different coordinates)
 ROUND_OFF = 1e-10
@@ -85,41 +85,65 @@ class CandidateLists:
         self.radius[rows] = np.where(complete, radius, -np.inf)
         self.reach[rows] = d.shape[1]
 
-    def recall(self, z: np.ndarray, points, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def recall(self, z: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """For queries ``z`` of all points, which lists prove the k nearest admissible data
         points (module docstring), and those points, (n_proven, k), in distance order (-1
-        where fewer than k admissible points exist). ``points`` maps data indices to whitened
-        data points (e.g. a :class:`~ddfenics.projection.RowView`)."""
+        where fewer than k admissible points exist). ``points``: the whitened data points,
+        (N, dim), indexed by data index. One compiled loop over the points
+        (:func:`_recall_rows`)."""
         if k > self.width:
             raise ValueError(f"k = {k} exceeds the width {self.width} of the candidate lists")
         n = z.shape[0]
+        if z.shape != self.query.shape:
+            raise ValueError(f"recall needs one query per point, {self.query.shape}; got {z.shape}")
         proven = np.zeros(n, dtype=bool)
-        chosen = []
-        have = np.flatnonzero(self.radius > -np.inf)
-        block = max(1, BLOCK_ROWS // self.width)
-        for s in range(0, have.size, block):
-            rows = have[s:s + block]
-            ids = self.index[rows]
-            delta = np.sqrt(((z[rows] - self.query[rows]) ** 2).sum(axis=1))
-            radius = self.radius[rows]
-            margin = ROUND_OFF * (np.sqrt((z[rows] ** 2).sum(axis=1)) + np.where(np.isfinite(radius), radius, 0.0))
-            # the k kept nearest to q first; then only the kept points that can come nearer
-            d = np.full(ids.shape, np.inf)
-            near = (ids >= 0) & (np.arange(self.width) < k)
-            self._distances(d, near, ids, rows, z, points)
-            bound = d[:, :k].max(axis=1) + delta + margin
-            self._distances(d, (ids >= 0) & ~near & (self.distance[rows] <= bound[:, None]), ids, rows, z, points)
-            order = np.argsort(d, axis=1, kind="stable")[:, :k]
-            dk = np.take_along_axis(d, order[:, -1:], axis=1)[:, 0]
-            good = np.isposinf(radius) | (dk + delta + margin < radius)
-            proven[rows[good]] = True
-            chosen.append(np.take_along_axis(ids[good], order[good], axis=1))
-        out = np.concatenate(chosen, axis=0) if chosen else np.zeros((0, k), dtype=np.int64)
-        return proven, out
+        chosen = np.full((n, k), -1, dtype=np.int64)
+        if n:
+            _recall_rows(np.ascontiguousarray(z, dtype=float), self.query, self.index, self.distance, self.radius,
+                         np.ascontiguousarray(points, dtype=float), k, ROUND_OFF, proven, chosen)
+        return proven, chosen[proven]
 
-    @staticmethod
-    def _distances(d: np.ndarray, mask: np.ndarray, ids: np.ndarray, rows: np.ndarray, z: np.ndarray,
-                   points) -> None:
-        """Fill ``d`` where ``mask``: the distances of the kept points ``ids`` to ``z[rows]``."""
-        r, c = np.nonzero(mask)
-        d[r, c] = np.sqrt(((points[ids[r, c]] - z[rows[r]]) ** 2).sum(axis=1))
+
+@numba.njit(cache=True, nogil=True)
+def _recall_rows(z, query, index, distance, radius, points, k, round_off, proven, chosen):  # pragma: no cover
+    """:meth:`CandidateLists.recall`, point by point. With delta = |z - q|: the distances to z
+    of the k kept points nearest to q, then of the kept points that can come nearer (kept at
+    most their largest + delta from q); the k nearest of those, in distance order (ties: the
+    list's order); proven if the k-th is nearer than R' - delta, with a margin of
+    ``round_off`` (|z| + R')."""
+    n, width = index.shape
+    dim = z.shape[1]
+    d = np.empty(width)
+    for row in range(n):
+        R = radius[row]
+        if R == -np.inf:
+            continue
+        delta, zz = 0.0, 0.0
+        for t in range(dim):
+            delta += (z[row, t] - query[row, t]) ** 2
+            zz += z[row, t] ** 2
+        delta = np.sqrt(delta)
+        margin = round_off * (np.sqrt(zz) + (R if np.isfinite(R) else 0.0))
+        d[:] = np.inf
+        largest = -np.inf
+        for c in range(k):
+            j = index[row, c]
+            if j >= 0:
+                s = 0.0
+                for t in range(dim):
+                    s += (points[j, t] - z[row, t]) ** 2
+                d[c] = np.sqrt(s)
+            largest = max(largest, d[c])
+        bound = largest + delta + margin
+        for c in range(k, width):
+            j = index[row, c]
+            if j >= 0 and distance[row, c] <= bound:
+                s = 0.0
+                for t in range(dim):
+                    s += (points[j, t] - z[row, t]) ** 2
+                d[c] = np.sqrt(s)
+        order = np.argsort(d, kind="mergesort")
+        if np.isposinf(R) or d[order[k - 1]] + delta + margin < R:
+            proven[row] = True
+            for c in range(k):
+                chosen[row, c] = index[row, order[c]]
