@@ -85,6 +85,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -153,6 +154,45 @@ class Admissibility:
         if self.mode == "balance":
             return ok & (np.abs(dD - (W - dA)) <= self.energy_tolerance * s)
         return ok & (W - dA >= -self.energy_tolerance * s)
+
+    def admissible_candidates(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
+                              dataset, cand: np.ndarray, s0: float) -> np.ndarray:
+        """(n, k) :meth:`admissible` of the data points ``cand`` (n, k) of ``dataset`` from
+        the current states (eps_n, sig_n (n, ncomp); A_n, D_n (n,)), without gathering the
+        candidates' states: one compiled loop (:func:`_admissible_rows`)."""
+        out = np.empty(cand.shape, dtype=bool)
+        if cand.size:
+            _admissible_rows(np.ascontiguousarray(eps_n, dtype=float), np.ascontiguousarray(sig_n, dtype=float),
+                             np.ascontiguousarray(A_n, dtype=float), np.ascontiguousarray(D_n, dtype=float),
+                             dataset.strain, dataset.stress, dataset.free_energy, dataset.dissipation,
+                             np.ascontiguousarray(cand, dtype=np.int64), float(s0), self.energy_tolerance,
+                             self.dissipation_tolerance, self.mode == "balance", self.scale == "state", out)
+        return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau_E, tau_D, balance, state_scale,
+                     out):  # pragma: no cover (compiled)
+    """:meth:`Admissibility.admissible`, candidate by candidate (the same terms, eq. 16)."""
+    n, k = cand.shape
+    ncomp = eps_n.shape[1]
+    for row in range(n):
+        for c in range(k):
+            j = cand[row, c]
+            W = 0.0
+            for t in range(ncomp):
+                W += (sig_n[row, t] + stress[j, t]) * (strain[j, t] - eps_n[row, t])
+            W *= 0.5
+            dA = A[j] - A_n[row]
+            dD = D[j] - D_n[row]
+            s = abs(W) + abs(dA) + abs(dD) + s0
+            if state_scale:
+                s = s + abs(A_n[row]) + abs(D_n[row])
+            ok = dD >= -tau_D * s
+            if balance:
+                out[row, c] = ok and abs(dD - (W - dA)) <= tau_E * s
+            else:
+                out[row, c] = ok and W - dA >= -tau_E * s
 
 
 def _successors(ds) -> np.ndarray:
@@ -295,11 +335,10 @@ class AdmissibleProjection(DataProjection):
         """(n, k) admissibility of candidate data points ``cand`` from the committed states of
         the points ``sel`` of region ``r`` (eq. 17, and the paths through their support)."""
         ds = self.regions[r].dataset
-        e_n, s_n = committed.eps[sel][:, None], committed.sig[sel][:, None]
-        A_n = committed.combine(ds.free_energy, sel)[:, None]
-        D_n = committed.combine(ds.dissipation, sel)[:, None]
-        ok = self.rule.admissible(e_n, s_n, A_n, D_n, ds.strain[cand], ds.stress[cand], ds.free_energy[cand],
-                                  ds.dissipation[cand], self._s0[r])
+        e_n, s_n = committed.eps[sel], committed.sig[sel]
+        A_n = committed.combine(ds.free_energy, sel)
+        D_n = committed.combine(ds.dissipation, sel)
+        ok = self.rule.admissible_candidates(e_n, s_n, A_n, D_n, ds, cand, self._s0[r])
         if self.rule.follow_paths:
             nb, w = committed.neighbours[sel], committed.weights[sel]
             for col in range(nb.shape[1]):

@@ -49,6 +49,28 @@ def _data():
     return ds
 
 
+@pytest.mark.parametrize("mode", ["balance", "second_law"])
+@pytest.mark.parametrize("scale", ["transition", "state"])
+def test_admissible_candidates_match_the_broadcasting_rule(mode, scale):
+    """Admissibility.admissible_candidates (the compiled loop of the constrained search) gives
+    the same answer as Admissibility.admissible on gathered candidates, on transitions whose
+    energy residuals straddle the tolerance."""
+    rng = np.random.default_rng(7)
+    n, k, N = 300, 24, 2000
+    strain, stress = rng.normal(size=(N, 6)), rng.normal(size=(N, 6))
+    free_energy, dissipation = rng.normal(size=N), np.abs(rng.normal(size=N))
+    ds = MaterialDataSet(strain, stress, free_energy=free_energy, dissipation=dissipation)
+    e_n, s_n = rng.normal(size=(n, 6)), rng.normal(size=(n, 6))
+    A_n, D_n = rng.normal(size=n), np.abs(rng.normal(size=n))
+    cand = rng.integers(0, N, size=(n, k))
+    rule = Admissibility(mode, energy_tolerance=1.0, scale=scale)   # about half the transitions admissible
+    want = rule.admissible(e_n[:, None], s_n[:, None], A_n[:, None], D_n[:, None], ds.strain[cand],
+                           ds.stress[cand], ds.free_energy[cand], ds.dissipation[cand], 1e-9)
+    got = rule.admissible_candidates(e_n, s_n, A_n, D_n, ds, cand, 1e-9)
+    assert 0.2 < want.mean() < 0.8
+    assert np.array_equal(got, want)
+
+
 def test_admissibility_rules():
     rule = Admissibility()
     e0, s0 = np.zeros(6), isotropic_stress(P0)
