@@ -91,7 +91,7 @@ from scipy.spatial import cKDTree
 
 from .accelerated import shifted_state
 from .candidates import CandidateLists
-from .convex import LocalConvex, moved_beyond, simplex_least_squares
+from .convex import LocalConvex, moved_beyond, simplex_combination
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates, StateKey
@@ -570,8 +570,7 @@ class AdmissibleProjection(DataProjection):
             start[lost, 0] = 1.0
             valid[lost, 0] = True
             start /= start.sum(axis=1, keepdims=True)
-            A = self._z[r][cand] - z[:, None, :]
-            w, cut = simplex_least_squares(A, valid, start, self.interpolation.max_rounds)
+            w, cut = simplex_combination(self._z[r], cand, z, valid, start, self.interpolation.max_rounds)
             unfinished += int(cut.sum())
             width = min(2 * k, int((w > 0).sum(axis=1).max(initial=1)))   # zero weights carry nothing
             keep = np.argsort(-w, axis=1, kind="stable")[:, :width]

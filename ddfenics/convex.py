@@ -15,7 +15,7 @@ for free). With the k nearest alone, a point whose k-th neighbour flips between 
 points as z moves can alternate between two combinations for ever.
 
 With a_i = y_i - z and G_ij = a_i . a_j the weights solve min_w w^T G w on the probability
-simplex, a small problem per point. :func:`simplex_least_squares` solves all points at once
+simplex, a small problem per point. :func:`simplex_combination` solves all points at once
 by a batched primal active-set method (Lawson-Hanson on the simplex): from a feasible start
 (the current weights; the nearest neighbour alone otherwise) each round solves the equality-
 constrained problem on the free set (G_FF p = 1, v = p / sum p); if v has a negative weight
@@ -75,7 +75,7 @@ class LocalConvex:
 
     k : nearest neighbours per material point (2 <= k <= 32). Elastic-like data fill a 6-D
         manifold in 3D: about 7 points are needed to surround a state, 8-12 is a good range.
-    max_rounds : active-set rounds of :func:`simplex_least_squares` (default 4 x candidates).
+    max_rounds : active-set rounds of :func:`simplex_combination` (default 4 x candidates).
     tolerance : a material state has moved when it changes by more than ``tolerance`` times
         the RMS norm of the material states (both in the metric of eq. 8); the staggered
         iteration stops when no state moves. The default 1e-4 leaves the errors against FE
@@ -113,6 +113,28 @@ def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start:
     Parameters
     ----------
     A : (M, m, d) the vectors a_i of each problem (candidate minus query point).
+    valid, start, max_rounds : as :func:`simplex_combination`.
+
+    Returns (w (M, m), unfinished (M,) bool): :func:`simplex_combination` of the points
+    a_i about the origin.
+    """
+    A = np.ascontiguousarray(A, dtype=float)
+    M, m, d = A.shape
+    return simplex_combination(A.reshape(M * m, d), np.arange(M * m).reshape(M, m), np.zeros((M, d)), valid, start,
+                               max_rounds)
+
+
+def simplex_combination(points: np.ndarray, cand: np.ndarray, z: np.ndarray, valid: np.ndarray | None = None,
+                        start: np.ndarray | None = None, max_rounds: int | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Batched min_w |sum_i w_i y_i - z|^2 over the simplex (w >= 0, sum w = 1), y_i =
+    ``points[cand[., i]]``: the nearest point to each z of the hull of its candidates.
+
+    Parameters
+    ----------
+    points : (N, d) the points the candidates index (read in place, not gathered).
+    cand : (M, m) each problem's candidates (indices into ``points``).
+    z : (M, d) each problem's query point.
     valid : (M, m) bool, False for candidates never to use (missing, duplicate).
     start : (M, m) feasible starting weights (non-negative, rows summing to 1, zero where not
         valid); default all weight on column 0 (which must then be valid).
@@ -122,38 +144,42 @@ def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start:
     Returns (w (M, m), unfinished (M,) bool). One compiled loop over the rows
     (:func:`_simplex_rows`).
     """
-    A = np.ascontiguousarray(A, dtype=float)
-    M, m, _ = A.shape
+    M, m = cand.shape
     valid = np.ones((M, m), dtype=bool) if valid is None else np.ascontiguousarray(valid, dtype=bool)
     if start is None:
         if M and not valid[:, 0].all():
-            raise ValueError("simplex_least_squares: without a start, column 0 of every problem must be valid")
+            raise ValueError("simplex_combination: without a start, column 0 of every problem must be valid")
         start = np.zeros((M, m))
         start[:, 0] = 1.0
     elif M and (start.min() < 0 or np.abs(start.sum(axis=1) - 1.0).max() > 1e-9 or np.any(start[~valid] != 0)):
-        raise ValueError("simplex_least_squares: start must be non-negative weights summing to 1, zero where not valid")
+        raise ValueError("simplex_combination: start must be non-negative weights summing to 1, zero where not valid")
     if max_rounds is not None and max_rounds < 1:
         raise ValueError(f"max_rounds must be >= 1, got {max_rounds}")
     rounds = 4 * m if max_rounds is None else int(max_rounds)
     w = np.zeros((M, m))
     unfinished = np.zeros(M, dtype=bool)
     if M:
-        _simplex_rows(A, valid, np.ascontiguousarray(start, dtype=float), rounds, w, unfinished)
+        _simplex_rows(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(cand, dtype=np.int64),
+                      np.ascontiguousarray(z, dtype=float), valid, np.ascontiguousarray(start, dtype=float), rounds,
+                      w, unfinished)
     return w, unfinished
 
 
 @numba.njit(cache=True, nogil=True)
-def _simplex_rows(A, valid, start, max_rounds, w_out, unfinished):  # pragma: no cover (compiled)
-    """Lawson-Hanson on the simplex, row by row (see :func:`simplex_least_squares`).
+def _simplex_rows(points, cand, z, valid, start, max_rounds, w_out, unfinished):  # pragma: no cover (compiled)
+    """Lawson-Hanson on the simplex, row by row (see :func:`simplex_combination`).
 
-    Per row, on its valid columns only: G = (a_i . a_j) with a ridge of 1e-10 max G_ii (it
-    keeps G_FF invertible when candidates are affinely dependent) and the multiplier
-    tolerance 1e-12 max G_ii. Each round solves the equality-constrained problem on the free
-    set F (G_FF p = 1, v = p / sum p). If v has a weight <= 0 on F, step from w towards v
-    until the first weight reaches zero and drop it from F; otherwise accept v and free the
-    column of most negative multiplier (G v)_i - v . G v, if below -tolerance; none: done."""
-    M, m, d = A.shape
+    Per row, on its valid columns only, a_i = y_i - z: G = (a_i . a_j) with a ridge of 1e-10
+    max G_ii (it keeps G_FF invertible when candidates are affinely dependent) and the
+    multiplier tolerance 1e-12 max G_ii. Each round solves the equality-constrained problem
+    on the free set F (G_FF p = 1, v = p / sum p). If v has a weight <= 0 on F, step from w
+    towards v until the first weight reaches zero and drop it from F; otherwise accept v and
+    free the column of most negative multiplier (G v)_i - v . G v, if below -tolerance;
+    none: done."""
+    M, m = cand.shape
+    d = points.shape[1]
     cols = np.empty(m, dtype=np.int64)
+    diff = np.empty((m, d))
     G = np.empty((m, m))
     w = np.empty(m)
     v = np.empty(m)
@@ -169,12 +195,15 @@ def _simplex_rows(A, valid, start, max_rounds, w_out, unfinished):  # pragma: no
                 n += 1
         if n == 0:
             continue
+        for i in range(n):
+            for t in range(d):
+                diff[i, t] = points[cand[row, cols[i]], t] - z[row, t]
         scale = 0.0
         for i in range(n):
             for j in range(i + 1):
                 s = 0.0
                 for t in range(d):
-                    s += A[row, cols[i], t] * A[row, cols[j], t]
+                    s += diff[i, t] * diff[j, t]
                 G[i, j] = s
                 G[j, i] = s
             scale = max(scale, G[i, i])
