@@ -195,6 +195,32 @@ def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau
                 out[row, c] = ok and W - dA >= -tau_E * s
 
 
+@numba.njit(cache=True, nogil=True)
+def _path_followers(support, weights, cand, path_id, step, group, shared, keys, first_step, n_paths,
+                    out):  # pragma: no cover (compiled)
+    """:meth:`AdmissibleProjection._on_paths_of_support`, point by point: candidate j follows
+    support point c if it has c's path and no earlier step, or, where c's state is shared, if
+    j's path passes through that state (``keys``: sorted group * n_paths + path) at a step no
+    later than j's."""
+    n, k = cand.shape
+    for row in range(n):
+        for col in range(support.shape[1]):
+            if weights[row, col] <= 0.0:
+                continue
+            c = support[row, col]
+            through = shared[c] and keys.size > 0
+            for t in range(k):
+                if out[row, t]:
+                    continue
+                j = cand[row, t]
+                if path_id[j] == path_id[c] and step[j] >= step[c]:
+                    out[row, t] = True
+                elif through:
+                    key = group[c] * n_paths + path_id[j]
+                    pos = min(np.searchsorted(keys, key), keys.size - 1)
+                    out[row, t] = keys[pos] == key and step[j] >= first_step[pos]
+
+
 def _successors(ds) -> np.ndarray:
     """For every data point, the index of the next step of its path (itself at a path's end)."""
     order = np.lexsort((ds.step, ds.path_id))
@@ -316,20 +342,17 @@ class AdmissibleProjection(DataProjection):
             D[sel] = states.combine(r.dataset.dissipation, sel)
         return A, D
 
-    def _on_a_path_from(self, r: int, c: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """Whether data point ``j`` lies further along a path that passes through (a state
-        equal to) ``c``: its own path, or any path through a duplicate of it (e.g. every path
-        starting at the consolidated state)."""
+    def _on_paths_of_support(self, r: int, support: np.ndarray, weights: np.ndarray, cand: np.ndarray,
+                             out: np.ndarray) -> None:
+        """Set ``out`` (n, k) where data point ``cand`` lies further along a path that passes
+        through (a state equal to) a data point of the point's support (``support`` with
+        ``weights`` > 0, (n, width)): its own path, or any path through a duplicate of it
+        (e.g. every path starting at the consolidated state). One compiled loop
+        (:func:`_path_followers`)."""
         ds = self.regions[r].dataset
-        out = (ds.path_id[j] == ds.path_id[c]) & (ds.step[j] >= ds.step[c])
         keys, first_step, n_paths, shared = self._entries[r]
-        rows = np.flatnonzero(shared[c].any(axis=1)) if keys.size else np.zeros(0, np.int64)
-        if rows.size:   # only states that several data points share open other paths
-            cs, js = c[rows], j[rows]
-            key = self._group[r][cs] * n_paths + ds.path_id[js]
-            pos = np.minimum(np.searchsorted(keys, key), keys.size - 1)
-            out[rows] |= (keys[pos] == key) & (ds.step[js] >= first_step[pos])
-        return out
+        _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights), np.ascontiguousarray(cand),
+                        ds.path_id, ds.step, self._group[r], shared, keys, first_step, n_paths, out)
 
     def _reachable(self, r: int, committed: MaterialStates, sel: np.ndarray, cand: np.ndarray) -> np.ndarray:
         """(n, k) admissibility of candidate data points ``cand`` from the committed states of
@@ -340,10 +363,7 @@ class AdmissibleProjection(DataProjection):
         D_n = committed.combine(ds.dissipation, sel)
         ok = self.rule.admissible_candidates(e_n, s_n, A_n, D_n, ds, cand, self._s0[r])
         if self.rule.follow_paths:
-            nb, w = committed.neighbours[sel], committed.weights[sel]
-            for col in range(nb.shape[1]):
-                rows = np.flatnonzero(w[:, col] > 0)
-                ok[rows] |= self._on_a_path_from(r, nb[rows, col][:, None], cand[rows])
+            self._on_paths_of_support(r, committed.neighbours[sel], committed.weights[sel], cand, ok)
         return ok
 
     # ------------------------------------------------------------------ the interface
