@@ -21,7 +21,7 @@ from support import BOTTOM, TOP, tagged_box, vector_space
 from ddfenics.accelerated import shifted_state
 from ddfenics.admissible import Admissibility
 from ddfenics.bcs import Dirichlet, Traction
-from ddfenics.convex import LocalConvex, simplex_least_squares
+from ddfenics.convex import LocalConvex, simplex_combination, simplex_least_squares
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.metric import Metric, metric_from_data, transversely_isotropic_stiffness
 from ddfenics.problem import DDProblem
@@ -284,6 +284,27 @@ def test_simplex_least_squares_is_exact():
                          method="SLSQP", options={"ftol": 1e-15, "maxiter": 1000})
             f = float(np.sum((w[m] @ A_[m]) ** 2))
             assert f <= r.fun + 1e-8 * np.trace(G)
+
+
+def test_simplex_combination_reads_the_candidates_in_place():
+    """simplex_combination(points, cand, z) (the admissible search's form: candidates as
+    indices, repeated across problems) solves the same problems as simplex_least_squares on
+    the gathered differences points[cand] - z, to round-off, with the same warm starts."""
+    rng = np.random.default_rng(5)
+    points, M, k = rng.normal(size=(500, 12)), 800, 12
+    cand = rng.integers(0, len(points), size=(M, k))
+    z = points[cand[:, 0]] + 0.3 * rng.normal(size=(M, 12))
+    valid = rng.random((M, k)) < 0.8
+    valid[:, 0] = True
+    start = rng.random((M, k)) * valid
+    start /= start.sum(axis=1, keepdims=True)
+    w, unfinished = simplex_combination(points, cand, z, valid, start)
+    w_ref, _ = simplex_least_squares(points[cand] - z[:, None, :], valid, start)
+    assert not unfinished.any() and not w[~valid].any()
+    f = ((np.einsum("mk,mkd->md", w, points[cand]) - z) ** 2).sum(axis=1)
+    f_ref = ((np.einsum("mk,mkd->md", w_ref, points[cand]) - z) ** 2).sum(axis=1)
+    assert np.allclose(f, f_ref, rtol=1e-9, atol=1e-12)
+    assert _kkt_violation(points[cand] - z[:, None, :], w, valid) < 1e-8
 
 
 def test_local_convex_search_lowers_the_error(box):
