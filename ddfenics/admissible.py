@@ -161,6 +161,11 @@ class Admissibility:
         the current states (eps_n, sig_n (n, ncomp); A_n, D_n (n,)), without gathering the
         candidates' states: one compiled loop (:func:`_admissible_rows`)."""
         out = np.empty(cand.shape, dtype=bool)
+        if cand.size and (cand.min() < 0 or cand.max() >= len(dataset)):
+            raise ValueError(f"admissible_candidates: candidates must index the {len(dataset)} data points, "
+                             f"got indices {cand.min()} ... {cand.max()}")
+        if cand.size and not (eps_n.shape[0] == sig_n.shape[0] == len(A_n) == len(D_n) == cand.shape[0]):
+            raise ValueError("admissible_candidates: one current state per row of the candidates")
         if cand.size:
             _admissible_rows(np.ascontiguousarray(eps_n, dtype=float), np.ascontiguousarray(sig_n, dtype=float),
                              np.ascontiguousarray(A_n, dtype=float), np.ascontiguousarray(D_n, dtype=float),

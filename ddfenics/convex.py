@@ -133,7 +133,7 @@ def simplex_combination(points: np.ndarray, cand: np.ndarray, z: np.ndarray, val
     Parameters
     ----------
     points : (N, d) the points the candidates index (read in place, not gathered).
-    cand : (M, m) each problem's candidates (indices into ``points``).
+    cand : (M, m) each problem's candidates (indices into ``points``, also where not valid).
     z : (M, d) each problem's query point.
     valid : (M, m) bool, False for candidates never to use (missing, duplicate).
     start : (M, m) feasible starting weights (non-negative, rows summing to 1, zero where not
@@ -145,7 +145,14 @@ def simplex_combination(points: np.ndarray, cand: np.ndarray, z: np.ndarray, val
     (:func:`_simplex_rows`).
     """
     M, m = cand.shape
+    if cand.size and (cand.min() < 0 or cand.max() >= len(points)):
+        raise ValueError(f"simplex_combination: candidates must index the {len(points)} points, "
+                         f"got indices {cand.min()} ... {cand.max()}")
+    if z.shape != (M, points.shape[1]):
+        raise ValueError(f"simplex_combination: z must be ({M}, {points.shape[1]}), got {z.shape}")
     valid = np.ones((M, m), dtype=bool) if valid is None else np.ascontiguousarray(valid, dtype=bool)
+    if valid.shape != (M, m) or (start is not None and np.shape(start) != (M, m)):
+        raise ValueError(f"simplex_combination: valid and start must be ({M}, {m}) like the candidates")
     if start is None:
         if M and not valid[:, 0].all():
             raise ValueError("simplex_combination: without a start, column 0 of every problem must be valid")

@@ -69,6 +69,8 @@ def test_admissible_candidates_match_the_broadcasting_rule(mode, scale):
     got = rule.admissible_candidates(e_n, s_n, A_n, D_n, ds, cand, 1e-9)
     assert 0.2 < want.mean() < 0.8
     assert np.array_equal(got, want)
+    with pytest.raises(ValueError, match="must index the 2000 data points"):
+        rule.admissible_candidates(e_n, s_n, A_n, D_n, ds, cand - 1, 1e-9)
 
 
 def test_admissibility_rules():

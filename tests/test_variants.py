@@ -305,6 +305,11 @@ def test_simplex_combination_reads_the_candidates_in_place():
     f_ref = ((np.einsum("mk,mkd->md", w_ref, points[cand]) - z) ** 2).sum(axis=1)
     assert np.allclose(f, f_ref, rtol=1e-9, atol=1e-12)
     assert _kkt_violation(points[cand] - z[:, None, :], w, valid) < 1e-8
+    # indices are read unchecked by the compiled loop: the wrapper refuses bad ones by name
+    with pytest.raises(ValueError, match="must index the 500 points"):
+        simplex_combination(points, np.where(cand == cand.max(), len(points), cand), z, valid, start)
+    with pytest.raises(ValueError, match="z must be"):
+        simplex_combination(points, cand, z[:-1], valid, start)
 
 
 def test_local_convex_search_lowers_the_error(box):
