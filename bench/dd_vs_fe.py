@@ -45,6 +45,7 @@ from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
 from ddfenics.metric import Metric
 from ddfenics.convex import history_interpolation
+from ddfenics.jit import compile_kernels
 from ddfenics.reference import relative_l2_displacement_error, relative_l2_point_error
 from ddfenics.cases.triaxial import TriaxialCase
 from ddfenics.solver import DDSolver
@@ -146,11 +147,14 @@ def main() -> None:
     sizes = [10**4] if args.quick else [int(float(n)) for n in args.sizes.split(",")]
     updates = tuple(args.updates.split(","))
     ks = tuple(int(k) for k in args.interpolation.split(","))
+    t_jit = compile_kernels()
+    print(f"compiled loops ready in {t_jit:.1f} s (compiled at the first run after an install; not in the DD times)",
+          flush=True)
     res = [bench(n, *MESHES[n], sizes, updates, ks, max_iterations=args.max_iterations,
                  shifted_candidates=args.shifted_candidates,
                  screenings=tuple(x == "on" for x in args.screening.split(","))) for n in names]
     if args.json:
-        print(json.dumps({"benchmark": "dd_vs_fe", "results": res}, indent=1))
+        print(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
 
 
 if __name__ == "__main__":

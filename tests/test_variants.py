@@ -312,6 +312,27 @@ def test_simplex_combination_reads_the_candidates_in_place():
         simplex_combination(points, cand, z[:-1], valid, start)
 
 
+def test_compile_kernels_compiles_every_loop():
+    """ddfenics.jit.compile_kernels leaves every numba loop of the package compiled (a loop it
+    missed would compile inside the first timed DD run instead). In a fresh interpreter, so
+    that no other test has compiled them first."""
+    script = """
+import importlib, numba
+from ddfenics.jit import compile_kernels
+assert compile_kernels() > 0
+loops = [o for m in ("convex", "candidates", "admissible")
+         for o in vars(importlib.import_module("ddfenics." + m)).values()
+         if isinstance(o, numba.core.registry.CPUDispatcher)]
+called = {"_simplex_rows", "_recall_rows", "_admissible_rows", "_path_followers"}   # from Python
+inner = {"_solve_ones"}                                                             # from those only
+assert {o.__name__ for o in loops} == called | inner, [o.__name__ for o in loops]  # new loop: add it
+missed = [o.__name__ for o in loops if o.__name__ in called and not o.signatures]
+assert not missed, missed
+"""
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+
+
 def test_local_convex_search_lowers_the_error(box):
     """k = 8, N = 3000, data seeds 0-2: mean displacement and stress errors at most 0.3x the
     plain scheme's (measured about 0.12x and 0.15x; linear elastic data are the best case: a

@@ -1,0 +1,41 @@
+"""The compiled per-point loops (numba) of the history-dependent search, and their warm-up.
+
+Three modules hold loops compiled by numba at their first call: the simplex solves of the
+interpolated states (:func:`ddfenics.convex.simplex_combination`), the recall of the candidate
+lists (:meth:`ddfenics.candidates.CandidateLists.recall`) and the admissibility and
+path-following tests of the constrained search (:mod:`ddfenics.admissible`). The first call
+after an install compiles them (about 16 s on a 2-core machine); the machine code is then
+cached in ``ddfenics/__pycache__`` and loads in about 1 s. :func:`compile_kernels` makes that
+happen up front, e.g. before a timed run, or on one MPI rank before the others start.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def compile_kernels() -> float:
+    """Compile (or load from the cache) every compiled loop of ddfenics on tiny inputs;
+    returns the seconds it took."""
+    from .admissible import Admissibility, _path_followers
+    from .candidates import CandidateLists
+    from .convex import simplex_combination
+    from .dataset import MaterialDataSet
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(6, 12))
+    cand = np.array([[0, 1, 2], [3, 4, 5]])
+    simplex_combination(points, cand, np.zeros((2, 12)))
+    lists = CandidateLists(2, 12, 4)
+    lists.recall(np.zeros((2, 12)), points, 2)
+    data = MaterialDataSet(points[:, :6], points[:, 6:], free_energy=np.zeros(6), dissipation=np.zeros(6))
+    for mode in ("balance", "second_law"):
+        Admissibility(mode).admissible_candidates(np.zeros((2, 6)), np.zeros((2, 6)), np.zeros(2), np.zeros(2), data,
+                                                  cand, 1e-12)
+    out = np.zeros(cand.shape, dtype=bool)
+    ids = np.zeros(6, dtype=np.int64)
+    _path_followers(cand, np.ones(cand.shape), cand, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0], 1, out)
+    return time.perf_counter() - t0
