@@ -81,6 +81,7 @@ step: 91 DD iterations and stress error 0.0037 against FE, against 189 and 0.017
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -148,29 +149,41 @@ class Admissibility:
 
     def admissible(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
                    eps: np.ndarray, sig: np.ndarray, A: np.ndarray, D: np.ndarray, s0: float) -> np.ndarray:
-        """Broadcasting test: current states (..., ncomp)/(...), candidates (..., ncomp)/(...)."""
-        W, dA, dD, s = self._terms(eps_n, sig_n, A_n, D_n, eps, sig, A, D, s0)
-        ok = dD >= -self.dissipation_tolerance * s
-        if self.mode == "balance":
-            return ok & (np.abs(dD - (W - dA)) <= self.energy_tolerance * s)
-        return ok & (W - dA >= -self.energy_tolerance * s)
+        """Broadcasting test: current states (..., ncomp)/(...), candidates (..., ncomp)/(...).
+        The transitions are broadcast to rows and decided by the same compiled loop as
+        :meth:`admissible_candidates`."""
+        eps_n, sig_n, eps, sig = (np.asarray(x, dtype=float) for x in (eps_n, sig_n, eps, sig))
+        shape = np.broadcast_shapes(eps_n.shape[:-1], sig_n.shape[:-1], np.shape(A_n), np.shape(D_n),
+                                    eps.shape[:-1], sig.shape[:-1], np.shape(A), np.shape(D))
+        vec = (eps.shape[-1],)
+        n = math.prod(shape)
+
+        def rows(x, tail=()):
+            return np.broadcast_to(x, shape + tail).reshape((n,) + tail)
+
+        return self._decide(rows(eps_n, vec), rows(sig_n, vec), rows(A_n), rows(D_n), rows(eps, vec), rows(sig, vec),
+                            rows(A), rows(D), np.arange(n).reshape(n, 1), s0).reshape(shape)
 
     def admissible_candidates(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
                               dataset, cand: np.ndarray, s0: float) -> np.ndarray:
         """(n, k) :meth:`admissible` of the data points ``cand`` (n, k) of ``dataset`` from
         the current states (eps_n, sig_n (n, ncomp); A_n, D_n (n,)), without gathering the
-        candidates' states: one compiled loop (:func:`_admissible_rows`)."""
-        out = np.empty(cand.shape, dtype=bool)
+        candidates' states."""
         if cand.size and (cand.min() < 0 or cand.max() >= len(dataset)):
             raise ValueError(f"admissible_candidates: candidates must index the {len(dataset)} data points, "
                              f"got indices {cand.min()} ... {cand.max()}")
         if cand.size and not (eps_n.shape[0] == sig_n.shape[0] == len(A_n) == len(D_n) == cand.shape[0]):
             raise ValueError("admissible_candidates: one current state per row of the candidates")
+        return self._decide(eps_n, sig_n, A_n, D_n, dataset.strain, dataset.stress, dataset.free_energy,
+                            dataset.dissipation, cand, s0)
+
+    def _decide(self, eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand: np.ndarray, s0: float) -> np.ndarray:
+        """(n, k): the rule for the transitions from row i of the current states to the
+        candidate rows ``cand[i]`` of (strain, stress, A, D) (:func:`_admissible_rows`)."""
+        out = np.empty(cand.shape, dtype=bool)
         if cand.size:
-            _admissible_rows(np.ascontiguousarray(eps_n, dtype=float), np.ascontiguousarray(sig_n, dtype=float),
-                             np.ascontiguousarray(A_n, dtype=float), np.ascontiguousarray(D_n, dtype=float),
-                             dataset.strain, dataset.stress, dataset.free_energy, dataset.dissipation,
-                             np.ascontiguousarray(cand, dtype=np.int64), float(s0), self.energy_tolerance,
+            c = (np.ascontiguousarray(x, dtype=float) for x in (eps_n, sig_n, A_n, D_n, strain, stress, A, D))
+            _admissible_rows(*c, np.ascontiguousarray(cand, dtype=np.int64), float(s0), self.energy_tolerance,
                              self.dissipation_tolerance, self.mode == "balance", self.scale == "state", out)
         return out
 
@@ -178,7 +191,8 @@ class Admissibility:
 @numba.njit(cache=True, nogil=True)
 def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau_E, tau_D, balance, state_scale,
                      out):  # pragma: no cover (compiled)
-    """:meth:`Admissibility.admissible`, candidate by candidate (the same terms, eq. 16)."""
+    """The rule of :class:`Admissibility`, transition by transition: W, dA, dD and s as
+    :meth:`Admissibility._terms` (eq. 16), then the mode's inequalities."""
     n, k = cand.shape
     ncomp = eps_n.shape[1]
     for row in range(n):

@@ -24,9 +24,8 @@ of most negative KKT multiplier (G w)_i - w^T G w, until none is negative. It is
 a ridge of 1e-10 max G_ii that keeps G_FF invertible when candidates are affinely dependent,
 as elastic data are: they span a 6-D subspace of the 12-D phase space), one compiled loop
 over the points (numba): a problem of a few candidates is too small for batched numpy to pay
-(6-9x faster than the batched numpy rounds it replaces, on the band cylinder's problems). The
-first call of a fresh install compiles it (about 10 s on this machine kind; then cached in
-``__pycache__``, 0.5 s).
+(6-9x faster than the batched numpy rounds it replaces, on the band cylinder's problems;
+compiled at its first call after an install, :mod:`ddfenics.jit`).
 
 The material state of a point is then no data point: it is carried as candidates and weights
 (:class:`~ddfenics.states.MaterialStates`); a state has moved when it changes by more than

@@ -52,9 +52,10 @@ def _data():
 @pytest.mark.parametrize("mode", ["balance", "second_law"])
 @pytest.mark.parametrize("scale", ["transition", "state"])
 def test_admissible_candidates_match_the_broadcasting_rule(mode, scale):
-    """Admissibility.admissible_candidates (the compiled loop of the constrained search) gives
-    the same answer as Admissibility.admissible on gathered candidates, on transitions whose
-    energy residuals straddle the tolerance."""
+    """Admissibility.admissible_candidates (candidates as indices into the data set, as the
+    constrained search has them) gives the same answer as Admissibility.admissible on the
+    gathered candidates, broadcast (n, 1) against (n, k), on transitions whose energy
+    residuals straddle the tolerance."""
     rng = np.random.default_rng(7)
     n, k, N = 300, 24, 2000
     strain, stress = rng.normal(size=(N, 6)), rng.normal(size=(N, 6))
