@@ -114,7 +114,7 @@ from ddfenics.reference import ErrorHistory
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
-from ddfenics.sampling.experiments import ControlRule, control_mask, region_controls
+from ddfenics.sampling.experiments import add_control_options, control_mask, control_rules
 from ddfenics.sampling.efficiency import Efficiency, points_needed
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.sampling.random_paths import random_strain_paths
@@ -176,13 +176,7 @@ def parse_args() -> argparse.Namespace:
                          "data point); docs/history.md: with --update accelerated the error falls with N")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
-    ap.add_argument("--control-outside", default=CONTROL["outside"],
-                    help="strain-controlled component(s) outside, comma-separated (all: pure strain control)")
-    ap.add_argument("--control-inside", default=CONTROL["inside"],
-                    help="strain-controlled component(s) in the band, comma-separated")
-    ap.add_argument("--control-change", action="append", default=[], metavar="ITER:REGION=COMPONENTS",
-                    help="from sampling iteration ITER on, REGION's experiments control COMPONENTS "
-                         "(e.g. 2:inside=all; repeatable)")
+    add_control_options(ap, outside=CONTROL["outside"], inside=CONTROL["inside"])
     ap.add_argument("--radius-factor", type=float, default=0.1, help="DBSCAN r / mean path distance (§4.2.4)")
     ap.add_argument("--min-samples-fraction", type=float, default=0.1, help="DBSCAN s_min / n_p (§4.2.4)")
     ap.add_argument("--noise", choices=["ignore", "sample"], default="sample",
@@ -323,15 +317,6 @@ def report(args, case: TriaxialCase, loop: AdaptiveSampling, records: list[dict]
         f"response error {records[0]['response_error']:.3e} -> {last['response_error']:.3e}, volumetric "
         f"{records[0]['volumetric_error']:.3e} -> {last['volumetric_error']:.3e}, global distance "
         f"{records[0]['global_distance']:.3e} -> {last['global_distance']:.3e}")
-
-
-def control_rules(args: argparse.Namespace, regions: list[str]) -> dict[str, ControlRule]:
-    """region -> the control of its experiments (§4.2.5-4.2.6): ``--control-outside/--control-inside``,
-    changed from an iteration on by ``--control-change``."""
-    try:
-        return region_controls({r: getattr(args, f"control_{r}") for r in regions}, args.control_change)
-    except ValueError as e:
-        raise SystemExit(f"--control-change / --control-{{outside,inside}}: {e}") from None
 
 
 def main() -> None:

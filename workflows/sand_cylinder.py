@@ -62,7 +62,7 @@ from ddfenics.notation import axial_strain, volumetric_strain
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
-from ddfenics.sampling.experiments import ControlRule, region_controls
+from ddfenics.sampling.experiments import add_control_options, control_rules
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, monotonic_path
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
@@ -129,9 +129,7 @@ def parse_args() -> argparse.Namespace:
                          "outside 0.43 and inside 0.41), e.g. inside=0.5 for a looser band")
     ap.add_argument("--mesh", choices=sorted(MESHES), help="the cylinder mesh (default: the size's; coarse "
                                                           "except --full)")
-    ap.add_argument("--control-outside", default="zz")
-    ap.add_argument("--control-inside", default="xz")
-    ap.add_argument("--control-change", action="append", default=[], metavar="ITER:REGION=COMPONENT")
+    add_control_options(ap, outside="zz", inside="xz")
     ap.add_argument("--shared-from", type=int, help="iteration from which all points use all data sets "
                                                     "(default: the last two iterations; never with --smoke)")
     ap.add_argument("--max-experiments", type=int, help="unit-cell jobs per region and iteration")
@@ -187,15 +185,6 @@ def cell_curve(response, axial: np.ndarray) -> dict[str, np.ndarray]:
     ratio = response.stress[:, 2] / (0.5 * (response.stress[:, 0] + response.stress[:, 1]))
     return {"stress_ratio": np.interp(axial, ea, ratio),
             "volumetric_strain": np.interp(axial, ea, volumetric_strain(response.strain))}
-
-
-def control_rules(args: argparse.Namespace, regions: list[str]) -> dict[str, ControlRule]:
-    """region -> the control of its experiments (§4.2.6): ``--control-outside/--control-inside``,
-    changed from an iteration on by ``--control-change``."""
-    try:
-        return region_controls({r: getattr(args, f"control_{r}") for r in regions}, args.control_change)
-    except ValueError as e:
-        raise SystemExit(f"--control-change / --control-{{outside,inside}}: {e}") from None
 
 
 def main() -> None:

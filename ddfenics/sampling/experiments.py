@@ -13,6 +13,7 @@ controlled quantity follows the DD mechanical solution, the others are the model
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -107,6 +108,30 @@ def region_controls(initial: Mapping[str, str], items: Sequence[str]) -> dict[st
     (:func:`parse_control_changes`; ValueError naming a bad item)."""
     changes = parse_control_changes(items, list(initial))
     return {r: ControlRule(comp, changes[r]) for r, comp in initial.items()}
+
+
+def add_control_options(parser: argparse.ArgumentParser, *, outside: str, inside: str) -> None:
+    """The experiment-control options of a two-region workflow (§4.2.5-4.2.6), with the
+    regions' initial strain-controlled components ``outside`` and ``inside``; read them back
+    with :func:`control_rules`."""
+    parser.add_argument("--control-outside", default=outside,
+                        help="strain-controlled component(s) outside, comma-separated (all: pure strain control)")
+    parser.add_argument("--control-inside", default=inside,
+                        help="strain-controlled component(s) in the band, comma-separated")
+    parser.add_argument("--control-change", action="append", default=[], metavar="ITER:REGION=COMPONENTS",
+                        help="from sampling iteration ITER on, REGION's experiments control COMPONENTS "
+                             "(e.g. 2:inside=all; repeatable)")
+
+
+def control_rules(args: argparse.Namespace, regions: Sequence[str]) -> dict[str, ControlRule]:
+    """region -> the control of its experiments, from the options of
+    :func:`add_control_options`: ``--control-<region>``, changed from an iteration on by
+    ``--control-change`` (:func:`region_controls`). A bad item ends the run with a
+    SystemExit that names it."""
+    try:
+        return region_controls({r: getattr(args, f"control_{r}") for r in regions}, args.control_change)
+    except ValueError as e:
+        raise SystemExit(f"--control-change / --control-{{outside,inside}}: {e}") from None
 
 
 def state_path(strain: npt.ArrayLike, stress: npt.ArrayLike, stress_controlled: npt.ArrayLike,
