@@ -10,7 +10,8 @@ outside, 30° inside; consolidated at 100 kPa; 15 % axial strain in 15 steps), s
     ideal adaptive campaign would have sampled), thinned or completed with perturbed paths
     to N points per region, every path starting at the consolidated state.
 
-with the plain (eq. 9-14) and the accelerated update, and nearest admissible data points
+with the plain (eq. 9-14) and the accelerated update (shift factor ``--shift``, default the
+solver's: 2 for history data, ddfenics.accelerated point 5), and nearest admissible data points
 (``--interpolation 0``) or interpolated admissible states of k points (``--interpolation k``,
 default 8; docs/history.md). Both on the same mesh and load steps, in one process; prints the
 wall times, their ratio and the DD errors against (a), and per step (``per_step``) the DD
@@ -19,6 +20,7 @@ iterations and the stress error (and, as it goes, one line per load step on stde
     OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
         [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
         [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5] [--screening on,off]
+        [--shift 0.5,2]
 
 ``--screening off`` searches every point at every iteration; ``on`` (the default, as
 ``DDProblem``'s) reuses the candidate lists that prove a point's k nearest admissible data
@@ -58,7 +60,8 @@ MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.
 
 
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(8,), *,
-          max_iterations: int = 100, shifted_candidates: float = 0.0, screenings=(True,)) -> dict:
+          max_iterations: int = 100, shifted_candidates: float = 0.0, screenings=(True,),
+          shifts=(None,)) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
                         STEPS)
@@ -87,15 +90,16 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
            "steps": STEPS, "fe_time_s": t_fe, "fe_newton_iterations": newton, "fe_timings": fe.timings, "dd": []}
     print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
           f"({newton} iterations)", flush=True)
-    for N, update, k, screening in ((N, u, k, s) for N in sizes for u in updates for k in interpolations
-                                    for s in screenings):
+    runs = [(N, u, k, s, a) for N in sizes for u in updates for k in interpolations for s in screenings
+            for a in (shifts if u == "accelerated" else (None,))]
+    for N, update, k, screening, shift in runs:
         sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
         a = shifted_candidates if k and update == "plain" else 0.0   # the plain update's hull only
         case.interpolation = history_interpolation(k, shifted_candidates=a)
         case.search_screening = screening
         t0 = time.perf_counter()
         pb = problem(sets)
-        solver = DDSolver(pb, max_iterations=max_iterations, update=update)
+        solver = DDSolver(pb, max_iterations=max_iterations, update=update, shift=shift)
         per_step = []
         for j, t in enumerate(times):
             info = solver.solve_step(t)
@@ -111,13 +115,15 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         u_ref.x.array[:] = u_fe
         u_err = relative_l2_displacement_error(pb.constraint.u, u_ref)
         row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k,
-               "shifted_candidates": a, "screening": screening, "dd_time_s": t_dd,
+               "shifted_candidates": a, "screening": screening,
+               "shift": solver.shift if update == "accelerated" else None, "dd_time_s": t_dd,
                "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe, "stress_error_final": err,
                "displacement_error_final": u_err, "global_distance_final": solver.steps[-1].global_distance,
                "max_iterations": max_iterations, "per_step": per_step,
                "timings": {k: sum(h.timings[k] for h in solver.steps) for k in solver.steps[0].timings}}
         out["dd"].append(row)
-        print(f"  DD N={row['N']:7d} {update:>11s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s ({its} iterations), DD/FE = "
+        label = f"{update} a={solver.shift:g}" if update == "accelerated" else update
+        print(f"  DD N={row['N']:7d} {label:>17s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s ({its} iterations), DD/FE = "
               f"{row['ratio_dd_over_fe']:.2f}, stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
               f"search {row['timings']['search']:.2f} s, solves {row['timings']['solve']:.2f} s", flush=True)
     return out
@@ -139,6 +145,8 @@ def main() -> None:
     ap.add_argument("--screening", default="on", choices=("on", "off", "on,off", "off,on"),
                     help="reuse the proven candidate lists (on, DDProblem's default) or search every point "
                          "every iteration (off); both: one row each, in this order")
+    ap.add_argument("--shift", default=None, help="shift factor(s) a of the accelerated update (comma-separated; "
+                    "default: the solver's, 2 for history data)")
     args = ap.parse_args()
     names = ["paper"] if args.quick else args.meshes.split(",")
     unknown = sorted(set(names) - set(MESHES))
@@ -152,7 +160,8 @@ def main() -> None:
           flush=True)
     res = [bench(n, *MESHES[n], sizes, updates, ks, max_iterations=args.max_iterations,
                  shifted_candidates=args.shifted_candidates,
-                 screenings=tuple(x == "on" for x in args.screening.split(","))) for n in names]
+                 screenings=tuple(x == "on" for x in args.screening.split(",")),
+                 shifts=(None,) if args.shift is None else tuple(float(a) for a in args.shift.split(","))) for n in names]
     if args.json:
         print(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
 

@@ -1,5 +1,6 @@
-"""The accelerated update: search from the mechanical state shifted by half the multiplier
-correction (an option of :class:`~ddfenics.solver.DDSolver`, ``update="accelerated"``).
+"""The accelerated update: search from the mechanical state shifted by a multiple of the
+multiplier correction (an option of :class:`~ddfenics.solver.DDSolver`, ``update="accelerated"``):
+half of it without history (points 1-3), twice it for history-dependent data (point 5).
 
 The plain scheme (paper eq. 9-14) searches the data set from z = P_C(y). The accelerated
 scheme searches from
@@ -50,10 +51,36 @@ z~ = z + 1/2 J (z - y): "half of the strain/stress-swapped difference".
    optimal). The shifted search gives that up: away from the ideal case (a metric much
    stiffer than the data, say) the assignment can cycle. The solver therefore falls back to
    plain updates (index and convex searches alike), for the rest of the step, after :data:`PATIENCE` accelerated iterations
-   without a new lowest global distance d(z, y_new); the plain iterations then terminate as
-   usual. In the ideal case an accelerated fixed point is also a plain one (the empty ball
+   without a new smallest step |y_new - y|; the plain iterations then terminate as usual. In the ideal case an accelerated fixed point is also a plain one (the empty ball
    of radius |y - z_s|/2 about z_s + (y - z_s)/2 lies inside the one of radius 3|y - z_s|/4
-   about z_s + (y - z_s)/4), so the fall-back does not undo the gain.
+   about z_s + (y - z_s)/4), so the fall-back does not undo the gain. Progress is the step
+   |y_new - y| (eq. 8 metric), not the global distance: a shifted fixed point is not a minimiser
+   of d(z, y), so near it d(z, y) may level off, or rise a little, while the states still settle
+   (on the band cylinder at N = 1e4, a = 2, a distance-based fall-back fired at iterations 44 and
+   17 of the first two steps, and the plain iterations after it took 56 and 61 more).
+
+5. Soft data: the shift factor a. Take one mode of the linearised iteration: a unit tangent t
+   of the constraint set, its normal J t, and a data tangent s = cos(phi) t + sin(phi) J t at
+   the angle phi from t (phi = 45 degrees on the elastic manifold above). An error e = alpha s
+   of the material state gives P_C: alpha cos(phi) t, z - y: -alpha sin(phi) J t, so
+
+       search point:  alpha (cos(phi) - a sin(phi)) t,
+       next error:    rho(a) e,   rho(a) = cos(phi) (cos(phi) - a sin(phi))
+                                         = 1/2 + (cos(2 phi) - a sin(2 phi)) / 2.
+
+   a = 0 (plain) gives cos^2(phi), and a = 1/2 and a = 1 on the elastic manifold give 1/4 and
+   0, as in point 2. Data much softer than the metric (a plastic tangent D << C along a strain
+   controlled mode: tan(phi) ~ D/C) have phi near 0, where rho = 1 - a phi + O(phi^2): the
+   soft modes contract a times faster than the plain ones, and they are the slow ones. Over
+   every phi, min rho = (1 - sqrt(1 + a^2)) / 2, so the iteration is stable for every mode if
+   and only if a < 2 sqrt(2) (:data:`MAX_SHIFT`). :data:`HISTORY_SHIFT` = 2 keeps every mode
+   within |rho| <= (sqrt(5) - 1)/2 = 0.62 and makes the soft ones 4x faster than a = 1/2; the
+   elastic manifold then contracts by 1/2 instead of 1/4, which is why data without history
+   (most of it elastic) keep :data:`SHIFT` = 1/2. Measured on the Drucker-Prager band cylinder
+   of `bench/dd_vs_fe.py` (paper mesh, interpolation k = 8), DD iterations over the 15 steps
+   and stress error against Newton FE, a = 0.5, 1, 1.5, 2, 2.5:
+   N = 1e5: 129, 86, 79, 69, 92 iterations (errors 0.0037, 0.0026, 0.0015, 0.0013, 0.0051);
+   N = 1e4: 394, 349, 318, 224, 247 (0.081, 0.066, 0.051, 0.049, 0.049).
 """
 
 from __future__ import annotations
@@ -67,16 +94,26 @@ from .metric import Metric
 #: the material-state updates of :class:`~ddfenics.solver.DDSolver`
 UPDATES = ("plain", "accelerated")
 
-#: accelerated iterations without a new lowest global distance before plain updates take over
+#: accelerated iterations without a new smallest step |y_new - y| before plain updates take over
 PATIENCE = 10
+
+#: the shift factor a of z~ = z + a J(z - y) for data without history (point 2: rho = 1/4 on
+#: the elastic manifold)
+SHIFT = 0.5
+
+#: the shift factor for history-dependent data, whose plastic modes are soft (point 5)
+HISTORY_SHIFT = 2.0
+
+#: the largest stable shift factor over every mode (point 5): 2 sqrt(2)
+MAX_SHIFT = 2.0 * np.sqrt(2.0)
 
 
 def shifted_state(eps: np.ndarray, sig: np.ndarray, eps_star: np.ndarray, sig_star: np.ndarray,
-                  metrics: Sequence[Metric], point_region: np.ndarray, *, factor: float = 0.5
+                  metrics: Sequence[Metric], point_region: np.ndarray, *, factor: float = SHIFT
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(eps~, sig~) = (eps + a C^{-1}(sig - sig*), sig + a C(eps - eps*)), i.e. z + a J(z - y),
-    each material point with its region's metric (``metrics[point_region[e]]``); the
-    accelerated update searches from ``factor`` a = 1/2."""
+    each material point with its region's metric (``metrics[point_region[e]]``), a = ``factor``
+    (:data:`SHIFT` without history, :data:`HISTORY_SHIFT` with it; point 5)."""
     de = eps - eps_star
     ds = sig - sig_star
     eps_t = np.empty_like(eps)

@@ -8,9 +8,9 @@ from a seeded random assignment, later steps from the previous step's optimum.
 This plain scheme is the default and the reference. Options (measured against it by
 bench/variants.py):
 
-* ``update="accelerated"``: search from the mechanical state shifted by half the multiplier
-  correction (:mod:`ddfenics.accelerated`, which derives it); the distance reported stays
-  the true d(z, y).
+* ``update="accelerated"``: search from the mechanical state shifted by a multiple ``shift``
+  of the multiplier correction (:mod:`ddfenics.accelerated`, which derives it and the
+  factor); the distance reported stays the true d(z, y).
 * ``restarts=n``: solve the first step from n seeded random assignments (seeds ``seed`` ...
   ``seed + n - 1``) and keep the one of lowest global distance (eq. 7); the choice is made on
   rank 0 and broadcast, the distances being reductions over all ranks.
@@ -41,7 +41,7 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from .accelerated import PATIENCE, UPDATES, shifted_state
+from .accelerated import HISTORY_SHIFT, MAX_SHIFT, PATIENCE, SHIFT, UPDATES, shifted_state
 from .problem import DDProblem
 from .states import MaterialStates
 
@@ -94,16 +94,16 @@ class _Pass:
 
 class _Safeguard:
     """Falls back from accelerated to plain updates after :data:`~ddfenics.accelerated.PATIENCE`
-    iterations without a new lowest global distance d(z, y_new) (see ddfenics.accelerated)."""
+    iterations without a new smallest step |y_new - y| (ddfenics.accelerated, point 4)."""
 
     def __init__(self, accelerate: bool) -> None:
         self.accelerate = accelerate
         self._best = np.inf
         self._stalled = 0
 
-    def update(self, global_distance: float) -> None:
-        if global_distance < self._best * (1.0 - 1e-12):
-            self._best, self._stalled = global_distance, 0
+    def update(self, step: float) -> None:
+        if step < self._best * (1.0 - 1e-12):
+            self._best, self._stalled = step, 0
         else:
             self._stalled += 1
         self.accelerate = self.accelerate and self._stalled < PATIENCE
@@ -125,6 +125,9 @@ class DDSolver:
         region-local data indices (an informed assignment, §4.2.5-4.2.6). Default: "current"
         for history-dependent problems, "random" otherwise.
     update : "plain" (eq. 9-14, default) or "accelerated" (:mod:`ddfenics.accelerated`).
+    shift : the accelerated update's factor a of z~ = z + a J(z - y), 0 < a < 2 sqrt(2)
+        (:mod:`ddfenics.accelerated`, point 5). Default: 2 (``HISTORY_SHIFT``) for
+        history-dependent problems, whose plastic data are soft, 1/2 (``SHIFT``) otherwise.
     restarts : random starts of the first step (``initial="random"`` only); the lowest global
         distance wins.
     predictor : history-dependent problems: "path" (default) starts every load step, the first
@@ -147,7 +150,7 @@ class DDSolver:
 
     def __init__(self, problem: DDProblem, *, max_iterations: int = 200, seed: int = 0, warm_start: bool = True,
                  initial: str | np.ndarray | None = None, update: str = "plain", restarts: int = 1,
-                 predictor: str = "path") -> None:
+                 predictor: str = "path", shift: float | None = None) -> None:
         if max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
         if predictor not in PREDICTORS:
@@ -159,6 +162,12 @@ class DDSolver:
             raise ValueError(f"LocalConvex.shifted_candidates={lc.shifted_candidates} shows the plain update the "
                              "accelerated update's search point; with update='accelerated' the search point is "
                              "already shifted: use shifted_candidates=0 or update='plain'")
+        if shift is not None and update != "accelerated":
+            raise ValueError(f"shift={shift} is the factor of the accelerated update; the {update!r} update searches "
+                             "from z itself: leave shift unset or use update='accelerated'")
+        if shift is not None and not 0.0 < shift < MAX_SHIFT:
+            raise ValueError(f"shift must lie in (0, 2 sqrt(2) = {MAX_SHIFT:.4f}) (beyond, some modes of the "
+                             f"iteration diverge; ddfenics.accelerated, point 5), got {shift}")
         if int(restarts) != restarts or restarts < 1:
             raise ValueError(f"restarts must be an integer >= 1, got {restarts}")
         self.problem = problem
@@ -173,6 +182,7 @@ class DDSolver:
         self.state: MaterialStates | None = None
         self._given: np.ndarray | None = None
         has_history = problem.history is not None
+        self.shift = float(shift) if shift is not None else (HISTORY_SHIFT if has_history else SHIFT)
         if initial is None:
             initial = "current" if has_history else "random"
         if isinstance(initial, str) and initial == "current" and not has_history:
@@ -264,7 +274,7 @@ class DDSolver:
         if not accelerate:
             return eps, sig
         return shifted_state(eps, sig, eps_star, sig_star, [r.metric for r in self.problem.regions],
-                             self.problem.points.region)
+                             self.problem.points.region, factor=self.shift)
 
     def _iterate(self, state: MaterialStates) -> _Pass:
         """The staggered iteration from ``state`` until no material state moves."""
@@ -291,8 +301,8 @@ class DDSolver:
                 break
             if guard.accelerate:   # the search distance is from z~: the true one is d(z, y_new)
                 dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, new.eps, new.sig), 0.0))
+                guard.update(np.sqrt(max(pts.integral(self._local_distance_sq(new.eps, new.sig, y.eps, y.sig)), 0.0)))
             gd = float(np.sqrt(pts.integral(dist**2)))
-            guard.update(gd)
             if n_strict == 0 and gd >= gd_prev * (1.0 - 1e-12):
                 # only tie moves and no progress: stay (tied data points would alternate)
                 converged = True

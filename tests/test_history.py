@@ -297,3 +297,21 @@ def test_shifted_candidates_are_refused_with_the_accelerated_update():
     with pytest.raises(ValueError, match="shifted_candidates=0.5.*update='plain'"):
         DDSolver(pb, update="accelerated")
     assert DDSolver(pb, update="plain").update == "plain"
+
+
+def test_shift_factor_defaults_and_bounds():
+    """The accelerated update's shift factor (ddfenics.accelerated, point 5): 2 for history
+    data, 1/2 without; a shift with the plain update, or outside (0, 2 sqrt 2) where some mode
+    of the iteration diverges, is refused with a named error."""
+    from ddfenics.accelerated import HISTORY_SHIFT, SHIFT
+
+    pb = _triaxial_problem(_data(), np.arange(1, 4) * 1e-3, True)
+    assert DDSolver(pb, update="accelerated").shift == HISTORY_SHIFT == 2.0
+    assert DDSolver(pb, update="accelerated", shift=0.5).shift == 0.5
+    with pytest.raises(ValueError, match="shift=1.0 is the factor of the accelerated update"):
+        DDSolver(pb, update="plain", shift=1.0)
+    for bad in (0.0, -1.0, 2.9):
+        with pytest.raises(ValueError, match="shift must lie in"):
+            DDSolver(pb, update="accelerated", shift=bad)
+    elastic = _triaxial_problem(_data(), np.arange(1, 4) * 1e-3, False)
+    assert DDSolver(elastic, update="accelerated").shift == SHIFT == 0.5

@@ -43,16 +43,21 @@ def case():
     return case, np.array(strains).transpose(1, 0, 2), stresses, pb0.points.region
 
 
-def _error(case, n_per_region: int, update: str, max_iterations: int = 100) -> float:
+def _run(case, n_per_region: int, update: str, max_iterations: int = 100, **kw) -> tuple[float, int]:
+    """(largest stress error against FE over the steps, DD iterations over the steps)."""
     case, paths, stresses, region = case
     sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, n_per_region, seed=r) for r in (0, 1)]
     pb = case.problem(dict(zip(case.region_names, sets)))
-    solver = DDSolver(pb, update=update, max_iterations=max_iterations)
-    errors = []
+    solver = DDSolver(pb, update=update, max_iterations=max_iterations, **kw)
+    errors, iterations = [], 0
     for t, ref in zip(case.times, stresses):
-        solver.solve_step(t)
+        iterations += solver.solve_step(t).iterations
         errors.append(relative_l2_point_error(pb, solver.sig, ref))
-    return max(errors)
+    return max(errors), iterations
+
+
+def _error(case, n_per_region: int, update: str, max_iterations: int = 100) -> float:
+    return _run(case, n_per_region, update, max_iterations)[0]
 
 
 def test_history_dd_error_falls_as_the_data_grow(case):
@@ -64,6 +69,18 @@ def test_history_dd_error_falls_as_the_data_grow(case):
     errors = [_error(case, n, "accelerated") for n in sizes]
     assert errors[0] > errors[1] > errors[2], errors
     assert errors[2] < 0.02, errors
+
+
+def test_history_shift_converges_faster_and_closer(case):
+    """The accelerated update's shift factor for history data (ddfenics.accelerated, point 5):
+    with every point's own path in the data, a = 2 (the default with history) needs at most
+    0.6x the iterations of a = 1/2 and ends no farther from FE (measured 23 against 59
+    iterations, largest error 0.0014 against 0.0052)."""
+    n = max(int((case[3] == 0).sum()), int((case[3] == 1).sum())) * (STEPS + 1)
+    err_half, its_half = _run(case, n, "accelerated", shift=0.5)
+    err_default, its_default = _run(case, n, "accelerated")
+    assert its_default <= 0.6 * its_half, (its_default, its_half)
+    assert err_default <= err_half, (err_default, err_half)
 
 
 def test_plain_update_error_falls_as_the_data_grow_with_shifted_candidates(case):

@@ -90,14 +90,16 @@ def _check_consistent_pair(pb: DDProblem, s: DDSolver, info) -> None:
 def test_accelerated_shift_stays_in_the_constraint_set_and_quarters_the_error(box):
     """The derivation of ddfenics.accelerated, checked on exact elastic data with the metric as
     stiffness: z~ is compatible (the strain of u + eta/2) and equilibrated, and the manifold
-    projections of the search points are z_s + (y - z_s)/2 (plain) and z_s + (y - z_s)/4
-    (accelerated) at every point, to round-off (1e-9 relative)."""
+    projections of the search points are z_s + (y - z_s)/2 (plain), z_s + (y - z_s)/4
+    (accelerated, a = 1/2) and z_s - (y - z_s)/2 (a = 2) at every point, to round-off (1e-9
+    relative)."""
     pb = box.problem(box.data(300, 0))
     cs, pts = pb.constraint, pb.points
     cs.set_time(1.0)
     y = pb.projection.states(pb.projection.random_assignment(pts.global_index, pts.n_global, 3))
     eps, sig = cs.project(*y)
     eps_t, sig_t = shifted_state(eps, sig, *y, [METRIC], pts.region)
+    eps_2, sig_2 = shifted_state(eps, sig, *y, [METRIC], pts.region, factor=2.0)
     w = fem.Function(box.V)
     w.x.array[:] = cs.u.x.array + 0.5 * cs.eta.x.array
     assert np.allclose(eps_t, pts.evaluate(pts.strain_expression(w)), rtol=0, atol=1e-12 * np.abs(eps_t).max())
@@ -105,7 +107,8 @@ def test_accelerated_shift_stays_in_the_constraint_set_and_quarters_the_error(bo
     assert np.linalg.norm(cs.residual(sig_t)) < 1e-10 * r_star
     on_manifold = lambda e, s: 0.5 * (e + s @ METRIC.C_inv.T)   # strain of P_Delta(e, s)
     scale = np.abs(y[0] - box.eps_fe).max()
-    for (e, s), rho in (((eps, sig), 0.5), ((eps_t, sig_t), 0.25)):
+    # point 5: rho(a) = (1 - a)/2 on the elastic manifold (phi = 45 degrees), a = 0, 1/2, 2
+    for (e, s), rho in (((eps, sig), 0.5), ((eps_t, sig_t), 0.25), ((eps_2, sig_2), -0.5)):
         assert np.abs(on_manifold(e, s) - box.eps_fe - rho * (y[0] - box.eps_fe)).max() < 1e-9 * scale
 
 
