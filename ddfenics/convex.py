@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .accelerated import MAX_SHIFT
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates
@@ -79,14 +80,16 @@ class LocalConvex:
         the RMS norm of the material states (both in the metric of eq. 8); the staggered
         iteration stops when no state moves. The default 1e-4 leaves the errors against FE
         unchanged to three digits against 1e-8 (bench/variants.py box).
-    shifted_candidates : a >= 0. With a > 0 the k nearest admissible data points of the
+    shifted_candidates : 0 <= a < 2 sqrt(2). With a > 0 the k nearest admissible data points of the
         shifted point z + a J(z - y) (:func:`ddfenics.accelerated.shifted_state`, y the
         current iterate) join the candidates of the plain update's hull, which then reaches
         towards the solution of the step (docs/history.md); the state is still the nearest
         combination to z, so the global distance still never increases. History-dependent
         data only (:class:`~ddfenics.admissible.AdmissibleProjection`) and the plain update
         (``DDSolver(update="accelerated")`` refuses it: its search point is already shifted);
-        0 (default): none.
+        0 (default): none. On plastic data a = 2 (``ddfenics.accelerated.HISTORY_SHIFT``)
+        reaches farthest (docs/history.md: stress error against FE 0.0123 at N = 1e5 on the
+        band cylinder, against 0.071 with a = 1/2).
     """
 
     k: int = 8
@@ -101,8 +104,9 @@ class LocalConvex:
             raise ValueError(f"LocalConvex: max_rounds must be >= 1, got {self.max_rounds}")
         if not 0.0 < self.tolerance < 1.0:
             raise ValueError(f"LocalConvex: tolerance must lie in (0, 1), got {self.tolerance}")
-        if not 0.0 <= self.shifted_candidates <= 1.0:
-            raise ValueError(f"LocalConvex: shifted_candidates must lie in [0, 1], got {self.shifted_candidates}")
+        if not 0.0 <= self.shifted_candidates < MAX_SHIFT:
+            raise ValueError(f"LocalConvex: shifted_candidates must lie in [0, 2 sqrt(2) = {MAX_SHIFT:.4f}) (the "
+                             f"stable shifts of ddfenics.accelerated, point 5), got {self.shifted_candidates}")
 
 
 def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start: np.ndarray | None = None,

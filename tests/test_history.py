@@ -278,8 +278,9 @@ def test_shifted_candidates_are_validated_and_for_history_data_only():
     assert history_interpolation(8, shifted_candidates=0.5).shifted_candidates == 0.5
     with pytest.raises(ValueError, match="k >= 2"):
         history_interpolation(0, shifted_candidates=0.5)
-    for bad in (-0.1, 1.5):
-        with pytest.raises(ValueError, match="shifted_candidates"):
+    assert LocalConvex(8, shifted_candidates=2.0).shifted_candidates == 2.0
+    for bad in (-0.1, 2.9):
+        with pytest.raises(ValueError, match="shifted_candidates must lie in"):
             LocalConvex(8, shifted_candidates=bad)
     ds = MaterialDataSet(np.eye(6), np.eye(6))
     with pytest.raises(ValueError, match="history-dependent"):

@@ -86,16 +86,19 @@ def test_history_shift_converges_faster_and_closer(case):
 def test_plain_update_error_falls_as_the_data_grow_with_shifted_candidates(case):
     """The plain update with interpolated states (k = 8) stops at fixed points away from the
     solution: with every point's own path in the data its largest error is 0.13 here, above
-    the 0.043 of 20 paths. With the admissible nearest of z + J(z - y)/2 among the hull's
-    candidates (``shifted_candidates=0.5``) it falls strictly with the data and ends below
-    3.5 % (measured 0.145, 0.042, 0.0275)."""
+    the 0.043 of 20 paths. With the admissible nearest of z + 2 J(z - y) among the hull's
+    candidates (``shifted_candidates=HISTORY_SHIFT``, the accelerated update's search point
+    for history data) it falls strictly with the data and ends below 3.5 % (measured 0.150,
+    0.042, 0.0256; with a = 1/2: 0.150, 0.042, 0.0275)."""
+    from ddfenics.accelerated import HISTORY_SHIFT
+
     n_points = int((case[3] == 0).sum()), int((case[3] == 1).sum())
     sizes = [2 * (STEPS + 1), 20 * (STEPS + 1), max(n_points) * (STEPS + 1)]
     dd_case = case[0]
     try:
         dd_case.interpolation = history_interpolation(8)
         without = _error(case, sizes[2], "plain", max_iterations=400)
-        dd_case.interpolation = history_interpolation(8, shifted_candidates=0.5)
+        dd_case.interpolation = history_interpolation(8, shifted_candidates=HISTORY_SHIFT)
         errors = [_error(case, n, "plain", max_iterations=400) for n in sizes]
     finally:
         dd_case.interpolation = history_interpolation(8)

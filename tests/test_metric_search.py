@@ -124,14 +124,23 @@ def test_search_errors():
 
 
 def test_nearly_singular_metric_is_refused_or_warned():
-    """Before: a metric with eigenvalue ratio 1e-13 was accepted silently."""
+    """Before: a metric with eigenvalue ratio 1e-13 was accepted silently. The message gives
+    the extreme eigenvalues and their ratio (3 digits; the smallest, 1e-11 next to 100, is
+    computed to about 1e-3 relative: 9.99e-12 on some machines)."""
+    import re
+
     from ddfenics.metric import MetricWarning
     Q = np.linalg.qr(np.random.default_rng(0).normal(size=(6, 6)))[0]
     spectrum = lambda r: Q @ np.diag([100.0, 100.0, 50.0, 80.0, 60.0, 100.0 * r]) @ Q.T  # noqa: E731
-    with pytest.raises(ValueError, match=r"C is nearly singular \(eigenvalues from 1e-11 to 100, ratio 1e-13"):
-        Metric(spectrum(1e-13))
-    with pytest.warns(MetricWarning, match=r"badly conditioned \(eigenvalues from 1e-08 to 100, ratio 1e-10"):
-        Metric(spectrum(1e-10))
+    number = r"([0-9.]+(?:e[-+]?[0-9]+)?)"
+    for r, error, what in ((1e-13, ValueError, "nearly singular"), (1e-10, MetricWarning, "badly conditioned")):
+        pattern = rf"C is {what} \(eigenvalues from {number} to {number}, ratio {number}"
+        with pytest.raises(error, match=pattern) if error is ValueError else pytest.warns(error, match=pattern) as rec:
+            Metric(spectrum(r))
+        message = str(rec.value) if error is ValueError else str(rec[0].message)
+        low, high, ratio = (float(x) for x in re.search(pattern, message).groups())
+        assert low == pytest.approx(100.0 * r, rel=1e-2) and high == pytest.approx(100.0, rel=1e-12)
+        assert ratio == pytest.approx(r, rel=1e-2)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Metric(spectrum(1e-6))
