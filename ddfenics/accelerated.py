@@ -81,6 +81,13 @@ z~ = z + 1/2 J (z - y): "half of the strain/stress-swapped difference".
    and stress error against Newton FE, a = 0.5, 1, 1.5, 2, 2.5:
    N = 1e5: 129, 86, 79, 69, 92 iterations (errors 0.0037, 0.0026, 0.0015, 0.0013, 0.0051);
    N = 1e4: 394, 349, 318, 224, 247 (0.081, 0.066, 0.051, 0.049, 0.049).
+
+6. Softening data. A softening tangent lies on the other side of t: phi < 0, and
+   rho(a) = cos^2(phi) (1 + a |tan(phi)|), which exceeds 1 for every mode with |tan(phi)| < a.
+   The plain iteration (cos^2(phi) < 1) stays stable; a shift makes the mildly softening modes
+   grow, the more so the larger it is, until the safeguard falls back. Softening problems
+   should keep a small shift (the localise case of workflows/inelastic_cylinder.py uses
+   :data:`SHIFT`; its figures are in that script's docstring).
 """
 
 from __future__ import annotations

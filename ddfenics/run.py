@@ -40,7 +40,7 @@ def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLik
     """Solve ``problem`` over ``times``; write ``results.h5`` (and ``paraview.xdmf``) in ``out_dir``.
 
     ``solver_options``: every keyword of :class:`DDSolver` (``max_iterations, seed, warm_start,
-    initial, update, restarts, predictor``), forwarded unchanged, so the defaults are the
+    initial, update, restarts, predictor, shift``), forwarded unchanged, so the defaults are the
     solver's own (a history-dependent problem starts from its initial material states).
     ``writers``: more objects with ``write(solver, info)``, called after every step.
     Prints one line per load step (rank 0): step, time, DD iterations, global distance.

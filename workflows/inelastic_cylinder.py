@@ -12,10 +12,12 @@ Cases (--case):
   the material inside is weaker (friction angle 30° against 35°), each region has its own
   data set and oracle. The reference is the direct FE solution of the same problem with the
   model (:class:`~ddfenics.materials.fe.ConstitutiveFE`, Newton with return mapping).
-  Measured with --quick (defaults, 6 iterations, 124 -> 1059 data points): response error
-  0.132, 0.027, 0.0136, 0.0122, 0.0140, 0.0147; pointwise stress error against FE 0.205, then
-  0.171-0.172 in every later iteration. DD's stress field stays nearly homogeneous where the FE
-  one is not (docs/history.md, "Adaptive sampling on the band cylinder").
+  Measured with --quick (defaults, 6 iterations, 124 -> 1213 data points; the accelerated
+  update's shift a = 2 of history data): response error 0.132, 0.0166, 0.0123, 0.0118,
+  0.0119, 0.0118; pointwise stress error against FE 0.205, then 0.167-0.169 in every later
+  iteration (with a = 1/2: response error 0.0147 and stress error 0.171 at the end). DD's
+  stress field stays nearly homogeneous where the FE one is not (docs/history.md, "Adaptive
+  sampling on the band cylinder").
 * ``homogeneous`` (Validation 1): one region, one material; the reference is the oracle's own
   drained triaxial response, which the DD response must approach (--quick: response error
   0.123 -> 2.0e-4 in 3 iterations).
@@ -46,11 +48,14 @@ steps end at the iteration cap), so adaptive sampling is at least 32x more data-
   15 %, eps_yy = 0, the other stresses held) the DD solution does not localise at all (ratio
   1.00 ± 0.04 over 6 iterations, response error 0.055-0.060, measured); with it, and the
   the defaults ``--update accelerated --interpolation 8``, it localises
-  after the FE's first steps. Measured with --quick, iterations 0-5 (466 s): DD ratio 2.31,
-  2.27, 2.49, 2.07, 1.95, 1.90 against FE 3.51 (30-46 % short, and falling after iteration 2:
-  the DD band stays homogeneous over the first 4 steps, 1.1-1.5 against FE 2.6-3.3), response
-  error 0.050, 0.048, 0.040, 0.032, 0.034, 0.044, pointwise stress error against FE 0.46-0.47
-  throughout; no failed experiment. With ideal data (every Gauss point's own FE path, N = 1e3 / 1e4) the same DD
+  after the FE's first steps. Measured with --quick, iterations 0-5: DD ratio 2.31, 2.44,
+  1.96, 2.01, 1.98, 1.99 against FE 3.51 (30-44 % short: the DD band stays homogeneous over the
+  first steps), response error 0.049, 0.044, 0.047, 0.036, 0.030, 0.032, pointwise stress
+  error against FE 0.45-0.48 throughout; no failed experiment. This case keeps the shift 1/2
+  of the accelerated update (its band softens; ddfenics.accelerated, point 6): with the 2 of
+  the other history cases the ratio is 1.78, 1.20, 1.10, 1.23, 1.32, 1.34 and the response
+  error 0.039-0.096 (measured). (Before the accelerated update's safeguard watched the step
+  instead of the global distance: ratio 2.31 ... 1.90, response error 0.050 ... 0.044.) With ideal data (every Gauss point's own FE path, N = 1e3 / 1e4) the same DD
   solver gives 3.18 / 3.43: the shortfall is in the sampled data, not the solver. The issue's
   bar (ratio within 10 % of FE, response error <= 0.03) is not met yet. summary.json holds per
   iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd`` (final step) with their
@@ -101,6 +106,7 @@ import ddfenics  # noqa: F401  (loads MPI before dolfinx)
 import numpy as np
 from mpi4py import MPI
 
+from ddfenics.accelerated import SHIFT
 from ddfenics.admissible import Admissibility
 from ddfenics.convex import history_interpolation
 from ddfenics.dataset import MaterialDataSet
@@ -174,6 +180,9 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--interpolation", type=int, default=8, metavar="K",
                     help="interpolated admissible states from K data points (0: the nearest admissible "
                          "data point); docs/history.md: with --update accelerated the error falls with N")
+    ap.add_argument("--shift", type=float, default=None, metavar="A",
+                    help="shift factor of the accelerated update (ddfenics.accelerated; default: the solver's "
+                         "2 for history data, and 1/2 for the softening --case localise, point 6)")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
     add_control_options(ap, outside=CONTROL["outside"], inside=CONTROL["inside"])
@@ -331,9 +340,12 @@ def main() -> None:
     mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
                                                   band=BandSpec() if band else None)
     interpolation = history_interpolation(args.interpolation)
+    shift = args.shift
+    if shift is None and args.update == "accelerated" and args.case == "localise":
+        shift = SHIFT   # softening data: a large shift destabilises their modes (ddfenics.accelerated, point 6)
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(materials["outside"].elastic_stiffness(6)),
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
-                        interpolation=interpolation)
+                        shift=shift, interpolation=interpolation)
     oracles = {n: DruckerPragerOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
     initial = {nm: initial_data(oracles[nm], cfg["data_increments"], plane_strain=args.case == "localise")
                for nm in names}

@@ -98,6 +98,9 @@ class TriaxialCase:
     admissibility : the admissible set (§2.2).
     shared : iteration -> whether all points may use all data sets (§4.2.6).
     update : the DD update, "plain" (eq. 9-14) or "accelerated" (:class:`ddfenics.solver.DDSolver`).
+    shift : the accelerated update's shift factor (``DDSolver(shift=...)``; None: the solver's
+        default for history data, 2; softening data want less, :mod:`ddfenics.accelerated`
+        point 6).
     interpolation : None (nearest admissible data points) or a :class:`~ddfenics.convex.LocalConvex`
         (interpolated admissible states, :mod:`ddfenics.admissible`).
     search_screening : skip the searches whose answer is proven unchanged (exact;
@@ -116,6 +119,7 @@ class TriaxialCase:
     admissibility: Admissibility = field(default_factory=Admissibility)
     shared: Callable[[int], bool] = lambda iteration: False
     update: str = "plain"
+    shift: float | None = None
     interpolation: LocalConvex | None = None
     search_screening: bool = True
 
@@ -163,7 +167,7 @@ class TriaxialCase:
             shared = bool(self.shared(k))
             pb = self.problem(datasets, shared)
             extra = writers(pb, k, Path(out_dir)) if writers else []
-            path = run_dd(pb, self.times, out_dir, update=self.update, log=log,
+            path = run_dd(pb, self.times, out_dir, update=self.update, shift=self.shift, log=log,
                           label=f"[it {k}{' shared' if shared else ''}] ",
                           metadata={"workflow": workflow, "iteration": k, "shared_data": shared}, writers=extra)
             if finish is not None:
