@@ -70,13 +70,16 @@ z~ = z + 1/2 J (z - y): "half of the strain/stress-swapped difference".
 
    a = 0 (plain) gives cos^2(phi), and a = 1/2 and a = 1 on the elastic manifold give 1/4 and
    0, as in point 2. Data much softer than the metric (a plastic tangent D << C along a strain
-   controlled mode: tan(phi) ~ D/C) have phi near 0, where rho = 1 - a phi + O(phi^2): the
-   soft modes contract a times faster than the plain ones, and they are the slow ones. Over
-   every phi, min rho = (1 - sqrt(1 + a^2)) / 2, so the iteration is stable for every mode if
-   and only if a < 2 sqrt(2) (:data:`MAX_SHIFT`). :data:`HISTORY_SHIFT` = 2 keeps every mode
-   within |rho| <= (sqrt(5) - 1)/2 = 0.62 and makes the soft ones 4x faster than a = 1/2; the
-   elastic manifold then contracts by 1/2 instead of 1/4, which is why data without history
-   (most of it elastic) keep :data:`SHIFT` = 1/2. Measured on the Drucker-Prager band cylinder
+   controlled mode: tan(phi) ~ D/C) have phi near 0, where rho = 1 - a phi + O(phi^2), against
+   cos^2(phi) = 1 - phi^2 for the plain iteration: the soft modes are the slow ones, and the
+   shift speeds them up in proportion to a. Over every mode that does not soften
+   (0 <= phi <= 90 degrees), min rho = (1 - sqrt(1 + a^2)) / 2, so the iteration is stable for
+   all of them if and only if a < 2 sqrt(2) (:data:`MAX_SHIFT`). :data:`HISTORY_SHIFT` = 2
+   keeps each of them within |rho| <= (sqrt(5) - 1)/2 = 0.62 and makes the soft ones 4x faster
+   than a = 1/2 (the first step of the band cylinder below contracts by about 0.96 per
+   iteration at a = 1/2 and 0.88 at a = 2: phi ~ 0.06 for both); the elastic manifold then
+   contracts by 1/2 instead of 1/4, which is why data without history (most of it elastic)
+   keep :data:`SHIFT` = 1/2. Measured on the Drucker-Prager band cylinder
    of `bench/dd_vs_fe.py` (paper mesh, interpolation k = 8), DD iterations over the 15 steps
    and stress error against Newton FE, a = 0.5, 1, 1.5, 2, 2.5:
    N = 1e5: 129, 86, 79, 69, 92 iterations (errors 0.0037, 0.0026, 0.0015, 0.0013, 0.0051);
