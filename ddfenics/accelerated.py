@@ -50,14 +50,16 @@ z~ = z + 1/2 J (z - y): "half of the strain/stress-swapped difference".
 4. Safeguard. The plain scheme never increases the global distance (both projections are
    optimal). The shifted search gives that up: away from the ideal case (a metric much
    stiffer than the data, say) the assignment can cycle. The solver therefore falls back to
-   plain updates (index and convex searches alike), for the rest of the step, after :data:`PATIENCE` accelerated iterations
-   without a new smallest step |y_new - y|; the plain iterations then terminate as usual. In the ideal case an accelerated fixed point is also a plain one (the empty ball
-   of radius |y - z_s|/2 about z_s + (y - z_s)/2 lies inside the one of radius 3|y - z_s|/4
-   about z_s + (y - z_s)/4), so the fall-back does not undo the gain. Progress is the step
-   |y_new - y| (eq. 8 metric), not the global distance: a shifted fixed point is not a minimiser
-   of d(z, y), so near it d(z, y) may level off, or rise a little, while the states still settle
-   (on the band cylinder at N = 1e4, a = 2, a distance-based fall-back fired at iterations 44 and
-   17 of the first two steps, and the plain iterations after it took 56 and 61 more).
+   plain updates (index and convex searches alike), for the rest of the step, after
+   :data:`PATIENCE` accelerated iterations without a new smallest step |y_new - y|; the
+   plain iterations then terminate as usual. In the ideal case an accelerated fixed point is
+   also a plain one (the empty ball of radius |y - z_s|/2 about z_s + (y - z_s)/2 lies
+   inside the one of radius 3|y - z_s|/4 about z_s + (y - z_s)/4), so the fall-back does not
+   undo the gain. Progress is the step |y_new - y| (eq. 8 metric), not the global distance:
+   a shifted fixed point is not a minimiser of d(z, y), so near it d(z, y) may level off, or
+   rise a little, while the states still settle (on the band cylinder at N = 1e4, a = 2, a
+   distance-based fall-back fired at iterations 44 and 17 of the first two steps, and the
+   plain iterations after it took 56 and 61 more).
 
 5. Soft data: the shift factor a. Take one mode of the linearised iteration: a unit tangent t
    of the constraint set, its normal J t, and a data tangent s = cos(phi) t + sin(phi) J t at
