@@ -126,32 +126,32 @@ class Admissibility:
         if not (self.energy_tolerance >= 0 and self.dissipation_tolerance >= 0):
             raise ValueError("admissibility tolerances must be non-negative")
 
-    def _terms(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
-               eps: np.ndarray, sig: np.ndarray, A: np.ndarray, D: np.ndarray, s0: float
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Mid-point stress power W, dA, dD and the energy scale s of the transitions (eq. 16)."""
-        W = 0.5 * np.einsum("...i,...i->...", sig_n + sig, eps - eps_n)
-        dA = A - A_n
-        dD = D - D_n
-        s = np.abs(W) + np.abs(dA) + np.abs(dD) + s0
-        if self.scale == "state":
-            s = s + np.abs(A_n) + np.abs(D_n)
-        return W, dA, dD, s
-
     def balance_residual(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
                          eps: np.ndarray, sig: np.ndarray, A: np.ndarray, D: np.ndarray,
                          s0: float = 0.0) -> np.ndarray:
         """The relative residual r / s of the discrete energy balance (eq. 16) of the
         transitions from the current states to the candidates: "balance" admits
-        ``|r / s| <= tau_E``. Broadcasting as :meth:`admissible`."""
-        W, dA, dD, s = self._terms(eps_n, sig_n, A_n, D_n, eps, sig, A, D, s0)
-        return (dD - (W - dA)) / s
+        ``|r / s| <= tau_E``. Broadcasting as :meth:`admissible`; the terms are those of
+        the rule (:func:`_transition`)."""
+        shape, rows = self._broadcast(eps_n, sig_n, A_n, D_n, eps, sig, A, D)
+        out = np.empty((math.prod(shape), 1))
+        if out.size:
+            _residual_rows(*rows, float(s0), self.scale == "state", out)
+        return out.reshape(shape)
 
     def admissible(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
                    eps: np.ndarray, sig: np.ndarray, A: np.ndarray, D: np.ndarray, s0: float) -> np.ndarray:
         """Broadcasting test: current states (..., ncomp)/(...), candidates (..., ncomp)/(...).
         The transitions are broadcast to rows and decided by the same compiled loop as
         :meth:`admissible_candidates`."""
+        shape, rows = self._broadcast(eps_n, sig_n, A_n, D_n, eps, sig, A, D)
+        return self._decide(*rows, s0).reshape(shape)
+
+    @staticmethod
+    def _broadcast(eps_n, sig_n, A_n, D_n, eps, sig, A, D) -> tuple[tuple[int, ...], tuple[np.ndarray, ...]]:
+        """The transitions of broadcast current states and candidates as rows: the broadcast
+        shape, and (eps_n, sig_n, A_n, D_n, eps, sig, A, D, cand) for the compiled loops (row i
+        against candidate row i)."""
         eps_n, sig_n, eps, sig = (np.asarray(x, dtype=float) for x in (eps_n, sig_n, eps, sig))
         shape = np.broadcast_shapes(eps_n.shape[:-1], sig_n.shape[:-1], np.shape(A_n), np.shape(D_n),
                                     eps.shape[:-1], sig.shape[:-1], np.shape(A), np.shape(D))
@@ -159,10 +159,11 @@ class Admissibility:
         n = math.prod(shape)
 
         def rows(x, tail=()):
-            return np.broadcast_to(x, shape + tail).reshape((n,) + tail)
+            return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), shape + tail).reshape((n,) + tail))
 
-        return self._decide(rows(eps_n, vec), rows(sig_n, vec), rows(A_n), rows(D_n), rows(eps, vec), rows(sig, vec),
-                            rows(A), rows(D), np.arange(n).reshape(n, 1), s0).reshape(shape)
+        return shape, (
+            rows(eps_n, vec), rows(sig_n, vec), rows(A_n), rows(D_n), rows(eps, vec), rows(sig, vec), rows(A), rows(D),
+            np.arange(n, dtype=np.int64).reshape(n, 1))
 
     def admissible_candidates(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
                               dataset, cand: np.ndarray, s0: float) -> np.ndarray:
@@ -189,29 +190,48 @@ class Admissibility:
 
 
 @numba.njit(cache=True, nogil=True)
+def _transition(eps_n, sig_n, A_n, D_n, strain, stress, A, D, row, j, s0, state_scale):  # pragma: no cover
+    """The terms of eq. (16) for the transition from current state ``row`` to data row ``j``:
+    the mid-point stress power W, dA, dD and the energy scale s (module docstring)."""
+    W = 0.0
+    for t in range(eps_n.shape[1]):
+        W += (sig_n[row, t] + stress[j, t]) * (strain[j, t] - eps_n[row, t])
+    W *= 0.5
+    dA = A[j] - A_n[row]
+    dD = D[j] - D_n[row]
+    s = abs(W) + abs(dA) + abs(dD) + s0
+    if state_scale:
+        s = s + abs(A_n[row]) + abs(D_n[row])
+    return W, dA, dD, s
+
+
+@numba.njit(cache=True, nogil=True)
 def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau_E, tau_D, balance, state_scale,
                      out):  # pragma: no cover (compiled)
-    """The rule of :class:`Admissibility`, transition by transition: W, dA, dD and s as
-    :meth:`Admissibility._terms` (eq. 16), then the mode's inequalities."""
+    """The rule of :class:`Admissibility`, transition by transition (:func:`_transition`),
+    then the mode's inequalities."""
     n, k = cand.shape
-    ncomp = eps_n.shape[1]
     for row in range(n):
         for c in range(k):
-            j = cand[row, c]
-            W = 0.0
-            for t in range(ncomp):
-                W += (sig_n[row, t] + stress[j, t]) * (strain[j, t] - eps_n[row, t])
-            W *= 0.5
-            dA = A[j] - A_n[row]
-            dD = D[j] - D_n[row]
-            s = abs(W) + abs(dA) + abs(dD) + s0
-            if state_scale:
-                s = s + abs(A_n[row]) + abs(D_n[row])
+            W, dA, dD, s = _transition(eps_n, sig_n, A_n, D_n, strain, stress, A, D, row, cand[row, c], s0,
+                                       state_scale)
             ok = dD >= -tau_D * s
             if balance:
                 out[row, c] = ok and abs(dD - (W - dA)) <= tau_E * s
             else:
                 out[row, c] = ok and W - dA >= -tau_E * s
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _residual_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, state_scale,
+                   out):  # pragma: no cover (compiled)
+    """r / s = (dD - (W - dA)) / s of the transitions (:meth:`Admissibility.balance_residual`)."""
+    n, k = cand.shape
+    for row in range(n):
+        for c in range(k):
+            W, dA, dD, s = _transition(eps_n, sig_n, A_n, D_n, strain, stress, A, D, row, cand[row, c], s0,
+                                       state_scale)
+            out[row, c] = (dD - (W - dA)) / s   # s = 0 (nothing moves, s0 = 0): nan, as numpy
 
 
 @numba.njit(cache=True, nogil=True)
@@ -641,3 +661,20 @@ def _repeated(labels: np.ndarray) -> np.ndarray:
     out = np.zeros(s.shape, dtype=bool)
     np.put_along_axis(out, order, dup_sorted, axis=1)
     return out
+
+
+def compile_loops() -> None:
+    """Compile (or load from numba's cache) this module's loops on tiny inputs
+    (:func:`ddfenics.jit.compile_kernels`)."""
+    from .dataset import MaterialDataSet
+
+    points = np.random.default_rng(0).normal(size=(6, 12))
+    cand = np.array([[0, 1, 2], [3, 4, 5]])
+    data = MaterialDataSet(points[:, :6], points[:, 6:], free_energy=np.zeros(6), dissipation=np.zeros(6))
+    zeros = (np.zeros((2, 6)), np.zeros((2, 6)), np.zeros(2), np.zeros(2))
+    for mode in ADMISSIBILITY_MODES:
+        Admissibility(mode).admissible_candidates(*zeros, data, cand, 1e-12)
+    Admissibility().balance_residual(*zeros, points[:2, :6], points[:2, 6:], np.zeros(2), np.zeros(2))
+    out = np.zeros(cand.shape, dtype=bool)
+    ids = np.zeros(6, dtype=np.int64)
+    _path_followers(cand, np.ones(cand.shape), cand, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0], 1, out)

@@ -19,23 +19,14 @@ import numpy as np
 def compile_kernels() -> float:
     """Compile (or load from the cache) every compiled loop of ddfenics on tiny inputs;
     returns the seconds it took."""
-    from .admissible import Admissibility, _path_followers
+    from . import admissible
     from .candidates import CandidateLists
     from .convex import simplex_combination
-    from .dataset import MaterialDataSet
 
     t0 = time.perf_counter()
-    rng = np.random.default_rng(0)
-    points = rng.normal(size=(6, 12))
+    points = np.random.default_rng(0).normal(size=(6, 12))
     cand = np.array([[0, 1, 2], [3, 4, 5]])
     simplex_combination(points, cand, np.zeros((2, 12)))
-    lists = CandidateLists(2, 12, 4)
-    lists.recall(np.zeros((2, 12)), points, 2)
-    data = MaterialDataSet(points[:, :6], points[:, 6:], free_energy=np.zeros(6), dissipation=np.zeros(6))
-    for mode in ("balance", "second_law"):
-        Admissibility(mode).admissible_candidates(np.zeros((2, 6)), np.zeros((2, 6)), np.zeros(2), np.zeros(2), data,
-                                                  cand, 1e-12)
-    out = np.zeros(cand.shape, dtype=bool)
-    ids = np.zeros(6, dtype=np.int64)
-    _path_followers(cand, np.ones(cand.shape), cand, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0], 1, out)
+    CandidateLists(2, 12, 4).recall(np.zeros((2, 12)), points, 2)
+    admissible.compile_loops()
     return time.perf_counter() - t0
