@@ -120,6 +120,17 @@ HISTORY_SHIFT = 2.0
 MAX_SHIFT = 2.0 * np.sqrt(2.0)
 
 
+def checked_shift(a: float, name: str = "shift", *, allow_zero: bool = False) -> float:
+    """``a`` as a float if it is a stable shift factor, 0 < a < :data:`MAX_SHIFT` (or 0, meaning
+    none, with ``allow_zero``); otherwise a ValueError naming ``name`` (point 5)."""
+    a = float(a)
+    if not ((0.0 <= a if allow_zero else 0.0 < a) and a < MAX_SHIFT):
+        low = "[0" if allow_zero else "(0"
+        raise ValueError(f"{name} must lie in {low}, 2 sqrt(2) = {MAX_SHIFT:.4f}) (beyond, some modes of the "
+                         f"iteration diverge; ddfenics.accelerated, point 5), got {a}")
+    return a
+
+
 def shifted_state(eps: np.ndarray, sig: np.ndarray, eps_star: np.ndarray, sig_star: np.ndarray,
                   metrics: Sequence[Metric], point_region: np.ndarray, *, factor: float = SHIFT
                   ) -> tuple[np.ndarray, np.ndarray]:

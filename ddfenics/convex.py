@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .accelerated import MAX_SHIFT
+from .accelerated import checked_shift
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates
@@ -104,9 +104,7 @@ class LocalConvex:
             raise ValueError(f"LocalConvex: max_rounds must be >= 1, got {self.max_rounds}")
         if not 0.0 < self.tolerance < 1.0:
             raise ValueError(f"LocalConvex: tolerance must lie in (0, 1), got {self.tolerance}")
-        if not 0.0 <= self.shifted_candidates < MAX_SHIFT:
-            raise ValueError(f"LocalConvex: shifted_candidates must lie in [0, 2 sqrt(2) = {MAX_SHIFT:.4f}) (the "
-                             f"stable shifts of ddfenics.accelerated, point 5), got {self.shifted_candidates}")
+        checked_shift(self.shifted_candidates, "LocalConvex: shifted_candidates", allow_zero=True)
 
 
 def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start: np.ndarray | None = None,

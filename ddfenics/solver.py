@@ -41,7 +41,7 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from .accelerated import HISTORY_SHIFT, MAX_SHIFT, PATIENCE, SHIFT, UPDATES, shifted_state
+from .accelerated import HISTORY_SHIFT, PATIENCE, SHIFT, UPDATES, checked_shift, shifted_state
 from .problem import DDProblem
 from .states import MaterialStates
 
@@ -165,9 +165,6 @@ class DDSolver:
         if shift is not None and update != "accelerated":
             raise ValueError(f"shift={shift} is the factor of the accelerated update; the {update!r} update searches "
                              "from z itself: leave shift unset or use update='accelerated'")
-        if shift is not None and not 0.0 < shift < MAX_SHIFT:
-            raise ValueError(f"shift must lie in (0, 2 sqrt(2) = {MAX_SHIFT:.4f}) (beyond, some modes of the "
-                             f"iteration diverge; ddfenics.accelerated, point 5), got {shift}")
         if int(restarts) != restarts or restarts < 1:
             raise ValueError(f"restarts must be an integer >= 1, got {restarts}")
         self.problem = problem
@@ -182,7 +179,7 @@ class DDSolver:
         self.state: MaterialStates | None = None
         self._given: np.ndarray | None = None
         has_history = problem.history is not None
-        self.shift = float(shift) if shift is not None else (HISTORY_SHIFT if has_history else SHIFT)
+        self.shift = checked_shift(shift) if shift is not None else (HISTORY_SHIFT if has_history else SHIFT)
         if initial is None:
             initial = "current" if has_history else "random"
         if isinstance(initial, str) and initial == "current" and not has_history:
