@@ -132,11 +132,10 @@ class Admissibility:
         """The relative residual r / s of the discrete energy balance (eq. 16) of the
         transitions from the current states to the candidates: "balance" admits
         ``|r / s| <= tau_E``. Broadcasting as :meth:`admissible`; the terms are those of
-        the rule (:func:`_transition`)."""
+        the rule (:func:`_admissible_rows`)."""
         shape, rows = self._broadcast(eps_n, sig_n, A_n, D_n, eps, sig, A, D)
         out = np.empty((math.prod(shape), 1))
-        if out.size:
-            _residual_rows(*rows, float(s0), self.scale == "state", out)
+        self._decide(*rows, s0, residual=out)
         return out.reshape(shape)
 
     def admissible(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
@@ -178,60 +177,52 @@ class Admissibility:
         return self._decide(eps_n, sig_n, A_n, D_n, dataset.strain, dataset.stress, dataset.free_energy,
                             dataset.dissipation, cand, s0)
 
-    def _decide(self, eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand: np.ndarray, s0: float) -> np.ndarray:
+    def _decide(self, eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand: np.ndarray, s0: float,
+                residual: np.ndarray | None = None) -> np.ndarray:
         """(n, k): the rule for the transitions from row i of the current states to the
-        candidate rows ``cand[i]`` of (strain, stress, A, D) (:func:`_admissible_rows`)."""
+        candidate rows ``cand[i]`` of (strain, stress, A, D) (:func:`_admissible_rows`), and
+        their r / s into ``residual`` (n, k) if given."""
         out = np.empty(cand.shape, dtype=bool)
         if cand.size:
             c = (np.ascontiguousarray(x, dtype=float) for x in (eps_n, sig_n, A_n, D_n, strain, stress, A, D))
             _admissible_rows(*c, np.ascontiguousarray(cand, dtype=np.int64), float(s0), self.energy_tolerance,
-                             self.dissipation_tolerance, self.mode == "balance", self.scale == "state", out)
+                             self.dissipation_tolerance, self.mode == "balance", self.scale == "state", out,
+                             np.empty((0, 0)) if residual is None else residual)
         return out
 
 
-@numba.njit(cache=True, nogil=True)
-def _transition(eps_n, sig_n, A_n, D_n, strain, stress, A, D, row, j, s0, state_scale):  # pragma: no cover
-    """The terms of eq. (16) for the transition from current state ``row`` to data row ``j``:
-    the mid-point stress power W, dA, dD and the energy scale s (module docstring)."""
-    W = 0.0
-    for t in range(eps_n.shape[1]):
-        W += (sig_n[row, t] + stress[j, t]) * (strain[j, t] - eps_n[row, t])
-    W *= 0.5
-    dA = A[j] - A_n[row]
-    dD = D[j] - D_n[row]
-    s = abs(W) + abs(dA) + abs(dD) + s0
-    if state_scale:
-        s = s + abs(A_n[row]) + abs(D_n[row])
-    return W, dA, dD, s
-
-
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau_E, tau_D, balance, state_scale,
-                     out):  # pragma: no cover (compiled)
-    """The rule of :class:`Admissibility`, transition by transition (:func:`_transition`),
-    then the mode's inequalities."""
+                     out, residual):  # pragma: no cover (compiled)
+    """The rule of :class:`Admissibility`, transition by transition from current state ``row``
+    to data row ``j``: the terms of eq. (16) (the mid-point stress power W, dA, dD and the
+    energy scale s; module docstring), then the mode's inequalities into ``out``, and, if
+    ``residual`` is not empty, r / s = (dD - (W - dA)) / s into it
+    (:meth:`Admissibility.balance_residual`; nan where s = 0). One loop for both, so the terms
+    have one definition (a compiled helper taking the arrays costs 2x here: numba counts the
+    references of array arguments at every call)."""
     n, k = cand.shape
+    ncomp = eps_n.shape[1]
+    want_residual = residual.size > 0
     for row in range(n):
         for c in range(k):
-            W, dA, dD, s = _transition(eps_n, sig_n, A_n, D_n, strain, stress, A, D, row, cand[row, c], s0,
-                                       state_scale)
+            j = cand[row, c]
+            W = 0.0
+            for t in range(ncomp):
+                W += (sig_n[row, t] + stress[j, t]) * (strain[j, t] - eps_n[row, t])
+            W *= 0.5
+            dA = A[j] - A_n[row]
+            dD = D[j] - D_n[row]
+            s = abs(W) + abs(dA) + abs(dD) + s0
+            if state_scale:
+                s = s + abs(A_n[row]) + abs(D_n[row])
+            if want_residual:
+                residual[row, c] = (dD - (W - dA)) / s
             ok = dD >= -tau_D * s
             if balance:
                 out[row, c] = ok and abs(dD - (W - dA)) <= tau_E * s
             else:
                 out[row, c] = ok and W - dA >= -tau_E * s
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _residual_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, state_scale,
-                   out):  # pragma: no cover (compiled)
-    """r / s = (dD - (W - dA)) / s of the transitions (:meth:`Admissibility.balance_residual`)."""
-    n, k = cand.shape
-    for row in range(n):
-        for c in range(k):
-            W, dA, dD, s = _transition(eps_n, sig_n, A_n, D_n, strain, stress, A, D, row, cand[row, c], s0,
-                                       state_scale)
-            out[row, c] = (dD - (W - dA)) / s   # s = 0 (nothing moves, s0 = 0): nan, as numpy
 
 
 @numba.njit(cache=True, nogil=True)

@@ -326,8 +326,8 @@ assert compile_kernels() > 0
 loops = [o for m in ("convex", "candidates", "admissible")
          for o in vars(importlib.import_module("ddfenics." + m)).values()
          if isinstance(o, numba.core.registry.CPUDispatcher)]
-called = {"_simplex_rows", "_recall_rows", "_admissible_rows", "_residual_rows", "_path_followers"}  # from Python
-inner = {"_solve_ones", "_transition"}                                                               # from those only
+called = {"_simplex_rows", "_recall_rows", "_admissible_rows", "_path_followers"}   # from Python
+inner = {"_solve_ones"}                                                             # from those only
 assert {o.__name__ for o in loops} == called | inner, [o.__name__ for o in loops]  # new loop: add it
 missed = [o.__name__ for o in loops if o.__name__ in called and not o.signatures]
 assert not missed, missed
