@@ -20,9 +20,11 @@ iterations and the stress error (and, as it goes, one line per load step on stde
     OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
         [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
         [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5] [--screening on,off]
-        [--shift 0.5,2]
+        [--shift 0.5,2] [--repeat 3]
 
-``--screening off`` searches every point at every iteration; ``on`` (the default, as
+``--repeat R`` times Newton FE and every DD run R times (the same iterates each time) and keeps
+the fastest of each: on a shared machine the ratio of the fastest times is the least disturbed
+(``fe_times_s`` and ``dd_times_s`` hold them all). ``--screening off`` searches every point at every iteration; ``on`` (the default, as
 ``DDProblem``'s) reuses the candidate lists that prove a point's k nearest admissible data
 points unchanged (:mod:`ddfenics.candidates`; interpolated states only). Both give the same
 iterates; ``on,off`` runs both in turn, for their time ratio in one run.
@@ -61,7 +63,7 @@ MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.
 
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(8,), *,
           max_iterations: int = 100, shifted_candidates: float = 0.0, screenings=(True,),
-          shifts=(None,)) -> dict:
+          shifts=(None,), repeat: int = 1) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
                         STEPS)
@@ -72,24 +74,28 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         return case.problem(dict(zip(case.region_names, sets)))
 
     pb0 = problem([dummy, dummy])
-    # (a) conventional Newton FE
-    t0 = time.perf_counter()
-    fe = ConstitutiveFE.from_problem(pb0, MODELS, initial_stress=SIG0)
-    eps0 = fe.strain.copy()
-    fe_eps, fe_sig, newton = [], [], 0
-    for t in times:
-        step = fe.solve(t)
-        newton += step.iterations
-        fe_eps.append(fe.strain - eps0)
-        fe_sig.append(fe.stress.copy())
+    # (a) conventional Newton FE, ``repeat`` times (the same iterates; the fastest time counts)
+    fe_times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fe = ConstitutiveFE.from_problem(pb0, MODELS, initial_stress=SIG0)
+        eps0 = fe.strain.copy()
+        fe_eps, fe_sig, newton = [], [], 0
+        for t in times:
+            step = fe.solve(t)
+            newton += step.iterations
+            fe_eps.append(fe.strain - eps0)
+            fe_sig.append(fe.stress.copy())
+        fe_times.append(time.perf_counter() - t0)
     u_fe = fe.u.x.array.copy()
-    t_fe = time.perf_counter() - t0
+    t_fe = min(fe_times)
     paths = np.array(fe_eps).transpose(1, 0, 2)          # (points, steps, 6)
     region = pb0.points.region
     out = {"mesh": name, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
-           "steps": STEPS, "fe_time_s": t_fe, "fe_newton_iterations": newton, "fe_timings": fe.timings, "dd": []}
+           "steps": STEPS, "fe_time_s": t_fe, "fe_times_s": fe_times, "fe_newton_iterations": newton,
+           "fe_timings": fe.timings, "dd": []}
     print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
-          f"({newton} iterations)", flush=True)
+          f"({newton} iterations{_of(fe_times)})", flush=True)
     runs = [(N, u, k, s, a) for N in sizes for u in updates for k in interpolations for s in screenings
             for a in (shifts if u == "accelerated" else (None,))]
     for N, update, k, screening, shift in runs:
@@ -97,36 +103,46 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         a = shifted_candidates if k and update == "plain" else 0.0   # the plain update's hull only
         case.interpolation = history_interpolation(k, shifted_candidates=a)
         case.search_screening = screening
-        t0 = time.perf_counter()
-        pb = problem(sets)
-        solver = DDSolver(pb, max_iterations=max_iterations, update=update, shift=shift)
-        per_step = []
-        for j, t in enumerate(times):
-            info = solver.solve_step(t)
-            per_step.append({"iterations": info.iterations, "converged": info.converged,
-                             "stress_error": relative_l2_point_error(pb, solver.sig, fe_sig[j])})
-            print(f"    step {j + 1}/{len(times)}: {info.iterations} iterations"
-                  f"{'' if info.converged else ' (not converged)'}, stress error vs FE "
-                  f"{per_step[-1]['stress_error']:.3e}, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        dd_times = []
+        for _ in range(repeat):   # the same iterates every time; the fastest counts
+            t0 = time.perf_counter()
+            pb = problem(sets)
+            solver = DDSolver(pb, max_iterations=max_iterations, update=update, shift=shift)
+            per_step = []
+            for j, t in enumerate(times):
+                info = solver.solve_step(t)
+                per_step.append({"iterations": info.iterations, "converged": info.converged,
+                                 "stress_error": relative_l2_point_error(pb, solver.sig, fe_sig[j])})
+                print(f"    step {j + 1}/{len(times)}: {info.iterations} iterations"
+                      f"{'' if info.converged else ' (not converged)'}, stress error vs FE "
+                      f"{per_step[-1]['stress_error']:.3e}, {time.perf_counter() - t0:.0f} s", file=sys.stderr,
+                      flush=True)
+            dd_times.append(time.perf_counter() - t0)
         its = sum(s["iterations"] for s in per_step)
-        t_dd = time.perf_counter() - t0
+        t_dd = min(dd_times)
         err = relative_l2_point_error(pb, solver.sig, fe_sig[-1])
         u_ref = fem.Function(V)
         u_ref.x.array[:] = u_fe
         u_err = relative_l2_displacement_error(pb.constraint.u, u_ref)
         row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k,
                "shifted_candidates": a, "screening": screening,
-               "shift": solver.shift if update == "accelerated" else None, "dd_time_s": t_dd,
+               "shift": solver.shift if update == "accelerated" else None, "dd_time_s": t_dd, "dd_times_s": dd_times,
                "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe, "stress_error_final": err,
                "displacement_error_final": u_err, "global_distance_final": solver.steps[-1].global_distance,
                "max_iterations": max_iterations, "per_step": per_step,
                "timings": {k: sum(h.timings[k] for h in solver.steps) for k in solver.steps[0].timings}}
         out["dd"].append(row)
         label = f"{update} a={solver.shift:g}" if update == "accelerated" else update
-        print(f"  DD N={row['N']:7d} {label:>17s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s ({its} iterations), DD/FE = "
+        print(f"  DD N={row['N']:7d} {label:>17s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s"
+              f"{_of(dd_times)} ({its} iterations), DD/FE = "
               f"{row['ratio_dd_over_fe']:.2f}, stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
               f"search {row['timings']['search']:.2f} s, solves {row['timings']['solve']:.2f} s", flush=True)
     return out
+
+
+def _of(times: list[float]) -> str:
+    """', fastest of: t1, t2, ...' for repeated timings (nothing for one)."""
+    return "" if len(times) < 2 else ", fastest of " + ", ".join(f"{t:.2f}" for t in times)
 
 
 def main() -> None:
@@ -147,7 +163,11 @@ def main() -> None:
                          "every iteration (off); both: one row each, in this order")
     ap.add_argument("--shift", default=None, help="shift factor(s) a of the accelerated update (comma-separated; "
                     "default: the solver's, 2 for history data)")
+    ap.add_argument("--repeat", type=int, default=1, help="time Newton FE and every DD run this many times and "
+                    "keep the fastest (the ratio of the fastest times is the one least disturbed by other jobs)")
     args = ap.parse_args()
+    if args.repeat < 1:
+        raise SystemExit(f"--repeat must be >= 1, got {args.repeat}")
     names = ["paper"] if args.quick else args.meshes.split(",")
     unknown = sorted(set(names) - set(MESHES))
     if unknown:
@@ -161,7 +181,8 @@ def main() -> None:
     res = [bench(n, *MESHES[n], sizes, updates, ks, max_iterations=args.max_iterations,
                  shifted_candidates=args.shifted_candidates,
                  screenings=tuple(x == "on" for x in args.screening.split(",")),
-                 shifts=(None,) if args.shift is None else tuple(float(a) for a in args.shift.split(","))) for n in names]
+                 shifts=(None,) if args.shift is None else tuple(float(a) for a in args.shift.split(",")),
+                 repeat=args.repeat) for n in names]
     if args.json:
         print(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
 
