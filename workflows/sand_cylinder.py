@@ -130,8 +130,9 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--mesh", choices=sorted(MESHES), help="the cylinder mesh (default: the size's; coarse "
                                                           "except --full)")
     add_control_options(ap, outside="zz", inside="xz")
-    ap.add_argument("--shared-from", type=int, help="iteration from which all points use all data sets "
-                                                    "(default: the last two iterations; never with --smoke)")
+    ap.add_argument("--shared-from", type=int, help="iteration (numbered from 0) from which all points use all "
+                                                    "data sets (default: the last two iterations, at least from 1; "
+                                                    "never with --smoke)")
     ap.add_argument("--max-experiments", type=int, help="unit-cell jobs per region and iteration")
     ap.add_argument("--workers", type=int, default=2, help="parallel unit-cell jobs")
     ap.add_argument("--energy-tolerance", type=float, default=0.25,
@@ -202,6 +203,12 @@ def main() -> None:
     iterations = args.iterations or cfg["iterations"]
     shared_from = args.shared_from if args.shared_from is not None else (
         iterations if args.smoke else max(iterations - 2, 1))
+    if shared_from < 0:
+        raise SystemExit(f"--shared-from must be >= 0 (an iteration, numbered from 0), got {shared_from}")
+    if band:
+        own = "none" if shared_from == 0 else f"0-{min(shared_from, iterations) - 1}"
+        log(f"data sets (--shared-from; iterations numbered from 0): each region's own in iterations {own}, "
+            f"all regions' from iteration {shared_from} on" + (" (beyond the last)" if shared_from >= iterations else ""))
     try:
         executor = executor_from_args(args, args.workers)
     except ClusterError as exc:
