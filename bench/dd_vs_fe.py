@@ -24,7 +24,9 @@ iterations and the stress error (and, as it goes, one line per load step on stde
 
 ``--repeat R`` times Newton FE and every DD run R times (the same iterates each time) and keeps
 the fastest of each: on a shared machine the ratio of the fastest times is the least disturbed
-(``fe_times_s`` and ``dd_times_s`` hold them all). ``--screening off`` searches every point at every iteration; ``on`` (the default, as
+(``fe_times_s`` and ``dd_times_s`` hold them all).
+
+``--screening off`` searches every point at every iteration; ``on`` (the default, as
 ``DDProblem``'s) reuses the candidate lists that prove a point's k nearest admissible data
 points unchanged (:mod:`ddfenics.candidates`; interpolated states only). Both give the same
 iterates; ``on,off`` runs both in turn, for their time ratio in one run.

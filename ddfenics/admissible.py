@@ -158,11 +158,11 @@ class Admissibility:
         n = math.prod(shape)
 
         def rows(x, tail=()):
-            return np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=float), shape + tail).reshape((n,) + tail))
+            return np.broadcast_to(x, shape + tail).reshape((n,) + tail)   # made contiguous floats by _decide
 
         return shape, (
             rows(eps_n, vec), rows(sig_n, vec), rows(A_n), rows(D_n), rows(eps, vec), rows(sig, vec), rows(A), rows(D),
-            np.arange(n, dtype=np.int64).reshape(n, 1))
+            np.arange(n).reshape(n, 1))
 
     def admissible_candidates(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
                               dataset, cand: np.ndarray, s0: float) -> np.ndarray:

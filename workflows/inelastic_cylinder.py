@@ -55,14 +55,15 @@ steps end at the iteration cap), so adaptive sampling is at least 32x more data-
   of the accelerated update (its band softens; ddfenics.accelerated, point 6): with the 2 of
   the other history cases the ratio is 1.78, 1.20, 1.10, 1.23, 1.32, 1.34 and the response
   error 0.039-0.096 (measured). (Before the accelerated update's safeguard watched the step
-  instead of the global distance: ratio 2.31 ... 1.90, response error 0.050 ... 0.044.) With ideal data (every Gauss point's own FE path, N = 1e3 / 1e4) the same DD
-  solver gives 3.18 / 3.43: the shortfall is in the sampled data, not the solver
+  instead of the global distance: ratio 2.31 ... 1.90, response error 0.050 ... 0.044.) With
+  ideal data (every Gauss point's own FE path, N = 1e3 / 1e4) the same DD solver gives
+  3.18 / 3.43: the shortfall is in the sampled data, not the solver
   (tests/test_history_localisation.py: with each point's path and three perturbed copies DD
   is within 6 % of FE at every step). The issue's bar (ratio within 10 % of FE, response error
   <= 0.03) is not met yet: finer DBSCAN clusters (``--radius-factor 0.03
   --min-samples-fraction 0.03``) bring the response error to 0.018 but the ratio to 1.79
-  (docs/history.md, "Localisation of the softening band", lists the options measured). summary.json holds per
-  iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd`` (final step) with their
+  (docs/history.md, "Localisation of the softening band", lists the options measured).
+  summary.json holds per iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd`` (final step) with their
   per-step values, and Fig. 8b is drawn for both (fig8b_localisation.png: DD, last
   iteration; fig8b_localisation_fe.png). The band's paths are controlled in eps_zz here too:
   ``--control-inside xz`` is worse (DD ratio 0.49, 0.40 at iterations 1-2, response error

@@ -207,8 +207,9 @@ def main() -> None:
         raise SystemExit(f"--shared-from must be >= 0 (an iteration, numbered from 0), got {shared_from}")
     if band:
         own = "none" if shared_from == 0 else f"0-{min(shared_from, iterations) - 1}"
+        beyond = " (beyond the last)" if shared_from >= iterations else ""
         log(f"data sets (--shared-from; iterations numbered from 0): each region's own in iterations {own}, "
-            f"all regions' from iteration {shared_from} on" + (" (beyond the last)" if shared_from >= iterations else ""))
+            f"all regions' from iteration {shared_from} on{beyond}")
     try:
         executor = executor_from_args(args, args.workers)
     except ClusterError as exc:
