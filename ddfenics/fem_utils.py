@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import h5py  # noqa: F401,I001  (its HDF5 must load before the dolfinx wheel's: the other order breaks h5py)
 import dolfinx_solver  # noqa: F401  (must precede dolfinx/petsc4py)
 import basix.ufl
 import numpy as np
