@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import ufl
 from dolfinx import fem, mesh as dmesh
+from mpi4py import MPI
 
 from .bcs import BodyForce, Dirichlet, Pressure, Traction
 from .constraint import ConstraintSet
@@ -126,6 +127,25 @@ def point_error_norms(problem: DDProblem, values: np.ndarray, reference: np.ndar
     return pts.integral(((values - reference) ** 2).sum(axis=1)), pts.integral((reference**2).sum(axis=1))
 
 
+def element_error_norms(problem: DDProblem, values: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """(sum_e V_e |<v - r>_e|^2, sum_e V_e |<r>_e|^2) of quadrature-point fields, with <.>_e the
+    volume average over the points of element e (all ranks).
+
+    <.>_e is the L2 projection onto piecewise constants, so the point norm of
+    :func:`point_error_norms` splits exactly as
+    sum w|v - r|^2 = sum_e V_e |<v - r>_e|^2 + sum w|(v - r) - <v - r>|^2:
+    the element error is the point error without what varies inside the elements. It is the
+    resolution of the coverage analysis and of the experiments of §4.1-4.2, which work per
+    element (docs/history.md, "Element and point errors").
+    """
+    pts = problem.points
+    d = pts.cell_average(values - reference).reshape(pts.n_cells, -1)
+    a = pts.cell_average(reference).reshape(pts.n_cells, -1)
+    V = pts.cell_volume
+    return (pts.comm.allreduce(float(V @ (d**2).sum(axis=1)), op=MPI.SUM),
+            pts.comm.allreduce(float(V @ (a**2).sum(axis=1)), op=MPI.SUM))
+
+
 def _ratio(num: float, den: float) -> float:
     return float(np.sqrt(num / den)) if den > 0 else float(np.sqrt(num))
 
@@ -140,6 +160,12 @@ def relative_l2_point_error(problem: DDProblem, values: np.ndarray, reference: n
     return _ratio(*point_error_norms(problem, values, reference))
 
 
+def relative_l2_element_error(problem: DDProblem, values: np.ndarray, reference: np.ndarray) -> float:
+    """Relative L2 error of the element averages of quadrature-point fields:
+    sqrt(sum_e V_e |<v - r>_e|^2 / sum_e V_e |<r>_e|^2) (:func:`element_error_norms`)."""
+    return _ratio(*element_error_norms(problem, values, reference))
+
+
 class ErrorHistory:
     """Relative L2 errors of a DD run against reference fields, step by step and over the
     whole load history: sqrt(sum_k ||e_k||^2 / sum_k ||ref_k||^2). A writer for
@@ -147,23 +173,33 @@ class ErrorHistory:
 
     ``reference(step) -> (u_ref_values, sig_ref)``: the reference displacement dof values
     and quadrature-point stresses of a step.
+
+    The stress error is given at the quadrature points (``stress_error``) and on element
+    averages (``stress_error_element``, :func:`element_error_norms`), with the share of the
+    reference stress that varies inside the elements (``reference_stress_within_element``,
+    sqrt(sum w|r - <r>|^2 / sum w|r|^2)): a field constant in every element cannot come closer
+    to the reference at the points than that.
     """
 
     def __init__(self, problem: DDProblem, reference) -> None:
         self.problem = problem
         self.reference = reference
         self._u_ref = fem.Function(problem.V)
-        self.norms: list[tuple[float, float, float, float]] = []
+        self.norms: list[tuple[float, ...]] = []
 
     def write(self, solver, info) -> None:
         u_vals, sig_ref = self.reference(info.step)
         self._u_ref.x.array[:] = u_vals
         self.norms.append(displacement_error_norms(self.problem.constraint.u, self._u_ref)
-                          + point_error_norms(self.problem, solver.sig, sig_ref))
+                          + point_error_norms(self.problem, solver.sig, sig_ref)
+                          + element_error_norms(self.problem, solver.sig, sig_ref))
 
     def summary(self) -> dict[str, float | list[float]]:
         n = np.array(self.norms)
         return {"displacement_error": _ratio(n[:, 0].sum(), n[:, 1].sum()),
                 "stress_error": _ratio(n[:, 2].sum(), n[:, 3].sum()),
+                "stress_error_element": _ratio(n[:, 4].sum(), n[:, 5].sum()),
+                "reference_stress_within_element": _ratio(max(n[:, 3].sum() - n[:, 5].sum(), 0.0), n[:, 3].sum()),
                 "displacement_error_per_step": [_ratio(a, b) for a, b in n[:, :2]],
-                "stress_error_per_step": [_ratio(a, b) for a, b in n[:, 2:]]}
+                "stress_error_per_step": [_ratio(a, b) for a, b in n[:, 2:4]],
+                "stress_error_element_per_step": [_ratio(a, b) for a, b in n[:, 4:]]}
