@@ -14,10 +14,12 @@ Cases (--case):
   model (:class:`~ddfenics.materials.fe.ConstitutiveFE`, Newton with return mapping).
   Measured with --quick (defaults, 6 iterations, 124 -> 1213 data points; the accelerated
   update's shift a = 2 of history data): response error 0.132, 0.0166, 0.0123, 0.0118,
-  0.0119, 0.0118; pointwise stress error against FE 0.205, then 0.167-0.169 in every later
-  iteration (with a = 1/2: response error 0.0147 and stress error 0.171 at the end). DD's
-  stress field stays nearly homogeneous where the FE one is not (docs/history.md, "Adaptive
-  sampling on the band cylinder").
+  0.0119, 0.0118; stress error against FE on element averages (``stress_error_element``, the
+  resolution at which the loop samples) 0.123, 0.043, 0.041, 0.041, 0.040, 0.040; at the Gauss
+  points (``stress_error``) 0.205, then 0.167-0.169. The FE stress oscillates between the Gauss
+  points of an element (volumetric locking of the linear hexahedra under plastic flow), and
+  that share of it (``reference_stress_within_element``, 0.165) is nearly all of the
+  point error (docs/history.md, "Element and point errors").
 * ``homogeneous`` (Validation 1): one region, one material; the reference is the oracle's own
   drained triaxial response, which the DD response must approach (--quick: response error
   0.123 -> 2.0e-4 in 3 iterations).
@@ -29,11 +31,12 @@ configuration whose error falls with the data, docs/history.md); ``--update plai
 Data efficiency (``--baselines``, band cases): after the loop, DD runs with random-path data
 sets (:mod:`ddfenics.sampling.random_paths`: monotonic strain paths to final strains uniform in
 the box of the FE strains, responses of the same model) at sizes doubling from the adaptive
-final size, until one reaches the adaptive final stress error
+final size, until one reaches the adaptive final element stress error
 (:func:`ddfenics.sampling.efficiency.points_needed`). The results go to summary.json
-``data_efficiency`` and error_vs_size.png. Measured with --quick: none of 1054-33852
-random-path points reaches the adaptive 0.171 with 1059 points (errors 0.64-1.65; their DD
-steps end at the iteration cap), so adaptive sampling is at least 32x more data-efficient.
+``data_efficiency`` and error_vs_size.png (both error measures). Measured with --quick: none of
+1178-38812 random-path points reaches the adaptive 0.040 with 1213 points (element errors
+0.51-1.42; their DD steps end at the iteration cap), so adaptive sampling is at least 32x more
+data-efficient.
 * ``localise``: the band mesh with a weaker band that softens (friction angle 26°, cohesion
   20 kPa softening linearly to 0 over a plastic shear strain of 0.15, H = 100 kPa: net
   softening while the cohesion falls) in the band case's outside (35°, H = 500 kPa). The
@@ -91,7 +94,8 @@ one increment) is skipped and recorded in ``failed_experiments``.
     .venv/bin/python workflows/inelastic_cylinder.py --case localise --quick --out out/inelastic_loc
 
 Outputs in --out: summary.json (per iteration database_size, global_distance, response_error,
-volumetric_error, displacement_error, stress_error, n_clusters, wall_time_s, ...),
+volumetric_error, displacement_error, stress_error, stress_error_element,
+reference_stress_within_element, n_clusters, wall_time_s, ...),
 fig8b_localisation.png (and, with --case localise,
 fig8b_localisation_fe.png), fig10_clustered_paths.png, fig11_mechanical_response.png, fig12_material_response.png,
 fig13a_path_distances.png, fig13b_global_distance.png, and iterations/NNN/ (data sets, DD
@@ -144,6 +148,10 @@ MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
                           "inside": DruckerPrager(friction_angle=26.0, cohesion=20.0, hardening=100.0,
                                                   residual_cohesion=0.0, softening_strain=0.15)}}
 CONTROL = {"outside": "zz", "inside": "zz"}
+#: the stress error of the data-efficiency comparison: on element averages, the resolution at which the
+#: loop samples (coverage, clustering and experiments are per element; docs/history.md, "Element and
+#: point errors")
+ERROR_KEY = "stress_error_element"
 SIZES = {"quick": dict(mesh=COARSE, n_steps=10, iterations=6, data_increments=30),
          "full": dict(mesh=PAPER, n_steps=15, iterations=7, data_increments=30)}
 
@@ -291,7 +299,7 @@ def random_path_baseline(case: TriaxialCase, materials: dict, ref: Reference, ou
                                      SIG0, per_region, seed=r)
                 for r, nm in enumerate(case.region_names)}
         rec = evaluate(0, DDResults(simulate(sets, 0, d)), sets)
-        keep = ("stress_error", "displacement_error", "response_error", "volumetric_error")
+        keep = ("stress_error", "stress_error_element", "displacement_error", "response_error", "volumetric_error")
         out_rec = {"database_size": sum(len(s) for s in sets.values())} | {k: rec[k] for k in keep}
         if case.mesh.comm.rank == 0:
             (d / "record.json").write_text(json.dumps(out_rec))
@@ -310,10 +318,9 @@ def report(args, case: TriaxialCase, loop: AdaptiveSampling, records: list[dict]
                        data_efficiency=None if efficiency is None else efficiency.as_dict())
     case.figures(args.out, loop, records, ref.curves)
     if efficiency is not None:   # the §4.1 figure for history data: error against data-set size
-        series = {"adaptive (path sampling)": (np.array([r["database_size"] for r in records]),
-                                               np.array([r["stress_error"] for r in records])),
-                  "random paths": (np.array([r["database_size"] for r in efficiency.runs]),
-                                   np.array([r["stress_error"] for r in efficiency.runs]))}
+        series = {f"{label}, {where}": (np.array([r["database_size"] for r in runs]), np.array([r[key] for r in runs]))
+                  for label, runs in (("adaptive (path sampling)", records), ("random paths", efficiency.runs))
+                  for where, key in (("elements", ERROR_KEY), ("Gauss points", "stress_error"))}
         plotting.plot_error_vs_size(series, args.out / "error_vs_size.png", "stress error against direct FE")
         needed = (f"{efficiency.points_needed} ({efficiency.ratio:.1f}x)" if efficiency.points_needed
                   else f"more than {efficiency.max_size} (> {efficiency.ratio_lower_bound:.1f}x)")
@@ -371,9 +378,9 @@ def main() -> None:
     efficiency = None
     if args.baselines and band:   # the data efficiency against random-path sampling (§4.1)
         last = records[-1]
-        efficiency = points_needed(last["stress_error"], last["database_size"],
+        efficiency = points_needed(last[ERROR_KEY], last["database_size"],
                                    random_path_baseline(case, materials, ref, args.out, cfg["data_increments"], log),
-                                   error_key="stress_error", max_size=args.max_baseline_size, log=log)
+                                   error_key=ERROR_KEY, max_size=args.max_baseline_size, log=log)
 
     # plot and report (Figs. 8b, 10-14)
     if comm.rank == 0:
