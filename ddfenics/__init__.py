@@ -34,7 +34,7 @@ _LAZY = {
     "Region": "projection", "LocalConvex": "convex",
     "DDProblem": "problem", "DDSolver": "solver", "StepInfo": "solver", "ConvergenceWarning": "solver",
     "LinearElasticFE": "reference", "relative_l2_displacement_error": "reference",
-    "relative_l2_point_error": "reference",
+    "relative_l2_point_error": "reference", "relative_l2_element_error": "reference",
     "ResultsWriter": "results_writer", "ParaViewWriter": "results_writer", "DDResults": "results",
 }
 
