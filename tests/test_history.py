@@ -316,3 +316,31 @@ def test_shift_factor_defaults_and_bounds():
             DDSolver(pb, update="accelerated", shift=bad)
     elastic = _triaxial_problem(_data(), np.arange(1, 4) * 1e-3, False)
     assert DDSolver(elastic, update="accelerated").shift == SHIFT == 0.5
+
+
+def test_the_widening_search_finds_the_nearest_admissible_point_far_away():
+    """Most data points inadmissible: the search widens its candidate lists over several
+    rounds and still returns the nearest admissible data point of every query, that of a
+    brute-force search over the whole set."""
+    rng = np.random.default_rng(11)
+    N, M = 4000, 300
+    strain = rng.normal(scale=1e-2, size=(N, 6))
+    stress = strain @ METRIC.C.T + rng.normal(scale=50.0, size=(N, 6))
+    A, D = rng.normal(size=N), np.abs(rng.normal(size=N))
+    ds = MaterialDataSet(strain, stress, free_energy=A, dissipation=D)
+    rule = Admissibility(energy_tolerance=0.05, follow_paths=False)
+    cur = rng.integers(0, N, size=M)
+    proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, rule, k0=8, k_max=N)
+    eps = strain[cur] + rng.normal(scale=1e-2, size=(M, 6))
+    sig = stress[cur] + rng.normal(scale=50.0, size=(M, 6))
+    states, d, _ = proj.project(eps, sig)
+    s0 = 1e-12 * max(np.abs(A).max(), D.max())
+    adm = rule.admissible(strain[cur][:, None], stress[cur][:, None], A[cur][:, None], D[cur][:, None],
+                          strain[None], stress[None], A[None], D[None], s0)
+    adm[np.arange(M), cur] = True    # staying is always admissible
+    dist = np.sqrt(((METRIC.whiten(eps, sig)[:, None] - METRIC.whiten(strain, stress)[None]) ** 2).sum(axis=2))
+    dist[~adm] = np.inf
+    assert adm.mean() < 0.05
+    assert np.array_equal(states.neighbours[:, 0], dist.argmin(axis=1))
+    assert np.allclose(d, dist.min(axis=1), rtol=1e-12)
+    assert proj.stats["widened"] > M // 2 and proj.stats["rounds"] >= 4 and proj.stats["capped"] == 0, proj.stats
