@@ -188,9 +188,11 @@ def test_inelastic_cylinder_localise_records_both_ratios(tmp_path):
     """``--case localise``: the FE reference localises (ratio 3.51 at the end, --quick), the DD
     solution of the initial data localises too (measured 2.31; 1.00 without the plane-strain
     history), every record holds the FE and DD band/outside ratios and the response error,
-    Fig. 8b for both."""
+    Fig. 8b for both. After the 6 iterations of --quick (the band's experiments control eps_zz
+    and eps_yy) the DD ratio at the end is within 10 % of FE's (measured 3.21) and the response
+    error at most 0.03 (measured 0.026): the bars of the convergence issue, item 3."""
     out = tmp_path / "loc"
-    _run("inelastic_cylinder.py", "--quick", "--case", "localise", "--iterations", "1", "--out", str(out))
+    _run("inelastic_cylinder.py", "--quick", "--case", "localise", "--out", str(out))
     summary = json.loads((out / "summary.json").read_text())
     rec = summary["iterations"]
     assert {"localisation_ratio_fe", "localisation_ratio_dd", "localisation_ratio_dd_per_step",
@@ -199,5 +201,9 @@ def test_inelastic_cylinder_localise_records_both_ratios(tmp_path):
     assert len(fe) == 10 and fe[-1] == rec[0]["localisation_ratio_fe"] >= 2.0
     assert len(rec[0]["localisation_ratio_dd_per_step"]) == 10 and rec[0]["localisation_ratio_dd"] >= 2.0
     assert summary["materials"]["inside"]["softening_strain"] == 0.15
+    assert summary["options"]["caller"]["control_inside"] == "zz,yy"
+    last = rec[-1]
+    assert len(rec) == 6 and abs(last["localisation_ratio_dd"] / last["localisation_ratio_fe"] - 1) <= 0.10, last
+    assert last["response_error"] <= 0.03, last["response_error"]
     for fig in ("fig8b_localisation", "fig8b_localisation_fe"):
         assert (out / f"{fig}.png").stat().st_size > 10_000

@@ -49,28 +49,23 @@ data-efficient.
   (eps_xx ~ -eps_zz, eps_yy small; the FE band ends at eps = (0.30, 0.16, -0.32)), which
   neither initial history contains: without a third, plane-strain initial history (eps_zz to
   15 %, eps_yy = 0, the other stresses held) the DD solution does not localise at all (ratio
-  1.00 ± 0.04 over 6 iterations, response error 0.055-0.060, measured); with it, and the
-  the defaults ``--update accelerated --interpolation 8``, it localises
-  after the FE's first steps. Measured with --quick, iterations 0-5: DD ratio 2.31, 2.44,
-  1.96, 2.01, 1.98, 1.99 against FE 3.51 (30-44 % short: the DD band stays homogeneous over the
-  first steps), response error 0.049, 0.044, 0.047, 0.036, 0.030, 0.032, pointwise stress
-  error against FE 0.45-0.48 throughout; no failed experiment. This case keeps the shift 1/2
-  of the accelerated update (its band softens; ddfenics.accelerated, point 6): with the 2 of
-  the other history cases the ratio is 1.78, 1.20, 1.10, 1.23, 1.32, 1.34 and the response
-  error 0.039-0.096 (measured). (Before the accelerated update's safeguard watched the step
-  instead of the global distance: ratio 2.31 ... 1.90, response error 0.050 ... 0.044.) With
-  ideal data (every Gauss point's own FE path, N = 1e3 / 1e4) the same DD solver gives
-  3.18 / 3.43: the shortfall is in the sampled data, not the solver
-  (tests/test_history_localisation.py: with each point's path and three perturbed copies DD
-  is within 6 % of FE at every step). The issue's bar (ratio within 10 % of FE, response error
-  <= 0.03) is not met yet: finer DBSCAN clusters (``--radius-factor 0.03
-  --min-samples-fraction 0.03``) bring the response error to 0.018 but the ratio to 1.79
-  (docs/history.md, "Localisation of the softening band", lists the options measured).
-  summary.json holds per iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd`` (final step) with their
-  per-step values, and Fig. 8b is drawn for both (fig8b_localisation.png: DD, last
-  iteration; fig8b_localisation_fe.png). The band's paths are controlled in eps_zz here too:
-  ``--control-inside xz`` is worse (DD ratio 0.49, 0.40 at iterations 1-2, response error
-  0.09, measured).
+  1.00 ± 0.04 over 6 iterations, response error 0.055-0.060, measured). The band's experiments
+  control eps_zz and eps_yy (the band's shear in the x-z plane is a plane-strain deformation)
+  and the other stresses. Measured with --quick, iterations 0-5: DD ratio at the end 2.31,
+  3.21, 3.09, 3.10, 3.08, 3.21 against FE 3.51, response error 0.049, 0.051, 0.048, 0.032,
+  0.027, 0.026; both bars of the convergence issue (ratio within 10 %, response error <= 0.03)
+  are met at the last iteration. The localisation history is not FE's: the DD band localises
+  from step 4-5 (ratio 1.2-1.4 over steps 1-3, FE 2.6-3.0) and overshoots (5.9 at step 6)
+  before it settles; the element stress error against FE is 0.12. With eps_zz control alone
+  in the band (the hardening case's) the ratio ends at 1.99 (response error 0.032), with
+  ``--control-inside zz,yy,xz`` at 3.44 (0.059), with ``--control-inside xz`` at 0.4-0.5
+  (docs/history.md, "Localisation of the softening band", lists the options measured). With
+  ideal data (every Gauss point's own FE path) the same DD solver localises with FE from the
+  first step (tests/test_history_localisation.py). This case keeps the shift 1/2 of the
+  accelerated update (its band softens; ddfenics.accelerated, point 6). summary.json holds
+  per iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd`` (final step) with
+  their per-step values, and Fig. 8b is drawn for both (fig8b_localisation.png: DD, last
+  iteration; fig8b_localisation_fe.png).
 
 Initial data: per region, two loading histories from the consolidated state run by the oracle:
 drained triaxial compression to 5 % only (eps_zz controlled, the other stresses held) and
@@ -80,10 +75,11 @@ without the answer beyond a third of the test. Path
 sampling: elements above the median path distance are clustered by DBSCAN with the path metric
 of eq. (25) (r = 0.1 x mean path distance, s_min = ceil(n_p/10)); one path per cluster, the
 closest to the time-averaged cluster path, and the 10 most poorly covered noise paths, are run
-by the region's oracle with mixed control: eps_zz and the other stresses (§4.2.5). The paper
-controls eps_xz inside the band, where its sand localises in simple shear; this hardening
-Drucker-Prager band does not localise, its elements deform triaxially, and eps_zz control
-serves them better (``--control-inside xz`` gives the paper's choice; ``--control-change
+by the region's oracle with mixed control: eps_zz (and in the softening band eps_yy) and the
+other stresses (§4.2.5). The paper controls eps_xz inside the band, where its sand localises
+in simple shear; this hardening Drucker-Prager band does not localise, its elements deform
+triaxially, and eps_zz control serves them better (``--control-inside xz`` gives the paper's
+choice; ``--control-change
 2:inside=all`` changes a region's control from a sampling iteration on, and docs/history.md
 measures mixed control followed by pure strain control). The oracle integrates
 each path increment in 4 sub-steps; an experiment it cannot integrate (a load reversal within
@@ -147,7 +143,11 @@ MATERIALS = {"band": BAND_MATERIALS, "homogeneous": BAND_MATERIALS,
              "localise": {"outside": DruckerPrager(friction_angle=35.0),
                           "inside": DruckerPrager(friction_angle=26.0, cohesion=20.0, hardening=100.0,
                                                   residual_cohesion=0.0, softening_strain=0.15)}}
-CONTROL = {"outside": "zz", "inside": "zz"}
+#: per case, the strain-controlled components of each region's experiments (the others are
+#: stress controlled, §4.2.5): eps_zz outside and in the hardening band; eps_zz and eps_yy in the
+#: softening band, whose shear in the x-z plane is a plane-strain deformation
+CONTROL = {"band": {"outside": "zz", "inside": "zz"}, "homogeneous": {"outside": "zz", "inside": "zz"},
+           "localise": {"outside": "zz", "inside": "zz,yy"}}
 #: the stress error of the data-efficiency comparison: on element averages, the resolution at which the
 #: loop samples (coverage, clustering and experiments are per element; docs/history.md, "Element and
 #: point errors")
@@ -198,7 +198,7 @@ def parse_args() -> argparse.Namespace:
                          "2 for history data, and 1/2 for the softening --case localise, point 6)")
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
-    add_control_options(ap, outside=CONTROL["outside"], inside=CONTROL["inside"])
+    add_control_options(ap, outside=None, inside=None)
     ap.add_argument("--radius-factor", type=float, default=0.1, help="DBSCAN r / mean path distance (§4.2.4)")
     ap.add_argument("--min-samples-fraction", type=float, default=0.1, help="DBSCAN s_min / n_p (§4.2.4)")
     ap.add_argument("--noise", choices=["ignore", "sample"], default="sample",
@@ -210,7 +210,11 @@ def parse_args() -> argparse.Namespace:
                     help="band cases: after the loop, random-path data sets of growing size until they reach "
                          "the adaptive run's final stress error (data efficiency, error_vs_size.png)")
     ap.add_argument("--max-baseline-size", type=int, default=40000, help="largest random-path data set")
-    return ap.parse_args()
+    args = ap.parse_args()
+    for region, components in CONTROL[args.case].items():   # the case's control where none was given
+        if getattr(args, f"control_{region}") is None:
+            setattr(args, f"control_{region}", components)
+    return args
 
 
 @dataclass

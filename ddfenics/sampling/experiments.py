@@ -110,14 +110,18 @@ def region_controls(initial: Mapping[str, str], items: Sequence[str]) -> dict[st
     return {r: ControlRule(comp, changes[r]) for r, comp in initial.items()}
 
 
-def add_control_options(parser: argparse.ArgumentParser, *, outside: str, inside: str) -> None:
+def add_control_options(parser: argparse.ArgumentParser, *, outside: str | None, inside: str | None) -> None:
     """The experiment-control options of a two-region workflow (§4.2.5-4.2.6), with the
-    regions' initial strain-controlled components ``outside`` and ``inside``; read them back
-    with :func:`control_rules`."""
+    regions' initial strain-controlled components ``outside`` and ``inside`` (None: the
+    workflow fills them in after parsing, e.g. per case); read them back with
+    :func:`control_rules`."""
+    per_case = " (default: the case's)"
     parser.add_argument("--control-outside", default=outside,
-                        help="strain-controlled component(s) outside, comma-separated (all: pure strain control)")
+                        help="strain-controlled component(s) outside, comma-separated (all: pure strain control)"
+                             + ("" if outside else per_case))
     parser.add_argument("--control-inside", default=inside,
-                        help="strain-controlled component(s) in the band, comma-separated")
+                        help="strain-controlled component(s) in the band, comma-separated"
+                             + ("" if inside else per_case))
     parser.add_argument("--control-change", action="append", default=[], metavar="ITER:REGION=COMPONENTS",
                         help="from sampling iteration ITER on, REGION's experiments control COMPONENTS "
                              "(e.g. 2:inside=all; repeatable)")
