@@ -75,7 +75,7 @@ MESHES = {"coarse": COARSE, "paper": PAPER}
 SIZES = {
     "smoke": dict(mesh=COARSE, n_steps=6, iterations=2, increments=12, max_experiments=2,
                   cell=dict(shape="spheres", n_particles=200), void_ratio={"outside": None, "inside": None}),
-    "default": dict(mesh=COARSE, n_steps=10, iterations=5, increments=64, max_experiments=4,
+    "default": dict(mesh=COARSE, n_steps=10, iterations=5, increments=64, max_experiments=8,
                     cell=dict(shape="clumps", n_particles=300), void_ratio={"outside": 0.43, "inside": 0.41}),
     "full": dict(mesh=PAPER, n_steps=15, iterations=7, increments=64, max_experiments=6,
                  cell=dict(shape="clumps", n_particles=1000), void_ratio={"outside": 0.43, "inside": 0.41}),
