@@ -119,13 +119,14 @@ def plot_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str |
 
 def plot_error_vs_size(series: Mapping[str, tuple[np.ndarray, np.ndarray]], path: str | os.PathLike,
                        ylabel: str = "relative L2 error") -> Path:
-    """Error against data-set size for several sampling strategies (log-log)."""
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    """Error against data-set size for several sampling strategies (log-log); the legend sits
+    below the axes, clear of the curves."""
+    fig, ax = plt.subplots(figsize=(5.5, 4.6))
     for label, (n, err) in series.items():
         ax.loglog(n, err, "o-", label=label)
     ax.set_xlabel("data set size")
     ax.set_ylabel(ylabel)
-    ax.legend()
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2 if len(series) > 2 else 1, fontsize="small")
     return _save(fig, path)
 
 
