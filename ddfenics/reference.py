@@ -20,7 +20,6 @@ import numpy as np
 import numpy.typing as npt
 import ufl
 from dolfinx import fem, mesh as dmesh
-from mpi4py import MPI
 
 from .bcs import BodyForce, Dirichlet, Pressure, Traction
 from .constraint import ConstraintSet
@@ -139,11 +138,8 @@ def element_error_norms(problem: DDProblem, values: np.ndarray, reference: np.nd
     element (docs/history.md, "Element and point errors").
     """
     pts = problem.points
-    d = pts.cell_average(values - reference).reshape(pts.n_cells, -1)
-    a = pts.cell_average(reference).reshape(pts.n_cells, -1)
-    V = pts.cell_volume
-    return (pts.comm.allreduce(float(V @ (d**2).sum(axis=1)), op=MPI.SUM),
-            pts.comm.allreduce(float(V @ (a**2).sum(axis=1)), op=MPI.SUM))
+    d, a = (pts.cell_average(v)[pts.cell] for v in (values - reference, reference))   # <.>_e at every point
+    return pts.integral((d**2).sum(axis=1)), pts.integral((a**2).sum(axis=1))
 
 
 def _ratio(num: float, den: float) -> float:
