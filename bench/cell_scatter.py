@@ -22,7 +22,7 @@ stress-ratio difference; with ``--plot DIR`` the curves. Cells and job folders a
 ``--workdir`` (content-addressed: a second run only reads them back).
 
     .venv/bin/python bench/cell_scatter.py --json [--sizes 300,1000,2000] [--seeds 1,2,3]
-        [--workers 1] [--workdir out/bench_cell_scatter] [--plot out/bench_cell_scatter]
+        [--workers 1] [--timeout 3600] [--workdir out/bench_cell_scatter] [--plot out/bench_cell_scatter]
 """
 
 from __future__ import annotations
@@ -73,11 +73,11 @@ def pairwise(curves_of: list[dict]) -> dict[str, float]:
     return {"pairs": len(errs) // 2, "mean": float(np.mean(errs)), "max": float(np.max(errs))} if errs else {}
 
 
-def bench_size(n_particles: int, seeds: list[int], workdir: Path, executor, log) -> dict:
+def bench_size(n_particles: int, seeds: list[int], workdir: Path, executor, log, *, timeout: float) -> dict:
     cells = [dict(shape="clumps", n_particles=n_particles, p0_Pa=P0_KPA * 1e3, seed=s, void_ratio=VOID_RATIO)
              for s in seeds]
     oracles = [YadeUnitCellOracle(c, workdir=workdir, stress_unit="kPa", executor=executor,
-                                  name=f"clumps{n_particles}:seed{c['seed']}") for c in cells]
+                                  timeout=timeout, name=f"clumps{n_particles}:seed{c['seed']}") for c in cells]
     realisations, responses = [], []
     for seed, oracle in zip(seeds, oracles):
         t0 = time.perf_counter()
@@ -154,6 +154,8 @@ def main() -> None:
                                                      "the perturbed path)")
     ap.add_argument("--workers", type=int, default=1, help="parallel YADE jobs")
     ap.add_argument("--workdir", type=Path, default=Path("out/bench_cell_scatter"))
+    ap.add_argument("--timeout", type=float, default=3600.0,
+                    help="wall-clock limit of each YADE job (s); a 2000-clump consolidation takes about 35 min alone")
     ap.add_argument("--plot", type=Path, help="folder for cell_scatter.png")
     args = ap.parse_args()
     sizes = [int(x) for x in args.sizes.split(",")]
@@ -164,7 +166,8 @@ def main() -> None:
     rows = []
     try:
         for n in sizes:
-            rows.append(bench_size(n, seeds, args.workdir, executor, lambda m: print(m, flush=True)))
+            rows.append(bench_size(n, seeds, args.workdir, executor, lambda m: print(m, flush=True),
+                                   timeout=args.timeout))
             if args.plot:
                 plot(rows, args.plot)
     finally:
