@@ -47,7 +47,8 @@ def _problem(msh, ft, data, backend: str = "pykdtree", **options):
                      **options)
 
 
-def bench_mesh(name: str, h_xy: float, h_z: float, sizes_N, warm_iterations: int, **options) -> dict:
+def bench_mesh(name: str, h_xy: float, h_z: float, sizes_N, warm_iterations: int, *, update: str = "plain",
+               **options) -> dict:
     msh, _, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z)
     dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)))
     t0 = time.perf_counter()
@@ -72,7 +73,7 @@ def bench_mesh(name: str, h_xy: float, h_z: float, sizes_N, warm_iterations: int
     for N in sizes_N:
         e = np.random.default_rng(0).uniform(lo - pad, hi + pad, size=(N, 6))
         pb = _problem(msh, ft, MaterialDataSet(e, e @ METRIC.C.T), **options)
-        solver = DDSolver(pb, max_iterations=1, seed=0)
+        solver = DDSolver(pb, max_iterations=1, seed=0, update=update)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             cold = solver.solve_step(1.0)
@@ -101,6 +102,7 @@ def main() -> None:
     ap.add_argument("--sizes", help="comma-separated data set sizes, e.g. 1e4,1e5")
     ap.add_argument("--no-screening", action="store_true", help="search every point (DDProblem(search_screening=False))")
     ap.add_argument("--workers", type=int, help="search threads (DDProblem search_workers; default: its default)")
+    ap.add_argument("--update", default="plain", choices=("plain", "accelerated"), help="the DD update (DDSolver)")
     args = ap.parse_args()
     meshes = dict(list(MESHES.items())[:2]) if args.quick else MESHES
     if args.meshes:
@@ -110,7 +112,7 @@ def main() -> None:
         sizes = [int(float(x)) for x in args.sizes.split(",")]
     options = {"search_screening": not args.no_screening} | ({} if args.workers is None else
                                                               {"search_workers": args.workers})
-    res = [bench_mesh(n, *h, sizes, args.warm_iterations, **options) for n, h in meshes.items()]
+    res = [bench_mesh(n, *h, sizes, args.warm_iterations, update=args.update, **options) for n, h in meshes.items()]
     for r in res:
         Ns = [d["N"] for d in r["data"]]
         s = [d["warm_mean"]["search"] for d in r["data"]]

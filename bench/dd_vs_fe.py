@@ -20,7 +20,7 @@ iterations and the stress error (and, as it goes, one line per load step on stde
     OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
         [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
         [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5] [--screening on,off]
-        [--shift 0.5,2] [--repeat 3]
+        [--shift 0.5,2] [--metric-scale 1] [--distance-fraction 0] [--repeat 3]
 
 ``--repeat R`` times Newton FE and every DD run R times (the same iterates each time) and keeps
 the fastest of each: on a shared machine the ratio of the fastest times is the least disturbed
@@ -65,10 +65,11 @@ MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.
 
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(8,), *,
           max_iterations: int = 100, shifted_candidates: float = 0.0, screenings=(True,),
-          shifts=(None,), repeat: int = 1) -> dict:
+          shifts=(None,), repeat: int = 1, metric_scale: float = 1.0,
+          distance_fraction: float = 0.0) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
-    case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
-                        STEPS)
+    metric = Metric(metric_scale * MODELS[0].elastic_stiffness(6))
+    case = TriaxialCase(msh, ct, ft, ["outside", "inside"], metric, P0, EPS_A, H, STEPS)
     V, times = case.V, case.times
     dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))
 
@@ -94,7 +95,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     paths = np.array(fe_eps).transpose(1, 0, 2)          # (points, steps, 6)
     region = pb0.points.region
     out = {"mesh": name, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
-           "steps": STEPS, "fe_time_s": t_fe, "fe_times_s": fe_times, "fe_newton_iterations": newton,
+           "steps": STEPS, "metric_scale": metric_scale, "distance_fraction": distance_fraction, "fe_time_s": t_fe, "fe_times_s": fe_times, "fe_newton_iterations": newton,
            "fe_timings": fe.timings, "dd": []}
     print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
           f"({newton} iterations{_of(fe_times)})", flush=True)
@@ -103,7 +104,8 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     for N, update, k, screening, shift in runs:
         sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
         a = shifted_candidates if k and update == "plain" else 0.0   # the plain update's hull only
-        case.interpolation = history_interpolation(k, shifted_candidates=a)
+        case.interpolation = history_interpolation(k, shifted_candidates=a,
+                                                   distance_fraction=distance_fraction if k else 0.0)
         case.search_screening = screening
         dd_times = []
         for _ in range(repeat):   # the same iterates every time; the fastest counts
@@ -165,11 +167,21 @@ def main() -> None:
                          "every iteration (off); both: one row each, in this order")
     ap.add_argument("--shift", default=None, help="shift factor(s) a of the accelerated update (comma-separated; "
                     "default: the solver's, 2 for history data)")
+    ap.add_argument("--metric-scale", type=float, default=1.0, metavar="S",
+                    help="the metric C of eq. (8) is S times the outside material's elasticity matrix (a numerical "
+                         "parameter of the same form, paper §2.1; S < 1 weighs stress deviations more)")
+    ap.add_argument("--distance-fraction", type=float, default=0.0, metavar="C",
+                    help="with interpolated states: a step ends when no state changes by more than C times the RMS "
+                         "local distance either (LocalConvex.distance_fraction; 0: the tolerance alone)")
     ap.add_argument("--repeat", type=int, default=1, help="time Newton FE and every DD run this many times and "
                     "keep the fastest (the ratio of the fastest times is the one least disturbed by other jobs)")
     args = ap.parse_args()
     if args.repeat < 1:
         raise SystemExit(f"--repeat must be >= 1, got {args.repeat}")
+    if not args.metric_scale > 0:
+        raise SystemExit(f"--metric-scale must be > 0, got {args.metric_scale}")
+    if not 0.0 <= args.distance_fraction < np.inf:
+        raise SystemExit(f"--distance-fraction must be finite and >= 0, got {args.distance_fraction}")
     names = ["paper"] if args.quick else args.meshes.split(",")
     unknown = sorted(set(names) - set(MESHES))
     if unknown:
@@ -184,7 +196,8 @@ def main() -> None:
                  shifted_candidates=args.shifted_candidates,
                  screenings=tuple(x == "on" for x in args.screening.split(",")),
                  shifts=(None,) if args.shift is None else tuple(float(a) for a in args.shift.split(",")),
-                 repeat=args.repeat) for n in names]
+                 repeat=args.repeat, metric_scale=args.metric_scale,
+                 distance_fraction=args.distance_fraction) for n in names]
     if args.json:
         print(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
 

@@ -29,7 +29,9 @@ compiled at its first call after an install, :mod:`ddfenics.jit`).
 
 The material state of a point is then no data point: it is carried as candidates and weights
 (:class:`~ddfenics.states.MaterialStates`); a state has moved when it changes by more than
-``LocalConvex.tolerance`` times the RMS state norm, and the iteration stops when none moves. Warm start: the k-th nearest
+``LocalConvex.tolerance`` times the RMS state norm (and, with ``LocalConvex.distance_fraction``
+c, by more than c times the RMS local distance of eq. 8), and the iteration stops when none
+moves. Warm start: the k-th nearest
 distance of a query is at most its largest distance to the previous k nearest, which bounds
 the k-NN tree walk exactly. This projection is for history-independent data (§2.1); the
 history-dependent one interpolates admissible states the same way
@@ -57,16 +59,18 @@ from .states import MaterialStates
 HISTORY_TOLERANCE = 1e-3
 
 
-def history_interpolation(k: int, *, shifted_candidates: float = 0.0) -> "LocalConvex | None":
+def history_interpolation(k: int, *, shifted_candidates: float = 0.0,
+                          distance_fraction: float = 0.0) -> "LocalConvex | None":
     """The interpolated admissible states of history-dependent problems from ``k`` data points
-    (``LocalConvex(k, tolerance=HISTORY_TOLERANCE, shifted_candidates=...)``), or None for
-    ``k = 0`` (the nearest admissible data point): what the workflows' and benchmarks'
-    ``--interpolation K`` means."""
+    (``LocalConvex(k, tolerance=HISTORY_TOLERANCE, shifted_candidates=..., distance_fraction=...)``),
+    or None for ``k = 0`` (the nearest admissible data point): what the workflows' and
+    benchmarks' ``--interpolation K`` means."""
     if k < 0:
         raise ValueError(f"the interpolation k must be >= 0, got {k}")
-    if not k and shifted_candidates:
-        raise ValueError("shifted_candidates needs interpolated states (k >= 2)")
-    return LocalConvex(k, tolerance=HISTORY_TOLERANCE, shifted_candidates=shifted_candidates) if k else None
+    if not k and (shifted_candidates or distance_fraction):
+        raise ValueError("shifted_candidates and distance_fraction need interpolated states (k >= 2)")
+    return LocalConvex(k, tolerance=HISTORY_TOLERANCE, shifted_candidates=shifted_candidates,
+                       distance_fraction=distance_fraction) if k else None
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,14 @@ class LocalConvex:
         the RMS norm of the material states (both in the metric of eq. 8); the staggered
         iteration stops when no state moves. The default 1e-4 leaves the errors against FE
         unchanged to three digits against 1e-8 (bench/variants.py box).
+    distance_fraction : c >= 0. With c > 0 a state has moved only when it also changes by more
+        than c times the RMS local distance d(z, y) of eq. (8) of the current iterate: the
+        iteration stops once its changes are a fraction c of the distance between the
+        constraint set and the data, which bounds how accurate the solution can be from these
+        data (sparse data stop early, dense data keep ``tolerance``). 0 (default): off. c = 1
+        on the band cylinder of bench/dd_vs_fe.py halves the DD iterations at N = 1e4 and leaves
+        N = 1e5 as it was (docs/benchmarks.md); c = 2 is too loose on a coarser mesh
+        (tests/test_history_convergence.py).
     shifted_candidates : 0 <= a < 2 sqrt(2). With a > 0 the k nearest admissible data points of the
         shifted point z + a J(z - y) (:func:`ddfenics.accelerated.shifted_state`, y the
         current iterate) join the candidates of the plain update's hull, which then reaches
@@ -96,6 +108,7 @@ class LocalConvex:
     max_rounds: int | None = None
     tolerance: float = 1e-4
     shifted_candidates: float = 0.0
+    distance_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         if not 2 <= self.k <= 32:
@@ -104,7 +117,15 @@ class LocalConvex:
             raise ValueError(f"LocalConvex: max_rounds must be >= 1, got {self.max_rounds}")
         if not 0.0 < self.tolerance < 1.0:
             raise ValueError(f"LocalConvex: tolerance must lie in (0, 1), got {self.tolerance}")
+        if not (0.0 <= self.distance_fraction < np.inf):
+            raise ValueError(f"LocalConvex: distance_fraction must be finite and >= 0, got {self.distance_fraction}")
         checked_shift(self.shifted_candidates, "LocalConvex: shifted_candidates", allow_zero=True)
+
+    def radius(self, scale: float, distance: float) -> float:
+        """How far a state must change to count as moved: max(tolerance x scale, distance_fraction
+        x distance), with ``scale`` the RMS norm of the states and ``distance`` the RMS local
+        distance of the iterate (both in the metric of eq. 8)."""
+        return max(self.tolerance * scale, self.distance_fraction * distance)
 
 
 def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start: np.ndarray | None = None,
@@ -330,9 +351,9 @@ class LocalConvexProjection(DataProjection):
         #: counters of the last search: points whose active set was cut at max_rounds
         self.stats = {"unfinished": 0}
 
-    def moved(self, new: MaterialStates, old: MaterialStates, scale: float) -> np.ndarray:
-        """Points whose state changed by more than ``tolerance x scale`` (eq. 8 metric)."""
-        return moved_beyond(self.regions, self._members, new, old, self.options.tolerance * scale)
+    def moved(self, new: MaterialStates, old: MaterialStates, scale: float, distance: float = 0.0) -> np.ndarray:
+        """Points whose state changed by more than the radius of :meth:`LocalConvex.radius`."""
+        return moved_beyond(self.regions, self._members, new, old, self.options.radius(scale, distance))
 
     def project(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None = None,
                 warm_start: bool = True, block: int = 2048) -> tuple[MaterialStates, np.ndarray, np.ndarray]:

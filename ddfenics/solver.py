@@ -289,7 +289,8 @@ class DDSolver:
             new, dist, tie_move = proj.project(*query, y, self.warm_start)
             t_search += perf_counter() - ts
             scale = np.sqrt(max(pts.integral(self._local_distance_sq(y.eps, y.sig, 0.0, 0.0)), 0.0) / self._volume)
-            moved = proj.moved(new, y, scale)
+            spread = np.sqrt(max(pts.integral(self._local_distance_sq(eps, sig, y.eps, y.sig)), 0.0) / self._volume)
+            moved = proj.moved(new, y, scale, spread)
             n_changed, n_strict = self.comm.allreduce(
                 np.array([np.count_nonzero(moved), np.count_nonzero(moved & ~tie_move)]), op=MPI.SUM).tolist()
             changed.append(n_changed)

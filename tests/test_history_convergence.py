@@ -161,3 +161,27 @@ def test_candidate_lists_keep_the_iterates(case):
         assert it_a == it_b
         assert np.allclose(sig_a, sig_b, rtol=1e-10, atol=1e-10 * np.abs(sig_a).max())
         assert np.allclose(eps_a, eps_b, rtol=1e-10, atol=1e-10 * np.abs(eps_a).max())
+
+
+def test_distance_fraction_ends_sparse_steps_early_and_leaves_dense_ones(case):
+    """``LocalConvex.distance_fraction`` (a state moves only if it also changes by more than c
+    times the RMS local distance): with 20 paths per region, where the data lie far from the
+    constraint set, c = 1 ends the steps in at most 0.6x the iterations with the largest error
+    against FE within 10 % of the strict iteration's (measured 9 against 21 iterations, 0.0324
+    against 0.0309); with every point's own path in the data the distances are small and the
+    iterates are the strict ones (same iterations, same error). c = 2 would be too loose here:
+    5 iterations, error 0.065."""
+    n_points = int((case[3] == 0).sum()), int((case[3] == 1).sum())
+    sparse, dense = 20 * (STEPS + 1), max(n_points) * (STEPS + 1)
+    dd_case = case[0]
+    out = {}
+    try:
+        for c in (0.0, 1.0):
+            dd_case.interpolation = history_interpolation(8, distance_fraction=c)
+            out[c] = [_run(case, n, "accelerated") for n in (sparse, dense)]
+    finally:
+        dd_case.interpolation = history_interpolation(8)
+    (err_s0, its_s0), (err_d0, its_d0) = out[0.0]
+    (err_s1, its_s1), (err_d1, its_d1) = out[1.0]
+    assert its_s1 <= 0.6 * its_s0 and err_s1 <= 1.1 * err_s0, out
+    assert its_d1 == its_d0 and err_d1 == pytest.approx(err_d0, rel=1e-9), out
