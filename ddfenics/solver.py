@@ -17,7 +17,9 @@ bench/variants.py):
 * a problem with a local convex projection (:mod:`ddfenics.convex`; the default of
   history-dependent problems, :mod:`ddfenics.admissible`): the material states are convex
   combinations of data points; a state has moved when it changes by more than the
-  projection's tolerance times the RMS state norm (eq. 8 metric).
+  projection's tolerance times the RMS state norm (eq. 8 metric), and, with
+  ``LocalConvex.distance_fraction`` c, by more than c times the RMS local distance d(z, y) of
+  the iterate.
 
 One iteration loop serves every projection (:class:`~ddfenics.projection.DataProjection` and
 its variants): the material states are :class:`~ddfenics.states.MaterialStates` throughout,
