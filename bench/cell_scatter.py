@@ -155,7 +155,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1, help="parallel YADE jobs")
     ap.add_argument("--workdir", type=Path, default=Path("out/bench_cell_scatter"))
     ap.add_argument("--timeout", type=float, default=3600.0,
-                    help="wall-clock limit of each YADE job (s); a 2000-clump consolidation takes about 35 min alone")
+                    help="wall-clock limit of each YADE job (s); a 2000-clump consolidation took 26 min here, its path 31-33 min")
     ap.add_argument("--plot", type=Path, help="folder for cell_scatter.png")
     args = ap.parse_args()
     sizes = [int(x) for x in args.sizes.split(",")]

@@ -26,6 +26,12 @@ iterations and the stress error (and, as it goes, one line per load step on stde
 the fastest of each: on a shared machine the ratio of the fastest times is the least disturbed
 (``fe_times_s`` and ``dd_times_s`` hold them all).
 
+``--metric-scale S`` takes S times the outside material's elasticity matrix as the metric C of
+eq. (8), a numerical parameter (paper §2.1); ``--distance-fraction C`` also ends a step when no
+state moves by more than C times the RMS local distance (``LocalConvex.distance_fraction``).
+The speed figures of docs/benchmarks.md use ``--interpolation 4 --metric-scale 0.35
+--distance-fraction 1``; the defaults (1, 0) are those of the convergence figures.
+
 ``--screening off`` searches every point at every iteration; ``on`` (the default, as
 ``DDProblem``'s) reuses the candidate lists that prove a point's k nearest admissible data
 points unchanged (:mod:`ddfenics.candidates`; interpolated states only). Both give the same
@@ -95,7 +101,8 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     paths = np.array(fe_eps).transpose(1, 0, 2)          # (points, steps, 6)
     region = pb0.points.region
     out = {"mesh": name, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
-           "steps": STEPS, "metric_scale": metric_scale, "distance_fraction": distance_fraction, "fe_time_s": t_fe, "fe_times_s": fe_times, "fe_newton_iterations": newton,
+           "steps": STEPS, "metric_scale": metric_scale, "distance_fraction": distance_fraction,
+           "fe_time_s": t_fe, "fe_times_s": fe_times, "fe_newton_iterations": newton,
            "fe_timings": fe.timings, "dd": []}
     print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
           f"({newton} iterations{_of(fe_times)})", flush=True)
