@@ -455,7 +455,8 @@ class AdmissibleProjection(DataProjection):
                 out.append((rows, int(succ[cKDTree(self._z[r][succ]).query(zbar)[1]])))
         return out
 
-    def moved(self, new: MaterialStates, old: MaterialStates, scale: float, distance: float = 0.0) -> np.ndarray:
+    def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],
+              distance: Callable[[], float]) -> np.ndarray:
         if self.interpolation is None:
             return self.changed(new.index, old.index)
         return moved_beyond(self.regions, self._members, new, old, self.interpolation.radius(scale, distance))

@@ -40,7 +40,7 @@ history-dependent one interpolates admissible states the same way
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numba
@@ -121,11 +121,13 @@ class LocalConvex:
             raise ValueError(f"LocalConvex: distance_fraction must be finite and >= 0, got {self.distance_fraction}")
         checked_shift(self.shifted_candidates, "LocalConvex: shifted_candidates", allow_zero=True)
 
-    def radius(self, scale: float, distance: float) -> float:
+    def radius(self, scale: Callable[[], float], distance: Callable[[], float]) -> float:
         """How far a state must change to count as moved: max(tolerance x scale, distance_fraction
-        x distance), with ``scale`` the RMS norm of the states and ``distance`` the RMS local
-        distance of the iterate (both in the metric of eq. 8)."""
-        return max(self.tolerance * scale, self.distance_fraction * distance)
+        x distance), with ``scale()`` the RMS norm of the states and ``distance()`` the RMS local
+        distance of the iterate (both in the metric of eq. 8; the distance is computed only with
+        distance_fraction > 0)."""
+        r = self.tolerance * scale()
+        return max(r, self.distance_fraction * distance()) if self.distance_fraction else r
 
 
 def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start: np.ndarray | None = None,
@@ -351,7 +353,8 @@ class LocalConvexProjection(DataProjection):
         #: counters of the last search: points whose active set was cut at max_rounds
         self.stats = {"unfinished": 0}
 
-    def moved(self, new: MaterialStates, old: MaterialStates, scale: float, distance: float = 0.0) -> np.ndarray:
+    def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],
+              distance: Callable[[], float]) -> np.ndarray:
         """Points whose state changed by more than the radius of :meth:`LocalConvex.radius`."""
         return moved_beyond(self.regions, self._members, new, old, self.options.radius(scale, distance))
 

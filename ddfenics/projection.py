@@ -340,9 +340,10 @@ class DataProjection:
         margin = 1e-10 * (np.sqrt((z**2).sum(axis=1)) + d2) + self._same[r]
         return (2.0 + tol) * delta + margin < d2 - (1.0 + tol) * d1
 
-    def moved(self, new: MaterialStates, old: MaterialStates, scale: float, distance: float = 0.0) -> np.ndarray:
-        """Points whose material state changed: here, to another data state (exact; ``scale``,
-        the RMS norm of the states in the metric of eq. 8, and ``distance``, the RMS local
+    def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],
+              distance: Callable[[], float]) -> np.ndarray:
+        """Points whose material state changed: here, to another data state (exact; ``scale()``,
+        the RMS norm of the states in the metric of eq. 8, and ``distance()``, the RMS local
         distance of the iterate, are for continuous projections: :meth:`LocalConvex.radius`)."""
         return self.changed(new.index, old.index)
 

@@ -290,9 +290,9 @@ class DDSolver:
             query = self._query(eps, sig, y.eps, y.sig, guard.accelerate)
             new, dist, tie_move = proj.project(*query, y, self.warm_start)
             t_search += perf_counter() - ts
-            scale = np.sqrt(max(pts.integral(self._local_distance_sq(y.eps, y.sig, 0.0, 0.0)), 0.0) / self._volume)
-            spread = np.sqrt(max(pts.integral(self._local_distance_sq(eps, sig, y.eps, y.sig)), 0.0) / self._volume)
-            moved = proj.moved(new, y, scale, spread)
+            # the RMS state norm and the RMS local distance, computed only by projections that use them
+            moved = proj.moved(new, y, lambda: self._rms(y.eps, y.sig, 0.0, 0.0),
+                               lambda: self._rms(eps, sig, y.eps, y.sig))
             n_changed, n_strict = self.comm.allreduce(
                 np.array([np.count_nonzero(moved), np.count_nonzero(moved & ~tie_move)]), op=MPI.SUM).tolist()
             changed.append(n_changed)
@@ -313,6 +313,11 @@ class DDSolver:
         dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, y.eps, y.sig), 0.0))
         gd = float(np.sqrt(pts.integral(dist**2)))
         return _Pass(it, converged, changed, eps, sig, y.eps, y.sig, dist, y, gd, t_search)
+
+    def _rms(self, eps, sig, eps_star, sig_star) -> float:
+        """RMS over the body of the local distance of eq. (8) between the two states."""
+        return float(np.sqrt(max(self.problem.points.integral(self._local_distance_sq(eps, sig, eps_star, sig_star)),
+                                 0.0) / self._volume))
 
     def _local_distance_sq(self, eps, sig, eps_star, sig_star) -> np.ndarray:
         pts = self.problem.points

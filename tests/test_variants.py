@@ -419,9 +419,9 @@ def test_variant_options_are_checked(box):
         with pytest.raises(ValueError, match="distance_fraction must be finite and >= 0"):
             LocalConvex(8, distance_fraction=bad)
     # the radius a state must move: the larger of the two rules
-    assert LocalConvex(8, tolerance=1e-3).radius(2.0, 0.5) == pytest.approx(2e-3)
-    assert LocalConvex(8, tolerance=1e-3, distance_fraction=1.0).radius(2.0, 0.5) == pytest.approx(0.5)
-    assert LocalConvex(8, tolerance=1e-3, distance_fraction=1.0).radius(2.0, 1e-4) == pytest.approx(2e-3)
+    assert LocalConvex(8, tolerance=1e-3).radius(lambda: 2.0, lambda: 0.5) == pytest.approx(2e-3)
+    assert LocalConvex(8, tolerance=1e-3, distance_fraction=1.0).radius(lambda: 2.0, lambda: 0.5) == pytest.approx(0.5)
+    assert LocalConvex(8, tolerance=1e-3, distance_fraction=1.0).radius(lambda: 2.0, lambda: 1e-4) == pytest.approx(2e-3)
     with pytest.raises(TypeError, match="local_convex must be a ddfenics.convex.LocalConvex"):
         box.problem(data, local_convex=8)
     hist = MaterialDataSet(data.strain, data.stress, np.zeros(50), np.zeros(50))
