@@ -20,7 +20,7 @@ iterations and the stress error (and, as it goes, one line per load step on stde
     OMP_NUM_THREADS=1 .venv/bin/python bench/dd_vs_fe.py [--json] [--quick]
         [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
         [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5] [--screening on,off]
-        [--shift 0.5,2] [--metric-scale 1] [--distance-fraction 0] [--repeat 3]
+        [--shift 0.5,2] [--metric-scale 1] [--distance-fraction 0] [--moved-fraction 0] [--repeat 3]
 
 ``--repeat R`` times Newton FE and every DD run R times (the same iterates each time) and keeps
 the fastest of each: on a shared machine the ratio of the fastest times is the least disturbed
@@ -28,7 +28,9 @@ the fastest of each: on a shared machine the ratio of the fastest times is the l
 
 ``--metric-scale S`` takes S times the outside material's elasticity matrix as the metric C of
 eq. (8), a numerical parameter (paper §2.1); ``--distance-fraction C`` also ends a step when no
-state moves by more than C times the RMS local distance (``LocalConvex.distance_fraction``).
+state moves by more than C times the RMS local distance (``LocalConvex.distance_fraction``);
+``--moved-fraction PHI`` ends a step when the points that still move hold at most the volume
+fraction PHI (``DDSolver(moved_fraction=PHI)``; approximate, its error is in the output).
 The speed figures of docs/benchmarks.md use ``--interpolation 4 --metric-scale 0.35
 --distance-fraction 1``; the defaults (1, 0) are those of the convergence figures.
 
@@ -72,7 +74,7 @@ MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(8,), *,
           max_iterations: int = 100, shifted_candidates: float = 0.0, screenings=(True,),
           shifts=(None,), repeat: int = 1, metric_scale: float = 1.0,
-          distance_fraction: float = 0.0) -> dict:
+          distance_fraction: float = 0.0, moved_fraction: float = 0.0) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     metric = Metric(metric_scale * MODELS[0].elastic_stiffness(6))
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], metric, P0, EPS_A, H, STEPS)
@@ -102,6 +104,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     region = pb0.points.region
     out = {"mesh": name, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
            "steps": STEPS, "metric_scale": metric_scale, "distance_fraction": distance_fraction,
+           "moved_fraction": moved_fraction,
            "fe_time_s": t_fe, "fe_times_s": fe_times, "fe_newton_iterations": newton,
            "fe_timings": fe.timings, "dd": []}
     print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
@@ -118,7 +121,8 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         for _ in range(repeat):   # the same iterates every time; the fastest counts
             t0 = time.perf_counter()
             pb = problem(sets)
-            solver = DDSolver(pb, max_iterations=max_iterations, update=update, shift=shift)
+            solver = DDSolver(pb, max_iterations=max_iterations, update=update, shift=shift,
+                              moved_fraction=moved_fraction)
             per_step = []
             for j, t in enumerate(times):
                 info = solver.solve_step(t)
@@ -180,6 +184,9 @@ def main() -> None:
     ap.add_argument("--distance-fraction", type=float, default=0.0, metavar="C",
                     help="with interpolated states: a step ends when no state changes by more than C times the RMS "
                          "local distance either (LocalConvex.distance_fraction; 0: the tolerance alone)")
+    ap.add_argument("--moved-fraction", type=float, default=0.0, metavar="PHI",
+                    help="a step ends when the points whose state still moves hold at most this volume fraction "
+                         "(DDSolver.moved_fraction; 0: when none moves)")
     ap.add_argument("--repeat", type=int, default=1, help="time Newton FE and every DD run this many times and "
                     "keep the fastest (the ratio of the fastest times is the one least disturbed by other jobs)")
     args = ap.parse_args()
@@ -189,6 +196,8 @@ def main() -> None:
         raise SystemExit(f"--metric-scale must be > 0, got {args.metric_scale}")
     if not 0.0 <= args.distance_fraction < np.inf:
         raise SystemExit(f"--distance-fraction must be finite and >= 0, got {args.distance_fraction}")
+    if not 0.0 <= args.moved_fraction < 1.0:
+        raise SystemExit(f"--moved-fraction must be in [0, 1), got {args.moved_fraction}")
     names = ["paper"] if args.quick else args.meshes.split(",")
     unknown = sorted(set(names) - set(MESHES))
     if unknown:
@@ -204,7 +213,7 @@ def main() -> None:
                  screenings=tuple(x == "on" for x in args.screening.split(",")),
                  shifts=(None,) if args.shift is None else tuple(float(a) for a in args.shift.split(",")),
                  repeat=args.repeat, metric_scale=args.metric_scale,
-                 distance_fraction=args.distance_fraction) for n in names]
+                 distance_fraction=args.distance_fraction, moved_fraction=args.moved_fraction) for n in names]
     if args.json:
         print(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
 

@@ -342,6 +342,8 @@ class AdmissibleProjection(DataProjection):
         self.stats = {"rounds": 0, "widened": 0, "capped": 0}
         #: per (region, query): the candidate lists of the interpolated search (screening)
         self._lists: dict[tuple[int, int], CandidateLists] = {}
+        #: (committed states, their free energy and dissipation (M,) each), made when first read
+        self._committed_energies: tuple[MaterialStates | None, tuple[np.ndarray, np.ndarray]] = (None, (None, None))
 
     # ------------------------------------------------------------------ states and paths
     def _key_of(self, region: Region) -> StateKey:
@@ -388,10 +390,11 @@ class AdmissibleProjection(DataProjection):
         """(n, k) admissibility of candidate data points ``cand`` from the committed states of
         the points ``sel`` of region ``r`` (eq. 17, and the paths through their support)."""
         ds = self.regions[r].dataset
-        e_n, s_n = committed.eps[sel], committed.sig[sel]
-        A_n = committed.combine(ds.free_energy, sel)
-        D_n = committed.combine(ds.dissipation, sel)
-        ok = self.rule.admissible_candidates(e_n, s_n, A_n, D_n, ds, cand, self._s0[r])
+        if self._committed_energies[0] is not committed:   # once per load step, not per search round
+            self._committed_energies = (committed, self.energies(committed))
+        A, D = self._committed_energies[1]
+        ok = self.rule.admissible_candidates(committed.eps[sel], committed.sig[sel], A[sel], D[sel], ds, cand,
+                                             self._s0[r])
         if self.rule.follow_paths:
             self._on_paths_of_support(r, committed.neighbours[sel], committed.weights[sel], cand, ok)
         return ok
@@ -591,13 +594,11 @@ class AdmissibleProjection(DataProjection):
                     proven_total += int(proven.sum())
 
                 def take(todo, d, ic, adm, rows, chosen=chosen, lists=lists, q=q):
-                    order = np.argsort(~adm, axis=1, kind="stable")   # the admissible first
-                    first = order[:, :k]   # fewer than k if the set is small
-                    chosen[rows[todo], :first.shape[1]] = np.where(np.take_along_axis(adm, first, axis=1),
-                                                                   np.take_along_axis(ic, first, axis=1), -1)
-                    need = adm.sum(axis=1) < k
+                    """The first k admissible candidates into ``chosen``; more where fewer."""
+                    found = _first_admissible(adm, ic, chosen, np.ascontiguousarray(rows[todo]))
+                    need = found < k
                     if lists is not None:
-                        lists.keep(rows[todo], q[rows[todo]], d, ic, adm, order, ~need | ~np.isfinite(d[:, -1]))
+                        lists.keep(rows[todo], q[rows[todo]], d, ic, adm, ~need | ~np.isfinite(d[:, -1]))
                     return need
                 # a point searched again starts with as many candidates as answered it last time
                 first = min(4 * k, self._rep[r].size)
@@ -608,29 +609,16 @@ class AdmissibleProjection(DataProjection):
                                                     functools.partial(take, rows=rows[part]))
             chosen = np.concatenate(found, axis=1)
             # candidates: the iterate's support (the start), the successors of the committed
-            # support, the admissible nearest; duplicates enter once
-            inb, iw = current.neighbours[sel], current.weights[sel]
-            succ = self._next[r][committed.neighbours[sel]]
-            cand = np.concatenate([inb, succ, np.where(chosen >= 0, chosen, inb[:, :1])], axis=1)
-            valid = np.concatenate([iw > 0, committed.weights[sel] > 0, chosen >= 0], axis=1)
-            labels = np.where(valid, self._group[r][cand], -1 - np.arange(cand.shape[1]))
-            valid &= ~_repeated(labels)
-            start = np.concatenate([iw, np.zeros(succ.shape), np.zeros(chosen.shape)], axis=1)
-            start = np.where(valid, start, 0.0)
-            lost = start.sum(axis=1) <= 0.0   # an iterate support fully repeated: restart at its first point
-            start[lost, 0] = 1.0
-            valid[lost, 0] = True
-            start /= start.sum(axis=1, keepdims=True)
+            # support, the admissible nearest; each state enters once (_hull_candidates)
+            cand, valid, start = _hull_candidates(current.neighbours[sel], current.weights[sel],
+                                                  self._next[r][committed.neighbours[sel]], committed.weights[sel],
+                                                  chosen, self._group[r])
             w, cut = simplex_combination(self._z[r], cand, z, valid, start, self.interpolation.max_rounds)
             unfinished += int(cut.sum())
             width = min(2 * k, int((w > 0).sum(axis=1).max(initial=1)))   # zero weights carry nothing
-            keep = np.argsort(-w, axis=1, kind="stable")[:, :width]
-            nb, ww = np.take_along_axis(cand, keep, axis=1), np.take_along_axis(w, keep, axis=1)
-            ww /= ww.sum(axis=1, keepdims=True)
-            part = MaterialStates(nb, ww, np.einsum("mk,mkc->mc", ww, ds.strain[nb]),
-                                  np.einsum("mk,mkc->mc", ww, ds.stress[nb]))
-            e_out[sel], s_out[sel] = part.eps, part.sig
-            dist[sel] = np.sqrt(((reg.metric.whiten(part.eps, part.sig) - z) ** 2).sum(axis=1))
+            nb, ww, part_eps, part_sig = _heaviest(cand, w, width, ds.strain, ds.stress)
+            e_out[sel], s_out[sel] = part_eps, part_sig
+            dist[sel] = np.sqrt(((reg.metric.whiten(part_eps, part_sig) - z) ** 2).sum(axis=1))
             blocks.append((sel, nb, ww))
         width = max(b[1].shape[1] for b in blocks)
         nb_all = np.zeros((M, width), dtype=np.int64)
@@ -644,15 +632,101 @@ class AdmissibleProjection(DataProjection):
         return MaterialStates(nb_all, w_all, e_out, s_out), dist, np.zeros(M, dtype=bool)
 
 
-def _repeated(labels: np.ndarray) -> np.ndarray:
-    """(n, m) True where a row's label already appeared in an earlier column."""
-    order = np.argsort(labels, axis=1, kind="stable")
-    s = np.take_along_axis(labels, order, axis=1)
-    dup_sorted = np.zeros(s.shape, dtype=bool)
-    dup_sorted[:, 1:] = s[:, 1:] == s[:, :-1]
-    out = np.zeros(s.shape, dtype=bool)
-    np.put_along_axis(out, order, dup_sorted, axis=1)
-    return out
+@numba.njit(cache=True, nogil=True)
+def _first_admissible(adm, ic, chosen, rows):  # pragma: no cover (compiled)
+    """Row ``rows[a]`` of ``chosen`` (n, k) gets the first k admissible candidates ``ic[a]`` (in
+    distance order; -1 after the last); returns how many admissible candidates each row has."""
+    n, m = adm.shape
+    k = chosen.shape[1]
+    found = np.zeros(n, dtype=np.int64)
+    for a in range(n):
+        row = rows[a]
+        chosen[row, :] = -1
+        for c in range(m):
+            if adm[a, c]:
+                if found[a] < k:
+                    chosen[row, found[a]] = ic[a, c]
+                found[a] += 1
+    return found
+
+
+@numba.njit(cache=True, nogil=True)
+def _hull_candidates(inb, iw, succ, sw, chosen, group):  # pragma: no cover (compiled)
+    """The candidates of the combination search, row by row: the iterate's support ``inb``
+    (weights ``iw``), the successors ``succ`` of the committed support (weights ``sw``) and the
+    admissible nearest ``chosen`` (-1: none), side by side. A column is valid if its weight is
+    > 0 (support, successors) or it exists (nearest), and its state (``group``) did not enter in
+    an earlier valid column. The start is the iterate's weights on its valid columns, or all
+    on column 0 where none of them is left; rows sum to 1. Returns (cand, valid, start)."""
+    n, a = inb.shape
+    b = succ.shape[1]
+    m = a + b + chosen.shape[1]
+    cand = np.empty((n, m), dtype=np.int64)
+    valid = np.zeros((n, m), dtype=np.bool_)
+    start = np.zeros((n, m))
+    for row in range(n):
+        for c in range(m):
+            if c < a:
+                j, ok = inb[row, c], iw[row, c] > 0.0
+            elif c < a + b:
+                j, ok = succ[row, c - a], sw[row, c - a] > 0.0
+            else:
+                j = chosen[row, c - a - b]
+                ok = j >= 0
+                if not ok:
+                    j = inb[row, 0]
+            cand[row, c] = j
+            if ok:
+                g = group[j]
+                for e in range(c):
+                    if valid[row, e] and group[cand[row, e]] == g:
+                        ok = False
+                        break
+            valid[row, c] = ok
+        total = 0.0
+        for c in range(a):
+            if valid[row, c]:
+                start[row, c] = iw[row, c]
+                total += iw[row, c]
+        if total <= 0.0:   # an iterate support fully repeated: restart at its first point
+            start[row, 0] = 1.0
+            valid[row, 0] = True
+            total = 1.0
+        for c in range(a):
+            start[row, c] /= total
+    return cand, valid, start
+
+
+@numba.njit(cache=True, nogil=True)
+def _heaviest(cand, w, width, strain, stress):  # pragma: no cover (compiled)
+    """Per row the ``width`` candidates of largest weight (ties: the earlier column), their
+    weights normalised, and the combined strain and stress."""
+    n, m = cand.shape
+    ncomp = strain.shape[1]
+    nb = np.empty((n, width), dtype=np.int64)
+    ww = np.empty((n, width))
+    eps = np.zeros((n, ncomp))
+    sig = np.zeros((n, ncomp))
+    taken = np.empty(m, dtype=np.bool_)
+    for row in range(n):
+        taken[:] = False
+        total = 0.0
+        for t in range(width):
+            best = -1
+            for c in range(m):
+                if not taken[c] and (best < 0 or w[row, c] > w[row, best]):
+                    best = c
+            taken[best] = True
+            nb[row, t] = cand[row, best]
+            ww[row, t] = w[row, best]
+            total += w[row, best]
+        for t in range(width):
+            ww[row, t] /= total
+            j = nb[row, t]
+            for c in range(ncomp):
+                eps[row, c] += ww[row, t] * strain[j, c]
+                sig[row, c] += ww[row, t] * stress[j, c]
+    return nb, ww, eps, sig
 
 
 def compile_loops() -> None:
@@ -670,3 +744,7 @@ def compile_loops() -> None:
     out = np.zeros(cand.shape, dtype=bool)
     ids = np.zeros(6, dtype=np.int64)
     _path_followers(cand, np.ones(cand.shape), cand, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0], 1, out)
+    chosen = np.full((2, 2), -1, dtype=np.int64)
+    _first_admissible(out, cand, chosen, np.arange(2))
+    hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)
+    _heaviest(hull, start, 2, points[:, :6], points[:, 6:])

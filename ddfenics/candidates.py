@@ -62,28 +62,18 @@ class CandidateLists:
         self.reach[:] = 0
 
     def keep(self, rows: np.ndarray, z: np.ndarray, d: np.ndarray, index: np.ndarray, admissible: np.ndarray,
-             order: np.ndarray, complete: np.ndarray) -> None:
+             complete: np.ndarray) -> None:
         """Record a search round of the points ``rows`` from the queries ``z``: distances
-        ``d`` and data indices ``index`` (n, m) in distance order, their admissibility, the
-        columns of each row with the admissible ones first (``argsort(~admissible,
-        kind="stable")``, which the caller has already), and whether the round
-        ``complete``-ly answered each row (otherwise nothing is proven for it until a wider
-        round answers it)."""
-        w = min(self.width, order.shape[1])
-        first = order[:, :w]
-        kept = np.take_along_axis(admissible, first, axis=1)
-        self.index[rows] = -1
-        self.index[rows, :w] = np.where(kept, np.take_along_axis(index, first, axis=1), -1)
-        self.distance[rows] = np.inf
-        self.distance[rows, :w] = np.where(kept, np.take_along_axis(d, first, axis=1), np.inf)
-        radius = d[:, -1].copy()   # inf where the round ran out of data points
-        n_adm = admissible.sum(axis=1)
-        dropped = np.flatnonzero(n_adm > self.width)
-        if dropped.size:
-            radius[dropped] = np.minimum(radius[dropped], d[dropped, order[dropped, self.width]])
-        self.query[rows] = z
-        self.radius[rows] = np.where(complete, radius, -np.inf)
-        self.reach[rows] = d.shape[1]
+        ``d`` and data indices ``index`` (n, m) in distance order, their admissibility, and
+        whether the round ``complete``-ly answered each row (otherwise nothing is proven for it
+        until a wider round answers it). Keeps the first ``width`` admissible points of each
+        row; R' is the round's farthest distance, or the distance of the first admissible
+        point not kept. One compiled loop over the rows (:func:`_keep_rows`)."""
+        if len(rows):
+            _keep_rows(np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(z, dtype=float),
+                       np.ascontiguousarray(d, dtype=float), np.ascontiguousarray(index, dtype=np.int64),
+                       np.ascontiguousarray(admissible, dtype=np.bool_), np.ascontiguousarray(complete, dtype=np.bool_),
+                       self.query, self.index, self.distance, self.radius, self.reach)
 
     def recall(self, z: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """For queries ``z`` of all points, which lists prove the k nearest admissible data
@@ -147,3 +137,29 @@ def _recall_rows(z, query, index, distance, radius, points, k, round_off, proven
             proven[row] = True
             for c in range(k):
                 chosen[row, c] = index[row, order[c]]
+
+
+@numba.njit(cache=True, nogil=True)
+def _keep_rows(rows, z, d, index, admissible, complete, query, kept_index, kept_distance, radius,
+               reach):  # pragma: no cover (compiled)
+    """:meth:`CandidateLists.keep`, row by row: the first ``width`` admissible columns, in
+    column (distance) order, and R'."""
+    n, m = d.shape
+    width = kept_index.shape[1]
+    for a in range(n):
+        row = rows[a]
+        query[row, :] = z[a, :]
+        kept_index[row, :] = -1
+        kept_distance[row, :] = np.inf
+        R = d[a, m - 1]   # inf where the round ran out of data points
+        kept = 0
+        for c in range(m):
+            if admissible[a, c]:
+                if kept == width:   # the first admissible point not kept bounds what is known
+                    R = min(R, d[a, c])
+                    break
+                kept_index[row, kept] = index[a, c]
+                kept_distance[row, kept] = d[a, c]
+                kept += 1
+        radius[row] = R if complete[a] else -np.inf
+        reach[row] = m

@@ -112,6 +112,7 @@ class ConstraintSet:
         self._L_u = fem.form(ufl.inner(self._Ceps_star, mandel_strain(v)) * points.dx)
         self._L_s = fem.form(ufl.inner(self._sig_star, mandel_strain(v)) * points.dx)
         self._b = fpetsc.create_vector(V)
+        self._lift = fpetsc.create_vector(V)   # -K_{:,D} g of eq. (10), made by set_time
         t0 = perf_counter()
         self.K = fpetsc.assemble_matrix(self._a, bcs=self.boundary.bcs_u)
         self.K.assemble()
@@ -211,6 +212,12 @@ class ConstraintSet:
         """Boundary values and loads at time ``t``; assembles f_{k+1} (once per step)."""
         f = self.boundary.set_time(t)
         self._f_dot_u1 = np.array([f.dot(u1.x.petsc_vec) for u1, _, _ in self._unit])
+        # the lifting of the Dirichlet data g in eq. (10), -K_{:,D} g: g changes only here, so
+        # every iteration of the step adds this vector instead of lifting again
+        with self._lift.localForm() as lift_local:
+            lift_local.set(0.0)
+        fpetsc.apply_lifting(self._lift, [self._a], bcs=[self.boundary.bcs_u])
+        self._lift.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
     def advance(self) -> None:
         """Commit a converged load step (platen positions)."""
@@ -235,8 +242,8 @@ class ConstraintSet:
         pts.assign(self._sig_star, sig_star)
         # eq. (10): K u = sum w B^T C eps*, u = g on the Dirichlet boundary
         self._assemble_rhs(self._L_u)
-        fpetsc.apply_lifting(self._b, [self._a], bcs=[bd.bcs_u])
         self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self._b.axpy(1.0, self._lift)
         fpetsc.set_bc(self._b, bd.bcs_u)
         t1 = perf_counter()
         self._solve(self.u)
@@ -370,4 +377,5 @@ class ConstraintSet:
         self._ksp.destroy()
         self.K.destroy()
         self._b.destroy()
+        self._lift.destroy()
         self.boundary.destroy()

@@ -2,7 +2,7 @@
 
 Three modules hold loops compiled by numba at their first call: the simplex solves of the
 interpolated states (:func:`ddfenics.convex.simplex_combination`), the recall of the candidate
-lists (:meth:`ddfenics.candidates.CandidateLists.recall`) and the admissibility and
+lists (:class:`ddfenics.candidates.CandidateLists`) and the admissibility and
 path-following tests of the constrained search (:mod:`ddfenics.admissible`). The first call
 after an install compiles them (about 16 s on a 2-core machine); the machine code is then
 cached in ``ddfenics/__pycache__`` and loads in about 1 s. :func:`compile_kernels` makes that
@@ -27,6 +27,8 @@ def compile_kernels() -> float:
     points = np.random.default_rng(0).normal(size=(6, 12))
     cand = np.array([[0, 1, 2], [3, 4, 5]])
     simplex_combination(points, cand, np.zeros((2, 12)))
-    CandidateLists(2, 12, 4).recall(np.zeros((2, 12)), points, 2)
+    lists = CandidateLists(2, 12, 4)
+    lists.keep(np.arange(2), np.zeros((2, 12)), np.zeros((2, 3)), cand, np.ones((2, 3), dtype=bool), np.ones(2, dtype=bool))
+    lists.recall(np.zeros((2, 12)), points, 2)
     admissible.compile_loops()
     return time.perf_counter() - t0

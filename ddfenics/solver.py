@@ -20,6 +20,10 @@ bench/variants.py):
   projection's tolerance times the RMS state norm (eq. 8 metric), and, with
   ``LocalConvex.distance_fraction`` c, by more than c times the RMS local distance d(z, y) of
   the iterate.
+* ``moved_fraction=phi`` (approximate; default 0, exact): a step also ends when the material
+  points whose state still moves hold at most the volume fraction phi of the body. The last
+  iterations of a step often move a handful of points back and forth among nearly equidistant
+  data; phi = 1e-3 ends those (bench/dd_vs_fe.py, docs/benchmarks.md: the error it costs).
 
 One iteration loop serves every projection (:class:`~ddfenics.projection.DataProjection` and
 its variants): the material states are :class:`~ddfenics.states.MaterialStates` throughout,
@@ -137,6 +141,9 @@ class DDSolver:
         each point's current state (:meth:`~ddfenics.admissible.AdmissibleProjection.predict`);
         "none" from the current states (the last converged assignment, paper §2.1). Without
         history both start from the last converged states.
+    moved_fraction : phi in [0, 1): a step ends when the points whose state moved hold at most
+        this fraction of the volume (0, the default: when no state moves). The step ends on
+        the consistent pair of the last iterate, z = P_C(y), as always.
 
     After a step: ``steps`` (the :class:`StepInfo` of every solved step), ``eps, sig`` (mechanical states), ``eps_star, sig_star`` (material states),
     ``distance`` (d_e), ``state`` (the :class:`~ddfenics.states.MaterialStates`) and ``index``
@@ -152,7 +159,7 @@ class DDSolver:
 
     def __init__(self, problem: DDProblem, *, max_iterations: int = 200, seed: int = 0, warm_start: bool = True,
                  initial: str | np.ndarray | None = None, update: str = "plain", restarts: int = 1,
-                 predictor: str = "path", shift: float | None = None) -> None:
+                 predictor: str = "path", shift: float | None = None, moved_fraction: float = 0.0) -> None:
         if max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
         if predictor not in PREDICTORS:
@@ -167,6 +174,8 @@ class DDSolver:
         if shift is not None and update != "accelerated":
             raise ValueError(f"shift={shift} is the factor of the accelerated update; the {update!r} update searches "
                              "from z itself: leave shift unset or use update='accelerated'")
+        if not 0.0 <= moved_fraction < 1.0:
+            raise ValueError(f"moved_fraction must be in [0, 1), got {moved_fraction}")
         if int(restarts) != restarts or restarts < 1:
             raise ValueError(f"restarts must be an integer >= 1, got {restarts}")
         self.problem = problem
@@ -176,6 +185,7 @@ class DDSolver:
         self.update = update
         self.restarts = int(restarts)
         self.predictor = predictor
+        self.moved_fraction = float(moved_fraction)
         pts = problem.points
         self.comm: MPI.Comm = pts.comm
         self.state: MaterialStates | None = None
@@ -296,7 +306,8 @@ class DDSolver:
             n_changed, n_strict = self.comm.allreduce(
                 np.array([np.count_nonzero(moved), np.count_nonzero(moved & ~tie_move)]), op=MPI.SUM).tolist()
             changed.append(n_changed)
-            if n_changed == 0:
+            if n_changed == 0 or (self.moved_fraction and
+                                  pts.integral(moved.astype(float)) <= self.moved_fraction * self._volume):
                 converged = True
                 break
             if guard.accelerate:   # the search distance is from z~: the true one is d(z, y_new)

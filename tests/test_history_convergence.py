@@ -185,3 +185,22 @@ def test_distance_fraction_ends_sparse_steps_early_and_leaves_dense_ones(case):
     (err_s1, its_s1), (err_d1, its_d1) = out[1.0]
     assert its_s1 <= 0.6 * its_s0 and err_s1 <= 1.1 * err_s0, out
     assert its_d1 == its_d0 and err_d1 == pytest.approx(err_d0, rel=1e-9), out
+
+
+def test_moved_fraction_ends_the_tail_of_a_step(case):
+    """``DDSolver(moved_fraction=phi)`` (approximate): a step ends when the points whose state
+    still moves hold at most the volume fraction phi. With 20 paths per region the last
+    iterations of the steps move a few points only; phi = 0.02 ends them: fewer iterations,
+    with the largest error against FE within 10 % of the strict iteration's."""
+    n = 20 * (STEPS + 1)
+    err0, its0 = _run(case, n, "accelerated")
+    err1, its1 = _run(case, n, "accelerated", moved_fraction=0.02)
+    assert its1 < its0 and err1 <= 1.1 * err0, (its0, err0, its1, err1)
+
+
+@pytest.mark.parametrize("phi", [-0.1, 1.0, np.nan])
+def test_moved_fraction_is_validated(case, phi):
+    pb = case[0].problem(dict(zip(case[0].region_names, [
+        MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))] * 2)))
+    with pytest.raises(ValueError, match="moved_fraction"):
+        DDSolver(pb, moved_fraction=phi)

@@ -146,8 +146,7 @@ def test_candidate_lists_prove_the_k_nearest_admissible_points():
     d, i = brute(q, m)
     rows = np.arange(n)
     adm = np.take_along_axis(admissible, i, axis=1)
-    order = np.argsort(~adm, axis=1, kind="stable")
-    lists.keep(rows, q, d, i, adm, order, np.ones(n, dtype=bool))
+    lists.keep(rows, q, d, i, adm, np.ones(n, dtype=bool))
     shares = []
     for step in (0.0, 0.01, 0.05, 0.2, 3.0):
         z = q + step * rng.normal(size=(n, dim))
@@ -159,7 +158,7 @@ def test_candidate_lists_prove_the_k_nearest_admissible_points():
         shares.append(proven.mean())
     assert shares[0] == 1.0 and 0.0 < shares[2] < 1.0 and shares[-1] == 0.0, shares
     # a round that did not answer its rows (cut before k admissible points) proves nothing
-    lists.keep(rows, q, d, i, adm, order, np.zeros(n, dtype=bool))
+    lists.keep(rows, q, d, i, adm, np.zeros(n, dtype=bool))
     assert not lists.recall(q, data, k)[0].any()
     with pytest.raises(ValueError, match="exceeds the width"):
         lists.recall(q, data, 4 * k + 1)

@@ -326,7 +326,8 @@ assert compile_kernels() > 0
 loops = [o for m in ("convex", "candidates", "admissible")
          for o in vars(importlib.import_module("ddfenics." + m)).values()
          if isinstance(o, numba.core.registry.CPUDispatcher)]
-called = {"_simplex_rows", "_recall_rows", "_admissible_rows", "_path_followers"}   # from Python
+called = {"_simplex_rows", "_recall_rows", "_keep_rows", "_admissible_rows", "_path_followers",
+          "_first_admissible", "_hull_candidates", "_heaviest"}                    # from Python
 inner = {"_solve_ones"}                                                             # from those only
 assert {o.__name__ for o in loops} == called | inner, [o.__name__ for o in loops]  # new loop: add it
 missed = [o.__name__ for o in loops if o.__name__ in called and not o.signatures]
