@@ -22,9 +22,11 @@ iterations and the stress error (and, as it goes, one line per load step on stde
         [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5] [--screening on,off]
         [--shift 0.5,2] [--metric-scale 1] [--distance-fraction 0] [--moved-fraction 0] [--repeat 3]
 
-``--repeat R`` times Newton FE and every DD run R times (the same iterates each time) and keeps
-the fastest of each: on a shared machine the ratio of the fastest times is the least disturbed
-(``fe_times_s`` and ``dd_times_s`` hold them all).
+``--repeat R`` runs every DD case R times (the same iterates each time), each time just after a
+Newton FE run of its own. ``ratio_dd_over_fe`` is the median of the R ratios of these pairs: on
+a shared machine whose speed drifts over minutes, a DD run and the FE run next to it see the
+same machine. ``ratio_fastest`` is the ratio of the fastest times; ``fe_pair_times_s``,
+``dd_times_s`` and ``ratio_pairs`` hold them all.
 
 ``--metric-scale S`` takes S times the outside material's elasticity matrix as the metric C of
 eq. (8), a numerical parameter (paper §2.1); ``--distance-fraction C`` also ends a step when no
@@ -85,9 +87,10 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         return case.problem(dict(zip(case.region_names, sets)))
 
     pb0 = problem([dummy, dummy])
-    # (a) conventional Newton FE, ``repeat`` times (the same iterates; the fastest time counts)
-    fe_times = []
-    for _ in range(repeat):
+
+    def run_fe() -> tuple[float, ConstitutiveFE, list[np.ndarray], list[np.ndarray], int]:
+        """(a) conventional Newton FE over the load steps: (wall time, solver, strains from the
+        initial state and stresses per step, Newton iterations)."""
         t0 = time.perf_counter()
         fe = ConstitutiveFE.from_problem(pb0, MODELS, initial_stress=SIG0)
         eps0 = fe.strain.copy()
@@ -97,18 +100,19 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
             newton += step.iterations
             fe_eps.append(fe.strain - eps0)
             fe_sig.append(fe.stress.copy())
-        fe_times.append(time.perf_counter() - t0)
+        return time.perf_counter() - t0, fe, fe_eps, fe_sig, newton
+
+    t_first, fe, fe_eps, fe_sig, newton = run_fe()
+    fe_times = [t_first]
     u_fe = fe.u.x.array.copy()
-    t_fe = min(fe_times)
     paths = np.array(fe_eps).transpose(1, 0, 2)          # (points, steps, 6)
     region = pb0.points.region
     out = {"mesh": name, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
            "steps": STEPS, "metric_scale": metric_scale, "distance_fraction": distance_fraction,
-           "moved_fraction": moved_fraction,
-           "fe_time_s": t_fe, "fe_times_s": fe_times, "fe_newton_iterations": newton,
-           "fe_timings": fe.timings, "dd": []}
-    print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_fe:.2f} s "
-          f"({newton} iterations{_of(fe_times)})", flush=True)
+           "moved_fraction": moved_fraction, "fe_time_s": t_first, "fe_times_s": fe_times,
+           "fe_newton_iterations": newton, "fe_timings": fe.timings, "dd": []}
+    print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_first:.2f} s "
+          f"({newton} iterations)", flush=True)
     runs = [(N, u, k, s, a) for N in sizes for u in updates for k in interpolations for s in screenings
             for a in (shifts if u == "accelerated" else (None,))]
     for N, update, k, screening, shift in runs:
@@ -117,8 +121,9 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         case.interpolation = history_interpolation(k, shifted_candidates=a,
                                                    distance_fraction=distance_fraction if k else 0.0)
         case.search_screening = screening
-        dd_times = []
-        for _ in range(repeat):   # the same iterates every time; the fastest counts
+        dd_times, pair_fe = [], []
+        for _ in range(repeat):   # the same iterates every time; an FE run just before each DD run
+            pair_fe.append(run_fe()[0])
             t0 = time.perf_counter()
             pb = problem(sets)
             solver = DDSolver(pb, max_iterations=max_iterations, update=update, shift=shift,
@@ -135,6 +140,8 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
             dd_times.append(time.perf_counter() - t0)
         its = sum(s["iterations"] for s in per_step)
         t_dd = min(dd_times)
+        fe_times += pair_fe
+        pairs = [d / f for d, f in zip(dd_times, pair_fe)]
         err = relative_l2_point_error(pb, solver.sig, fe_sig[-1])
         u_ref = fem.Function(V)
         u_ref.x.array[:] = u_fe
@@ -142,15 +149,17 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k,
                "shifted_candidates": a, "screening": screening,
                "shift": solver.shift if update == "accelerated" else None, "dd_time_s": t_dd, "dd_times_s": dd_times,
-               "dd_iterations": its, "ratio_dd_over_fe": t_dd / t_fe, "stress_error_final": err,
+               "dd_iterations": its, "fe_pair_times_s": pair_fe, "ratio_pairs": pairs,
+               "ratio_dd_over_fe": float(np.median(pairs)), "ratio_fastest": t_dd / min(pair_fe),
+               "stress_error_final": err,
                "displacement_error_final": u_err, "global_distance_final": solver.steps[-1].global_distance,
                "max_iterations": max_iterations, "per_step": per_step,
                "timings": {k: sum(h.timings[k] for h in solver.steps) for k in solver.steps[0].timings}}
         out["dd"].append(row)
         label = f"{update} a={solver.shift:g}" if update == "accelerated" else update
         print(f"  DD N={row['N']:7d} {label:>17s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s"
-              f"{_of(dd_times)} ({its} iterations), DD/FE = "
-              f"{row['ratio_dd_over_fe']:.2f}, stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
+              f"{_of(dd_times)} ({its} iterations), DD/FE = {row['ratio_dd_over_fe']:.2f}"
+              f"{'' if repeat < 2 else ' (median of ' + ', '.join(f'{x:.2f}' for x in pairs) + ')'}, stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
               f"search {row['timings']['search']:.2f} s, solves {row['timings']['solve']:.2f} s", flush=True)
     return out
 
@@ -187,8 +196,8 @@ def main() -> None:
     ap.add_argument("--moved-fraction", type=float, default=0.0, metavar="PHI",
                     help="a step ends when the points whose state still moves hold at most this volume fraction "
                          "(DDSolver.moved_fraction; 0: when none moves)")
-    ap.add_argument("--repeat", type=int, default=1, help="time Newton FE and every DD run this many times and "
-                    "keep the fastest (the ratio of the fastest times is the one least disturbed by other jobs)")
+    ap.add_argument("--repeat", type=int, default=1, help="run every DD case this many times, each after a Newton FE "
+                    "run of its own; DD/FE is the median of the pair ratios")
     args = ap.parse_args()
     if args.repeat < 1:
         raise SystemExit(f"--repeat must be >= 1, got {args.repeat}")

@@ -101,7 +101,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .metric import Metric
+from .metric import Metric, metric_rows
 
 #: the material-state updates of :class:`~ddfenics.solver.DDSolver`
 UPDATES = ("plain", "accelerated")
@@ -141,8 +141,7 @@ def shifted_state(eps: np.ndarray, sig: np.ndarray, eps_star: np.ndarray, sig_st
     ds = sig - sig_star
     eps_t = np.empty_like(eps)
     sig_t = np.empty_like(sig)
-    for r, m in enumerate(metrics):
-        sel = point_region == r
+    for m, sel in metric_rows(metrics, point_region):
         eps_t[sel] = eps[sel] + factor * ds[sel] @ m.C_inv.T
         sig_t[sel] = sig[sel] + factor * de[sel] @ m.C.T
     return eps_t, sig_t

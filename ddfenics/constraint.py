@@ -37,7 +37,7 @@ from .bcs import BodyForce, Dirichlet, Pressure, Traction
 from .boundary import BoundaryData
 from .errors import SingularProblemError
 from .material_points import MaterialPoints
-from .metric import Metric
+from .metric import Metric, metric_rows
 from .rigid_modes import free_modes, near_null_space
 
 LINEAR_SOLVERS = ("mumps-lu", "mumps-cholesky", "cg-gamg")
@@ -99,6 +99,7 @@ class ConstraintSet:
         self.mesh = V.mesh
         self.points = points
         self.metrics = list(metrics)
+        self._metric_rows = metric_rows(self.metrics, points.region)
         self.gdim = self.mesh.geometry.dim
         self.boundary = BoundaryData(V, dirichlet, loads, facet_tags, cell_tags, points.dx)
         self.u = fem.Function(V, name="displacement")
@@ -320,11 +321,11 @@ class ConstraintSet:
 
     def apply_metric(self, values: np.ndarray) -> np.ndarray:
         """C_e v_e at every material point (each point with its region's metric)."""
-        if len(self.metrics) == 1:
-            return values @ self.metrics[0].C.T
+        rows = self._metric_rows
+        if len(rows) == 1:
+            return values @ rows[0][0].C.T
         out = np.empty_like(values)
-        for r, m in enumerate(self.metrics):
-            sel = self.points.region == r
+        for m, sel in rows:
             out[sel] = values[sel] @ m.C.T
         return out
 

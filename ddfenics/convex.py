@@ -47,6 +47,7 @@ import numba
 import numpy as np
 
 from .accelerated import checked_shift
+from .metric import shared_metric
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates
@@ -423,8 +424,11 @@ class LocalConvexProjection(DataProjection):
 def moved_beyond(regions: Sequence[Region], members: Sequence[np.ndarray], new: MaterialStates, old: MaterialStates,
                  radius: float) -> np.ndarray:
     """Points whose material state moved farther than ``radius`` in the metric of eq. (8)."""
+    metrics = [reg.metric for reg in regions]
+    shared = shared_metric(metrics)
+    if shared is not None:   # the arrays whole, not gathered region by region
+        return shared.local_distance_sq(new.eps, new.sig, old.eps, old.sig) > radius**2
     out = np.zeros(new.eps.shape[0], dtype=bool)
-    for reg, sel in zip(regions, members):
-        d2 = reg.metric.local_distance_sq(new.eps[sel], new.sig[sel], old.eps[sel], old.sig[sel])
-        out[sel] = d2 > radius**2
+    for m, sel in zip(metrics, members):
+        out[sel] = m.local_distance_sq(new.eps[sel], new.sig[sel], old.eps[sel], old.sig[sel]) > radius**2
     return out

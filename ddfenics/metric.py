@@ -31,6 +31,7 @@ not implemented.)
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -162,6 +163,22 @@ class Metric:
         eps = scipy.linalg.solve_triangular(self._Wst.T, z[..., :n].T, lower=False).T
         sig = z[..., n:] @ (self.L.T * np.sqrt(2.0))
         return eps, sig
+
+
+def metric_rows(metrics: Sequence[Metric], point_region: np.ndarray) -> list[tuple[Metric, slice | np.ndarray]]:
+    """The material points of each metric, [(metric, rows)]: ``rows`` is the boolean mask of
+    the points whose region (``point_region`` indexes ``metrics``) has that metric, or
+    ``slice(None)`` when one C serves every region (then per-point arrays are used whole, not
+    gathered region by region)."""
+    shared = shared_metric(metrics)
+    if shared is not None:
+        return [(shared, slice(None))]
+    return [(m, point_region == r) for r, m in enumerate(metrics)]
+
+
+def shared_metric(metrics: Sequence[Metric]) -> Metric | None:
+    """The metric of every region if they all have the same C, else None."""
+    return metrics[0] if all(np.array_equal(m.C, metrics[0].C) for m in metrics[1:]) else None
 
 
 def _spd_power(A: np.ndarray, p: float) -> np.ndarray:

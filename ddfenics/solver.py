@@ -48,6 +48,7 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from .accelerated import HISTORY_SHIFT, PATIENCE, SHIFT, UPDATES, checked_shift, shifted_state
+from .metric import metric_rows
 from .problem import DDProblem
 from .states import MaterialStates
 
@@ -215,6 +216,7 @@ class DDSolver:
         self.distance = np.zeros(M)
         self.steps: list[StepInfo] = []
         self._volume = pts.integral(np.ones(M))
+        self._metric_rows = metric_rows([r.metric for r in problem.regions], pts.region)
 
     def _check_index(self, index: np.ndarray) -> None:
         pts = self.problem.points
@@ -331,13 +333,11 @@ class DDSolver:
                                  0.0) / self._volume))
 
     def _local_distance_sq(self, eps, sig, eps_star, sig_star) -> np.ndarray:
-        pts = self.problem.points
-        out = np.empty(pts.M)
+        out = np.empty(self.problem.points.M)
         eps_star = np.broadcast_to(eps_star, eps.shape)
         sig_star = np.broadcast_to(sig_star, sig.shape)
-        for r, reg in enumerate(self.problem.regions):
-            sel = pts.region == r
-            out[sel] = reg.metric.local_distance_sq(eps[sel], sig[sel], eps_star[sel], sig_star[sel])
+        for metric, sel in self._metric_rows:
+            out[sel] = metric.local_distance_sq(eps[sel], sig[sel], eps_star[sel], sig_star[sel])
         return out
 
     # ------------------------------------------------------------------ load stepping
