@@ -34,7 +34,8 @@ state moves by more than C times the RMS local distance (``LocalConvex.distance_
 ``--moved-fraction PHI`` ends a step when the points that still move hold at most the volume
 fraction PHI (``DDSolver(moved_fraction=PHI)``; approximate, its error is in the output).
 The speed figures of docs/benchmarks.md use ``--interpolation 4 --metric-scale 0.35
---distance-fraction 1``; the defaults (1, 0) are those of the convergence figures.
+--distance-fraction 1 --moved-fraction 1e-3``; the defaults (8, 1, 0, 0) are those of the
+convergence figures.
 
 ``--screening off`` searches every point at every iteration; ``on`` (the default, as
 ``DDProblem``'s) reuses the candidate lists that prove a point's k nearest admissible data

@@ -162,3 +162,65 @@ def test_candidate_lists_prove_the_k_nearest_admissible_points():
     assert not lists.recall(q, data, k)[0].any()
     with pytest.raises(ValueError, match="exceeds the width"):
         lists.recall(q, data, 4 * k + 1)
+
+
+def test_hull_candidates_and_heaviest_weights_against_their_definition():
+    """The compiled bookkeeping of the combination search (ddfenics.admissible): each state
+    (group) enters the candidates once, in its first valid column; the start is the iterate's
+    weights on its surviving columns, renormalised, or all on column 0 where none survives; the
+    heaviest ``width`` candidates come in decreasing weight (ties: the earlier column), their
+    weights renormalised and combined. Checked against a direct numpy statement of the rules
+    on random rows with many repeated states and ties."""
+    from ddfenics.admissible import _first_admissible, _heaviest, _hull_candidates
+
+    rng = np.random.default_rng(5)
+    n, a, b, k, n_data = 300, 3, 3, 4, 40
+    group = rng.integers(0, 12, n_data)                  # few states: many duplicates
+    inb, succ = rng.integers(0, n_data, (n, a)), rng.integers(0, n_data, (n, b))
+    iw = rng.random((n, a)) * (rng.random((n, a)) < 0.7)
+    iw[:, 0] += 1e-3
+    iw /= iw.sum(axis=1, keepdims=True)
+    iw[:10] = 0.0                                         # no support left: the start falls back
+    sw = rng.random((n, b)) * (rng.random((n, b)) < 0.6)
+    chosen = np.where(rng.random((n, k)) < 0.8, rng.integers(0, n_data, (n, k)), -1)
+    cand, valid, start = _hull_candidates(inb, iw, succ, sw, chosen, group)
+
+    ref_cand = np.concatenate([inb, succ, np.where(chosen >= 0, chosen, inb[:, :1])], axis=1)
+    ref_valid = np.concatenate([iw > 0, sw > 0, chosen >= 0], axis=1)
+    for row in range(n):
+        seen = set()
+        for c in range(ref_cand.shape[1]):
+            if ref_valid[row, c]:
+                g = group[ref_cand[row, c]]
+                ref_valid[row, c] = g not in seen
+                seen.add(g)
+    ref_start = np.where(ref_valid[:, :a], iw, 0.0)
+    lost = ref_start.sum(axis=1) <= 0
+    ref_start[lost, 0], ref_valid[lost, 0] = 1.0, True
+    ref_start /= ref_start.sum(axis=1, keepdims=True)
+    assert lost.any() and (~ref_valid).any()            # the rows exercise both rules
+    assert np.array_equal(cand, ref_cand) and np.array_equal(valid, ref_valid)
+    assert np.allclose(start[:, :a], ref_start, rtol=0, atol=1e-15) and not start[:, a:].any()
+
+    w = np.round(rng.random(cand.shape), 1) * valid       # rounded: ties
+    w[:, 0] += 0.05
+    width = 5
+    strain, stress = rng.normal(size=(n_data, 6)), rng.normal(size=(n_data, 6))
+    nb, ww, eps, sig = _heaviest(cand, w, width, strain, stress)
+    keep = np.argsort(-w, axis=1, kind="stable")[:, :width]
+    ref_w = np.take_along_axis(w, keep, axis=1)
+    ref_w /= ref_w.sum(axis=1, keepdims=True)
+    assert np.array_equal(nb, np.take_along_axis(cand, keep, axis=1))
+    assert np.allclose(ww, ref_w, rtol=1e-14)
+    assert np.allclose(eps, np.einsum("mk,mkc->mc", ref_w, strain[nb]), rtol=1e-12, atol=1e-14)
+    assert np.allclose(sig, np.einsum("mk,mkc->mc", ref_w, stress[nb]), rtol=1e-12, atol=1e-14)
+
+    adm = rng.random((n, 9)) < 0.3
+    ic = rng.integers(0, n_data, (n, 9))
+    out = np.full((n + 2, k), 7, dtype=np.int64)
+    rows = np.arange(n) + 2
+    found = _first_admissible(adm, ic, out, rows)
+    assert np.array_equal(found, adm.sum(axis=1)) and (out[:2] == 7).all()
+    for row in range(n):
+        first = ic[row, adm[row]][:k]
+        assert np.array_equal(out[row + 2], np.r_[first, -np.ones(k - first.size, dtype=np.int64)])
