@@ -343,7 +343,8 @@ class AdmissibleProjection(DataProjection):
         #: per (region, query): the candidate lists of the interpolated search (screening)
         self._lists: dict[tuple[int, int], CandidateLists] = {}
         #: (committed states, their free energy and dissipation (M,) each), made when first read
-        self._committed_energies: tuple[MaterialStates | None, tuple[np.ndarray, np.ndarray]] = (None, (None, None))
+        self._committed_energies: tuple[MaterialStates | None, tuple[np.ndarray | None, np.ndarray | None]] = (
+            None, (None, None))
 
     # ------------------------------------------------------------------ states and paths
     def _key_of(self, region: Region) -> StateKey:
