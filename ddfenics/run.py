@@ -40,8 +40,9 @@ def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLik
     """Solve ``problem`` over ``times``; write ``results.h5`` (and ``paraview.xdmf``) in ``out_dir``.
 
     ``solver_options``: every keyword of :class:`DDSolver` (``max_iterations, seed, warm_start,
-    initial, update, restarts, predictor, shift``), forwarded unchanged, so the defaults are the
-    solver's own (a history-dependent problem starts from its initial material states).
+    initial, update, restarts, predictor, shift, moved_fraction``), forwarded unchanged, so the
+    defaults are the solver's own (a history-dependent problem starts from its initial material
+    states).
     ``writers``: more objects with ``write(solver, info)``, called after every step.
     Prints one line per load step (rank 0): step, time, DD iterations, global distance.
     Returns the path of the results file. The file is marked complete only if every step ran.
