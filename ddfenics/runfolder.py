@@ -90,10 +90,17 @@ def _lock(out: Path) -> None:
     _held[key] = fh
 
 
-def options_of(args: argparse.Namespace, ignore: Iterable[str] = ("out", "fresh")) -> dict[str, Any]:
-    """The command-line options of a workflow as plain JSON values, without ``ignore``."""
+def options_of(args: argparse.Namespace, ignore: Iterable[str] = ("out", "fresh"), *,
+               added: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The command-line options of a workflow as plain JSON values, without ``ignore``.
+
+    ``added``: options added after run folders were first written, with the value that gives
+    what those runs did; an option at that value is left out, so that a folder recorded before
+    it existed still resumes (:func:`check_options`), and one at another value is recorded."""
     skip = set(ignore)
-    return {k: _plain(v) for k, v in sorted(vars(args).items()) if k not in skip}
+    old = dict(added or {})
+    return {k: _plain(v) for k, v in sorted(vars(args).items())
+            if k not in skip and not (k in old and v == old[k])}
 
 
 def check_options(folder: str | os.PathLike, options: Mapping[str, Any], *, first_run: bool) -> dict[str, Any]:

@@ -11,7 +11,7 @@ import pytest
 
 from ddfenics.atomic import write_json
 from ddfenics.errors import RunFolderError
-from ddfenics.runfolder import LOCK, MARKER, OPTIONS_FILE, check_options, claim, differences
+from ddfenics.runfolder import LOCK, MARKER, OPTIONS_FILE, check_options, claim, differences, options_of
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -104,6 +104,20 @@ def test_options_are_recorded_then_checked(tmp_path):
         check_options(tmp_path, changed, first_run=False)
     # nothing computed yet: the new options replace the record
     assert check_options(tmp_path, changed, first_run=True) == changed
+
+
+def test_an_added_option_at_its_old_value_still_resumes_an_older_folder(tmp_path):
+    """options_of(..., added=...): a folder recorded before an option existed resumes with the
+    option at the value that gives what the older run did, and refuses any other value."""
+    import argparse
+
+    check_options(tmp_path, {"control": "zz"}, first_run=True)          # an older run's record
+    added = {"moved_fraction": 0.0}
+    same = options_of(argparse.Namespace(control="zz", moved_fraction=0.0, out="x"), added=added)
+    assert same == {"control": "zz"} and check_options(tmp_path, same, first_run=False) == same
+    other = options_of(argparse.Namespace(control="zz", moved_fraction=1e-3, out="x"), added=added)
+    with pytest.raises(RunFolderError, match=r"moved_fraction: not recorded, now 0\.001"):
+        check_options(tmp_path, other, first_run=False)
 
 
 def test_differences_are_listed_by_key():

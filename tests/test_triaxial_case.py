@@ -138,3 +138,18 @@ def test_localisation_record_of_a_homogeneous_solution_is_one(box, tmp_path):
     assert rec["localisation_ratio_dd"] == rec["localisation_ratio_dd_per_step"][-1]
     with pytest.raises(ValueError, match="needs a band"):
         TriaxialCase(msh, None, ft, ["outside"], METRIC, P0, EPS_A, H, N_STEPS).localisation(res)
+
+
+def test_moved_fraction_is_checked_and_reaches_the_solver(box, tmp_path, monkeypatch):
+    """TriaxialCase(moved_fraction=...) is validated when the case is made (not at its first DD
+    run, after the initial data) and forwarded to the DD solver of every run."""
+    import ddfenics.cases.triaxial as triaxial
+
+    msh, _, ft = box
+    with pytest.raises(ValueError, match=r"moved_fraction must be in \[0, 1\), got 1.5"):
+        TriaxialCase(msh, None, ft, ["outside"], METRIC, P0, EPS_A, H, N_STEPS, moved_fraction=1.5)
+    seen = {}
+    monkeypatch.setattr(triaxial, "run_dd", lambda pb, times, out, **kw: seen.update(kw) or out)
+    case = TriaxialCase(msh, None, ft, ["outside"], METRIC, P0, EPS_A, H, N_STEPS, moved_fraction=1e-3)
+    case.simulation(lambda s: None, "test")({"outside": exact_dataset()}, 0, tmp_path)
+    assert seen["moved_fraction"] == 1e-3

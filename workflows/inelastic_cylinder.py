@@ -129,7 +129,8 @@ from ddfenics.sampling.experiments import add_control_options, control_mask, con
 from ddfenics.sampling.efficiency import Efficiency, points_needed
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.sampling.random_paths import random_strain_paths
-from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, monotonic_path
+from ddfenics.cases.triaxial import (ADDED_OPTIONS, TriaxialCase, add_solver_options, dataset_from_responses,
+                                     monotonic_path)
 from ddfenics import plotting
 from ddfenics.notation import deviatoric_strain
 from ddfenics.results import DDResults
@@ -196,6 +197,7 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--shift", type=float, default=None, metavar="A",
                     help="shift factor of the accelerated update (ddfenics.accelerated; default: the solver's "
                          "2 for history data, and 1/2 for the softening --case localise, point 6)")
+    add_solver_options(ap)
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
     add_control_options(ap, outside=None, inside=None)
@@ -361,7 +363,7 @@ def main() -> None:
         shift = SHIFT   # softening data: a large shift destabilises their modes (ddfenics.accelerated, point 6)
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(materials["outside"].elastic_stiffness(6)),
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
-                        shift=shift, interpolation=interpolation)
+                        shift=shift, interpolation=interpolation, moved_fraction=args.moved_fraction)
     oracles = {n: DruckerPragerOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
     initial = {nm: initial_data(oracles[nm], cfg["data_increments"], plane_strain=args.case == "localise")
                for nm in names}
@@ -376,7 +378,7 @@ def main() -> None:
     options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering)
     loop = AdaptiveSampling(args.out, case.simulation(log, "inelastic_cylinder", ref.writers, ref.finish), sampling,
                             initial, options, case.evaluation(ref.curves, ref.extra), log,
-                            run_options=options_of(args))
+                            run_options=options_of(args, added=ADDED_OPTIONS))
     t0 = time.perf_counter()
     records = loop.run()
     efficiency = None

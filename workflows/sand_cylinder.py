@@ -64,7 +64,8 @@ from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import add_control_options, control_rules
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.cases.triaxial import TriaxialCase, dataset_from_responses, monotonic_path
+from ddfenics.cases.triaxial import (ADDED_OPTIONS, TriaxialCase, add_solver_options, dataset_from_responses,
+                                     monotonic_path)
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
 from micro_yade import YadeUnitCellOracle
 from micro_yade.cluster import add_arguments, close_executor, executor_from_args
@@ -140,6 +141,7 @@ def parse_args() -> argparse.Namespace:
                          "default: the mid-point rule of eq. (16) over the experiments' 1.5 %% increments "
                          "misses their balance by up to 0.19 (0.37 across the first), while the cells' own "
                          "account closes to 0.14 %% (bench/energy_balance.py)")
+    add_solver_options(ap)
     ap.add_argument("--update", choices=["plain", "accelerated"], default="plain",
                     help="DD update; docs/history.md compares the two on history-dependent problems")
     ap.add_argument("--interpolation", type=int, default=0, metavar="K",
@@ -228,7 +230,8 @@ def main() -> None:
     case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
                         Admissibility(energy_tolerance=args.energy_tolerance),
                         shared=lambda k: band and k >= shared_from, update=args.update,
-                        interpolation=history_interpolation(args.interpolation))
+                        interpolation=history_interpolation(args.interpolation),
+                        moved_fraction=args.moved_fraction)
     outside_curve = cell_curve(triaxial_responses["outside"], EPS_A * case.times)
     reference = None if band else outside_curve
     control = control_rules(args, regions)
@@ -237,7 +240,8 @@ def main() -> None:
                               clustering=Clustering(noise="sample", max_noise_samples=max_exp))
     loop = AdaptiveSampling(args.out, case.simulation(log, "sand_cylinder"), sampling, initial, options,
                             case.evaluation(reference, (lambda k, res: case.localisation(res)) if band else None), log,
-                            run_options=options_of(args, ignore=("out", "fresh", "workers", "dask", "yade_workdir")))
+                            run_options=options_of(args, ignore=("out", "fresh", "workers", "dask", "yade_workdir"),
+                                                added=ADDED_OPTIONS))
     records = loop.run()
 
     # record and plot

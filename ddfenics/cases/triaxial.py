@@ -15,6 +15,7 @@ of a point is still its own region's consolidated state, which informs the assig
 
 from __future__ import annotations
 
+import argparse
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -46,6 +47,24 @@ from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, localisation_ratio, ma
 
 #: region name -> cell tag of the band mesh (:mod:`meshes.tags`)
 REGION_TAGS = {"outside": OUTSIDE, "inside": BAND}
+#: options of the triaxial workflows added after run folders were first written, with the value
+#: that gives what the older runs did (:func:`ddfenics.runfolder.options_of`)
+ADDED_OPTIONS = {"moved_fraction": 0.0}
+
+
+def add_solver_options(parser: argparse.ArgumentParser) -> None:
+    """The triaxial workflows' options of the DD solver beyond the update: ``--moved-fraction``
+    (:attr:`TriaxialCase.moved_fraction`)."""
+    def fraction(text: str) -> float:
+        value = float(text)
+        if not 0.0 <= value < 1.0:
+            raise argparse.ArgumentTypeError(f"must be a volume fraction in [0, 1), got {text}")
+        return value
+
+    parser.add_argument("--moved-fraction", type=fraction, default=ADDED_OPTIONS["moved_fraction"], metavar="PHI",
+                        help="a DD step ends when the points that still move hold at most this volume fraction "
+                             "(DDSolver.moved_fraction; approximate, 0: exact; docs/benchmarks.md: 1e-3 takes a "
+                             "third to two thirds fewer iterations)")
 
 
 def monotonic_path(component: str, n: int, total: float) -> LoadingPath:
@@ -105,6 +124,8 @@ class TriaxialCase:
         (interpolated admissible states, :mod:`ddfenics.admissible`).
     search_screening : skip the searches whose answer is proven unchanged (exact;
         :class:`~ddfenics.problem.DDProblem`).
+    moved_fraction : a DD step ends when the points that still move hold at most this volume
+        fraction (``DDSolver(moved_fraction=...)``; approximate, 0: exact).
     """
 
     mesh: dmesh.Mesh
@@ -122,8 +143,11 @@ class TriaxialCase:
     shift: float | None = None
     interpolation: LocalConvex | None = None
     search_screening: bool = True
+    moved_fraction: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.moved_fraction < 1.0:   # here, not at the first DD run after the initial data
+            raise ValueError(f"moved_fraction must be in [0, 1), got {self.moved_fraction}")
         unknown = set(self.region_names) - set(REGION_TAGS)
         if unknown or not self.region_names:
             raise ValueError(f"regions must be among {sorted(REGION_TAGS)}, got {self.region_names}")
@@ -167,7 +191,8 @@ class TriaxialCase:
             shared = bool(self.shared(k))
             pb = self.problem(datasets, shared)
             extra = writers(pb, k, Path(out_dir)) if writers else []
-            path = run_dd(pb, self.times, out_dir, update=self.update, shift=self.shift, log=log,
+            path = run_dd(pb, self.times, out_dir, update=self.update, shift=self.shift,
+                          moved_fraction=self.moved_fraction, log=log,
                           label=f"[it {k}{' shared' if shared else ''}] ",
                           metadata={"workflow": workflow, "iteration": k, "shared_data": shared}, writers=extra)
             if finish is not None:
