@@ -65,7 +65,7 @@ from ddfenics.convex import history_interpolation
 from ddfenics.jit import compile_kernels
 from ddfenics.reference import relative_l2_displacement_error, relative_l2_point_error
 from ddfenics.cases.triaxial import TriaxialCase
-from ddfenics.solver import DDSolver
+from ddfenics.solver import DDSolver, checked_moved_fraction
 from meshes import BandSpec, create_cylinder
 
 P0, H, EPS_A, STEPS = 100.0, 2.3, 0.15, 15
@@ -206,8 +206,10 @@ def main() -> None:
         raise SystemExit(f"--metric-scale must be > 0, got {args.metric_scale}")
     if not 0.0 <= args.distance_fraction < np.inf:
         raise SystemExit(f"--distance-fraction must be finite and >= 0, got {args.distance_fraction}")
-    if not 0.0 <= args.moved_fraction < 1.0:
-        raise SystemExit(f"--moved-fraction must be in [0, 1), got {args.moved_fraction}")
+    try:
+        checked_moved_fraction(args.moved_fraction)
+    except ValueError as exc:
+        raise SystemExit(f"--moved-fraction: {exc}") from None
     names = ["paper"] if args.quick else args.meshes.split(",")
     unknown = sorted(set(names) - set(MESHES))
     if unknown:

@@ -58,6 +58,15 @@ INITIAL_ASSIGNMENTS = ("random", "elastic", "current")
 PREDICTORS = ("path", "none")
 
 
+def checked_moved_fraction(phi: float) -> float:
+    """``phi`` as a float if it is a volume fraction in [0, 1) (``DDSolver(moved_fraction=)``),
+    otherwise a ValueError."""
+    phi = float(phi)
+    if not 0.0 <= phi < 1.0:
+        raise ValueError(f"moved_fraction must be in [0, 1), got {phi:g}")
+    return phi
+
+
 class ConvergenceWarning(UserWarning):
     """The staggered iteration reached its iteration limit before the assignment settled."""
 
@@ -175,8 +184,6 @@ class DDSolver:
         if shift is not None and update != "accelerated":
             raise ValueError(f"shift={shift} is the factor of the accelerated update; the {update!r} update searches "
                              "from z itself: leave shift unset or use update='accelerated'")
-        if not 0.0 <= moved_fraction < 1.0:
-            raise ValueError(f"moved_fraction must be in [0, 1), got {moved_fraction}")
         if int(restarts) != restarts or restarts < 1:
             raise ValueError(f"restarts must be an integer >= 1, got {restarts}")
         self.problem = problem
@@ -186,7 +193,7 @@ class DDSolver:
         self.update = update
         self.restarts = int(restarts)
         self.predictor = predictor
-        self.moved_fraction = float(moved_fraction)
+        self.moved_fraction = checked_moved_fraction(moved_fraction)
         pts = problem.points
         self.comm: MPI.Comm = pts.comm
         self.state: MaterialStates | None = None

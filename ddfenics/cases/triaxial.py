@@ -43,6 +43,7 @@ from ..run import run_dd
 from ..sampling.analysis import FILENAME as ANALYSIS_FILE, Analysis
 from ..sampling.experiments import control_mask
 from ..sampling.orchestrator import AdaptiveSampling
+from ..solver import checked_moved_fraction
 from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, localisation_ratio, macroscopic_response, rigid_body_pins
 
 #: region name -> cell tag of the band mesh (:mod:`meshes.tags`)
@@ -56,10 +57,10 @@ def add_solver_options(parser: argparse.ArgumentParser) -> None:
     """The triaxial workflows' options of the DD solver beyond the update: ``--moved-fraction``
     (:attr:`TriaxialCase.moved_fraction`)."""
     def fraction(text: str) -> float:
-        value = float(text)
-        if not 0.0 <= value < 1.0:
-            raise argparse.ArgumentTypeError(f"must be a volume fraction in [0, 1), got {text}")
-        return value
+        try:
+            return checked_moved_fraction(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
 
     parser.add_argument("--moved-fraction", type=fraction, default=ADDED_OPTIONS["moved_fraction"], metavar="PHI",
                         help="a DD step ends when the points that still move hold at most this volume fraction "
@@ -146,8 +147,7 @@ class TriaxialCase:
     moved_fraction: float = 0.0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.moved_fraction < 1.0:   # here, not at the first DD run after the initial data
-            raise ValueError(f"moved_fraction must be in [0, 1), got {self.moved_fraction}")
+        checked_moved_fraction(self.moved_fraction)   # here, not at the first DD run after the initial data
         unknown = set(self.region_names) - set(REGION_TAGS)
         if unknown or not self.region_names:
             raise ValueError(f"regions must be among {sorted(REGION_TAGS)}, got {self.region_names}")
