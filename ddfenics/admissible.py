@@ -336,15 +336,11 @@ class AdmissibleProjection(DataProjection):
         # 8 x 2 ncomp bytes per data point, 9.6 MB for 1e5 points in 3D (history data sets are
         # small: every point stands for a step of a response path)
         self._z = [z[0:len(z)] for z in self._z]
-        #: the committed material states (the initial state until the first advance)
-        self.current = self.from_index(self._checked_index(initial_state))
+        self._commit(self.from_index(self._checked_index(initial_state)))
         #: counters of the last projection: candidate rounds, widened and capped points
         self.stats = {"rounds": 0, "widened": 0, "capped": 0}
         #: per (region, query): the candidate lists of the interpolated search (screening)
         self._lists: dict[tuple[int, int], CandidateLists] = {}
-        #: (committed states, their free energy and dissipation (M,) each), made when first read
-        self._committed_energies: tuple[MaterialStates | None, tuple[np.ndarray | None, np.ndarray | None]] = (
-            None, (None, None))
 
     # ------------------------------------------------------------------ states and paths
     def _key_of(self, region: Region) -> StateKey:
@@ -387,15 +383,12 @@ class AdmissibleProjection(DataProjection):
         _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights), np.ascontiguousarray(cand),
                         ds.path_id, ds.step, self._group[r], shared, keys, first_step, n_paths, out)
 
-    def _reachable(self, r: int, committed: MaterialStates, sel: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    def _reachable(self, r: int, sel: np.ndarray, cand: np.ndarray) -> np.ndarray:
         """(n, k) admissibility of candidate data points ``cand`` from the committed states of
         the points ``sel`` of region ``r`` (eq. 17, and the paths through their support)."""
-        ds = self.regions[r].dataset
-        if self._committed_energies[0] is not committed:   # once per load step, not per search round
-            self._committed_energies = (committed, self.energies(committed))
-        A, D = self._committed_energies[1]
-        ok = self.rule.admissible_candidates(committed.eps[sel], committed.sig[sel], A[sel], D[sel], ds, cand,
-                                             self._s0[r])
+        committed, (A, D) = self.current, self._current_energies
+        ok = self.rule.admissible_candidates(committed.eps[sel], committed.sig[sel], A[sel], D[sel],
+                                             self.regions[r].dataset, cand, self._s0[r])
         if self.rule.follow_paths:
             self._on_paths_of_support(r, committed.neighbours[sel], committed.weights[sel], cand, ok)
         return ok
@@ -404,10 +397,17 @@ class AdmissibleProjection(DataProjection):
     def advance(self, states: MaterialStates) -> None:
         """Commit the material states of a converged load step as the current states (the
         admissible set changes: the candidate lists are dropped)."""
-        self.current = MaterialStates(states.neighbours.copy(), states.weights.copy(), states.eps.copy(),
-                                      states.sig.copy())
+        self._commit(MaterialStates(states.neighbours.copy(), states.weights.copy(), states.eps.copy(),
+                                    states.sig.copy()))
         for lists in self._lists.values():
             lists.clear()
+
+    def _commit(self, states: MaterialStates) -> None:
+        """Make ``states`` the committed ones, with their free energy and dissipation (read by
+        every search round of the next load step)."""
+        #: the committed material states (the initial state until the first advance)
+        self.current = states
+        self._current_energies = self.energies(states)
 
     def successor(self, index: np.ndarray) -> np.ndarray:
         """The next state on each point's own data path (the same state at a path's end)."""
@@ -463,7 +463,7 @@ class AdmissibleProjection(DataProjection):
               distance: Callable[[], float]) -> np.ndarray:
         if self.interpolation is None:
             return self.changed(new.index, old.index)
-        return moved_beyond(self.regions, self._members, new, old, self.interpolation.radius(scale, distance))
+        return moved_beyond(self._metric_rows, new, old, self.interpolation.radius(scale, distance))
 
     def project(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None = None,
                 warm_start: bool = True) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
@@ -477,11 +477,11 @@ class AdmissibleProjection(DataProjection):
         return self._nearest_combination(eps, sig, self.current if current is None else current)
 
     # ------------------------------------------------------------------ the widening candidate search
-    def _widening_search(self, r: int, committed: MaterialStates, sel: np.ndarray, z: np.ndarray, k: int,
+    def _widening_search(self, r: int, sel: np.ndarray, z: np.ndarray, k: int,
                          take: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
                          bound: np.ndarray | None = None) -> np.ndarray:
         """The k nearest data points of the queries ``z`` of the points ``sel`` of region ``r``
-        (nearer than ``bound``, if given), with their admissibility from ``committed``, handed
+        (nearer than ``bound``, if given), with their admissibility from the committed states, handed
         to ``take(todo, d, i, adm)`` (rows ``todo`` of ``sel``; distances, data indices and
         valid-and-admissible masks, (n, k)), which consumes them and returns the rows that
         need more candidates. Those rows are searched again with 4k candidates, up to
@@ -497,7 +497,7 @@ class AdmissibleProjection(DataProjection):
             d, i = d.reshape(todo.size, -1), i.reshape(todo.size, -1)
             valid = (i < N) if b is None else (i < N) & (d <= b[:, None])
             ic = np.minimum(i, N - 1)
-            adm = self._reachable(r, committed, sel[todo], ic) & valid
+            adm = self._reachable(r, sel[todo], ic) & valid
             more = take(todo, d, ic, adm) & valid[:, -1] & (k < n_distinct)   # nearer candidates may remain unseen
             if k >= self.k_max:
                 capped += int(more.sum())
@@ -556,7 +556,7 @@ class AdmissibleProjection(DataProjection):
                 idx[sel[todo[rows]]] = ic[rows, pick]
                 dist[sel[todo[rows]]] = d[rows, pick]
                 return ~has
-            counts += self._widening_search(r, self.current, sel, z, min(self.k0, n_distinct), take, bound)
+            counts += self._widening_search(r, sel, z, min(self.k0, n_distinct), take, bound)
         self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist()))
         return idx, dist, tie_move
 
@@ -606,7 +606,7 @@ class AdmissibleProjection(DataProjection):
                 reach = np.full(rows.size, first) if lists is None else np.maximum(lists.reach[rows], first)
                 for kk in np.unique(reach):
                     part = np.flatnonzero(reach == kk)
-                    counts += self._widening_search(r, committed, sel[rows[part]], q[rows[part]], int(kk),
+                    counts += self._widening_search(r, sel[rows[part]], q[rows[part]], int(kk),
                                                     functools.partial(take, rows=rows[part]))
             chosen = np.concatenate(found, axis=1)
             # candidates: the iterate's support (the start), the successors of the committed

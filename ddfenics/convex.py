@@ -47,7 +47,7 @@ import numba
 import numpy as np
 
 from .accelerated import checked_shift
-from .metric import shared_metric
+from .metric import Metric
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates
@@ -357,7 +357,7 @@ class LocalConvexProjection(DataProjection):
     def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],
               distance: Callable[[], float]) -> np.ndarray:
         """Points whose state changed by more than the radius of :meth:`LocalConvex.radius`."""
-        return moved_beyond(self.regions, self._members, new, old, self.options.radius(scale, distance))
+        return moved_beyond(self._metric_rows, new, old, self.options.radius(scale, distance))
 
     def project(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None = None,
                 warm_start: bool = True, block: int = 2048) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
@@ -421,14 +421,11 @@ class LocalConvexProjection(DataProjection):
         return cand, w, d, cut
 
 
-def moved_beyond(regions: Sequence[Region], members: Sequence[np.ndarray], new: MaterialStates, old: MaterialStates,
+def moved_beyond(rows: Sequence[tuple[Metric, slice | np.ndarray]], new: MaterialStates, old: MaterialStates,
                  radius: float) -> np.ndarray:
-    """Points whose material state moved farther than ``radius`` in the metric of eq. (8)."""
-    metrics = [reg.metric for reg in regions]
-    shared = shared_metric(metrics)
-    if shared is not None:   # the arrays whole, not gathered region by region
-        return shared.local_distance_sq(new.eps, new.sig, old.eps, old.sig) > radius**2
-    out = np.zeros(new.eps.shape[0], dtype=bool)
-    for m, sel in zip(metrics, members):
+    """Points whose material state moved farther than ``radius`` in the metric of eq. (8);
+    ``rows``: the points of each metric (:func:`~ddfenics.metric.metric_rows`)."""
+    out = np.empty(new.eps.shape[0], dtype=bool)
+    for m, sel in rows:
         out[sel] = m.local_distance_sq(new.eps[sel], new.sig[sel], old.eps[sel], old.sig[sel]) > radius**2
     return out

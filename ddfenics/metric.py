@@ -170,15 +170,9 @@ def metric_rows(metrics: Sequence[Metric], point_region: np.ndarray) -> list[tup
     the points whose region (``point_region`` indexes ``metrics``) has that metric, or
     ``slice(None)`` when one C serves every region (then per-point arrays are used whole, not
     gathered region by region)."""
-    shared = shared_metric(metrics)
-    if shared is not None:
-        return [(shared, slice(None))]
+    if all(np.array_equal(m.C, metrics[0].C) for m in metrics[1:]):
+        return [(metrics[0], slice(None))]
     return [(m, point_region == r) for r, m in enumerate(metrics)]
-
-
-def shared_metric(metrics: Sequence[Metric]) -> Metric | None:
-    """The metric of every region if they all have the same C, else None."""
-    return metrics[0] if all(np.array_equal(m.C, metrics[0].C) for m in metrics[1:]) else None
 
 
 def _spd_power(A: np.ndarray, p: float) -> np.ndarray:

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dataset import MaterialDataSet
-from .metric import Metric
+from .metric import Metric, metric_rows
 from .search import BLOCK_ROWS, DEFAULT_BACKEND, build_index, nearest
 from .states import MaterialStates, StateKey, same_state_radius
 
@@ -165,6 +165,8 @@ class DataProjection:
         self.point_region = np.asarray(point_region)
         self.ncomp = self.regions[0].metric.ncomp
         self._members = [np.flatnonzero(self.point_region == r) for r in range(len(self.regions))]
+        #: the points of each metric (:func:`~ddfenics.metric.metric_rows`), for the moved states
+        self._metric_rows = metric_rows([r.metric for r in self.regions], self.point_region)
         #: per region: the whitened data points (eq. 8 Euclidean), made row by row when read
         self._z = [RowView(self._whitener(r), len(r.dataset), 2 * self.ncomp) for r in self.regions]
         self._state_key = [self._key_of(r) for r in self.regions]
