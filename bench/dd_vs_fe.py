@@ -61,7 +61,7 @@ from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
 from ddfenics.metric import Metric
-from ddfenics.convex import history_interpolation
+from ddfenics.convex import LocalConvex, history_interpolation
 from ddfenics.jit import compile_kernels
 from ddfenics.reference import relative_l2_displacement_error, relative_l2_point_error
 from ddfenics.cases.triaxial import TriaxialCase
@@ -160,7 +160,8 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         label = f"{update} a={solver.shift:g}" if update == "accelerated" else update
         print(f"  DD N={row['N']:7d} {label:>17s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s"
               f"{_of(dd_times)} ({its} iterations), DD/FE = {row['ratio_dd_over_fe']:.2f}"
-              f"{'' if repeat < 2 else ' (median of ' + ', '.join(f'{x:.2f}' for x in pairs) + ')'}, stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
+              f"{'' if repeat < 2 else ' (median of ' + ', '.join(f'{x:.2f}' for x in pairs) + ')'}, "
+              f"stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
               f"search {row['timings']['search']:.2f} s, solves {row['timings']['solve']:.2f} s", flush=True)
     return out
 
@@ -204,12 +205,12 @@ def main() -> None:
         raise SystemExit(f"--repeat must be >= 1, got {args.repeat}")
     if not args.metric_scale > 0:
         raise SystemExit(f"--metric-scale must be > 0, got {args.metric_scale}")
-    if not 0.0 <= args.distance_fraction < np.inf:
-        raise SystemExit(f"--distance-fraction must be finite and >= 0, got {args.distance_fraction}")
-    try:
-        checked_moved_fraction(args.moved_fraction)
-    except ValueError as exc:
-        raise SystemExit(f"--moved-fraction: {exc}") from None
+    for option, check in (("--distance-fraction", lambda: LocalConvex(2, distance_fraction=args.distance_fraction)),
+                          ("--moved-fraction", lambda: checked_moved_fraction(args.moved_fraction))):
+        try:   # the library's own checks, before the first FE run
+            check()
+        except ValueError as exc:
+            raise SystemExit(f"{option}: {exc}") from None
     names = ["paper"] if args.quick else args.meshes.split(",")
     unknown = sorted(set(names) - set(MESHES))
     if unknown:
