@@ -13,19 +13,24 @@ import numpy as np
 import numpy.typing as npt
 
 from ..dataset import MaterialDataSet
-from .drucker_prager import DruckerPrager
+from .driver import MaterialModel
 
 #: relative amplitude of the perturbed copies that complete a data set beyond the given paths
 PERTURBATION = 0.1
 
 
-def strain_path_data(model: DruckerPrager, strain_paths: npt.ArrayLike, initial_stress: npt.ArrayLike,
+def strain_path_data(model: MaterialModel, strain_paths: npt.ArrayLike, initial_stress: npt.ArrayLike,
                      n_target: int, *, seed: int = 0) -> MaterialDataSet:
     """The responses of ``model`` along strain histories, as a data set of about
     ``n_target`` points in paths.
 
     Parameters
     ----------
+    model : any vectorised material-point model of the driver's protocol
+        (:class:`~ddfenics.materials.driver.MaterialModel`, e.g.
+        :class:`~ddfenics.materials.drucker_prager.DruckerPrager` or
+        :class:`~ddfenics.materials.j2.J2Plasticity`) whose states carry strain, stress,
+        free_energy and dissipation; all paths are updated together, one point per path.
     strain_paths : (paths, steps, ncomp) strain histories relative to the initial state
         (Mandel notation); step 0 of every response is the initial state itself.
     initial_stress : the stress of the initial (consolidated) state.
