@@ -150,8 +150,8 @@ def simplex_least_squares(A: np.ndarray, valid: np.ndarray | None = None, start:
 
 
 def simplex_combination(points: np.ndarray, cand: np.ndarray, z: np.ndarray, valid: np.ndarray | None = None,
-                        start: np.ndarray | None = None, max_rounds: int | None = None
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        start: np.ndarray | None = None, max_rounds: int | None = None, *,
+                        floor: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Batched min_w |sum_i w_i y_i - z|^2 over the simplex (w >= 0, sum w = 1), y_i =
     ``points[cand[., i]]``: the nearest point to each z of the hull of its candidates.
 
@@ -165,6 +165,11 @@ def simplex_combination(points: np.ndarray, cand: np.ndarray, z: np.ndarray, val
         valid); default all weight on column 0 (which must then be valid).
     max_rounds : active-set rounds (default 4 m); rows unfinished then keep their feasible,
         slightly suboptimal weights.
+    floor : (M, m) coefficients c_i of one more linear constraint, sum_i w_i c_i >= 0 (e.g.
+        c_i = D_i - D_n: the combination dissipates no less than the committed state, the
+        second law of eq. 17 for an interpolated state). A start that violates it is replaced
+        by the valid candidate of largest c_i; a row whose c_i are all negative is solved
+        without it. Default: none.
 
     Returns (w (M, m), unfinished (M,) bool). One compiled loop over the rows
     (:func:`_simplex_rows`).
@@ -176,8 +181,9 @@ def simplex_combination(points: np.ndarray, cand: np.ndarray, z: np.ndarray, val
     if z.shape != (M, points.shape[1]):
         raise ValueError(f"simplex_combination: z must be ({M}, {points.shape[1]}), got {z.shape}")
     valid = np.ones((M, m), dtype=bool) if valid is None else np.ascontiguousarray(valid, dtype=bool)
-    if valid.shape != (M, m) or (start is not None and np.shape(start) != (M, m)):
-        raise ValueError(f"simplex_combination: valid and start must be ({M}, {m}) like the candidates")
+    if valid.shape != (M, m) or (start is not None and np.shape(start) != (M, m)) or \
+            (floor is not None and np.shape(floor) != (M, m)):
+        raise ValueError(f"simplex_combination: valid, start and floor must be ({M}, {m}) like the candidates")
     if start is None:
         if M and not valid[:, 0].all():
             raise ValueError("simplex_combination: without a start, column 0 of every problem must be valid")
@@ -190,40 +196,48 @@ def simplex_combination(points: np.ndarray, cand: np.ndarray, z: np.ndarray, val
     rounds = 4 * m if max_rounds is None else int(max_rounds)
     w = np.zeros((M, m))
     unfinished = np.zeros(M, dtype=bool)
+    coef = np.zeros((0, 0)) if floor is None else np.ascontiguousarray(floor, dtype=float)
     if M:
         _simplex_rows(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(cand, dtype=np.int64),
-                      np.ascontiguousarray(z, dtype=float), valid, np.ascontiguousarray(start, dtype=float), rounds,
-                      w, unfinished)
+                      np.ascontiguousarray(z, dtype=float), valid, np.ascontiguousarray(start, dtype=float), coef,
+                      rounds, w, unfinished)
     return w, unfinished
 
 
 @numba.njit(cache=True, nogil=True)
-def _simplex_rows(points, cand, z, valid, start, max_rounds, w_out, unfinished):  # pragma: no cover (compiled)
-    """Lawson-Hanson on the simplex, row by row (see :func:`simplex_combination`).
+def _simplex_rows(points, cand, z, valid, start, coef, max_rounds, w_out, unfinished):  # pragma: no cover (compiled)
+    """A primal active-set method on the simplex, row by row (see :func:`simplex_combination`):
+    Lawson-Hanson, with the optional constraint c . w >= 0 (``coef`` (M, m), or empty).
 
     Per row, on its valid columns only, a_i = y_i - z: G = (a_i . a_j) with a ridge of 1e-10
     max G_ii (it keeps G_FF invertible when candidates are affinely dependent) and the
-    multiplier tolerance 1e-12 max G_ii. Each round solves the equality-constrained problem
-    on the free set F (G_FF p = 1, v = p / sum p). If v has a weight <= 0 on F, step from w
-    towards v until the first weight reaches zero and drop it from F; otherwise accept v and
-    free the column of most negative multiplier (G v)_i - v . G v, if below -tolerance;
-    none: done."""
+    multiplier tolerance 1e-12 max G_ii. Each round solves the equality-constrained problem on
+    the free set F: min x.G x with 1.x = 1, and c.x = 0 while that constraint is active
+    (2 G x = l1 1 + lc c: x = (l1 G^-1 1 + lc G^-1 c) / 2, a 2 x 2 system for l1, lc). If x has a
+    weight <= 0 on F, or leaves c . x < 0 while the constraint is inactive, step from w towards x
+    until the first such bound is reached and make it active; otherwise accept x and release
+    the most negative multiplier: the column of most negative (G x)_i - (l1 + lc c_i) / 2, or
+    the constraint if lc < 0; none below -tolerance: done."""
     M, m = cand.shape
     d = points.shape[1]
+    constrained = coef.shape[0] > 0
     cols = np.empty(m, dtype=np.int64)
     diff = np.empty((m, d))
     G = np.empty((m, m))
     w = np.empty(m)
-    v = np.empty(m)
+    x = np.zeros(m)
+    c = np.zeros(m)
     free = np.empty(m, dtype=np.bool_)
     idx = np.empty(m, dtype=np.int64)
     L = np.empty((m, m))
-    p = np.empty(m)
+    u = np.empty(m)
+    v = np.empty(m)
+    rhs = np.empty(m)
     for row in range(M):
         n = 0
-        for c in range(m):
-            if valid[row, c]:
-                cols[n] = c
+        for col in range(m):
+            if valid[row, col]:
+                cols[n] = col
                 n += 1
         if n == 0:
             continue
@@ -245,6 +259,25 @@ def _simplex_rows(points, cand, z, valid, start, max_rounds, w_out, unfinished):
         for i in range(n):
             w[i] = start[row, cols[i]]
             free[i] = w[i] > 0.0
+        use_c = constrained
+        c_abs = 0.0
+        if use_c:
+            cw, j_max = 0.0, 0
+            for i in range(n):
+                c[i] = coef[row, cols[i]]
+                cw += c[i] * w[i]
+                c_abs = max(c_abs, abs(c[i]))
+                if c[i] > c[j_max]:
+                    j_max = i
+            if c[j_max] < 0.0:
+                use_c = False       # no feasible combination: solved without the constraint
+            elif cw < 0.0:          # an infeasible start: the vertex of largest c
+                for i in range(n):
+                    w[i] = 0.0
+                    free[i] = False
+                w[j_max] = 1.0
+                free[j_max] = True
+        active = False
         finished = False
         for _ in range(max_rounds):
             nf = 0
@@ -252,46 +285,75 @@ def _simplex_rows(points, cand, z, valid, start, max_rounds, w_out, unfinished):
                 if free[i]:
                     idx[nf] = i
                     nf += 1
-            _solve_ones(G, idx, nf, L, p)
-            total = 0.0
+            _cholesky(G, idx, nf, L)
             for a in range(nf):
-                total += p[a]
-            v[:n] = 0.0
+                rhs[a] = 1.0
+            _solve(L, nf, rhs, u)
+            s11 = 0.0
             for a in range(nf):
-                v[idx[a]] = p[a] / total
+                s11 += u[a]
+            l1, lc = 2.0 / s11, 0.0
+            if active:
+                for a in range(nf):
+                    rhs[a] = c[idx[a]]
+                _solve(L, nf, rhs, v)
+                s12, s22 = 0.0, 0.0
+                for a in range(nf):
+                    s12 += v[a]
+                    s22 += c[idx[a]] * v[a]
+                det = s11 * s22 - s12 * s12
+                if det > 1e-12 * s11 * abs(s22):
+                    l1, lc = 2.0 * s22 / det, -2.0 * s12 / det
+                else:               # c constant on F: c . x = c_F >= 0 holds by itself
+                    active = False
+            x[:n] = 0.0
+            for a in range(nf):
+                x[idx[a]] = 0.5 * (l1 * u[a] + (lc * v[a] if active else 0.0))
+            # the first bound (a weight, or c . x >= 0) met on the way from w to x
             alpha = 1.0
             back = False
+            by_c = False
             for i in range(n):
-                if free[i] and v[i] <= 0.0:
+                if free[i] and x[i] <= 0.0:
                     back = True
-                    alpha = min(alpha, w[i] / max(w[i] - v[i], 1e-300))
+                    alpha = min(alpha, w[i] / max(w[i] - x[i], 1e-300))
+            if use_c and not active:
+                cx, cw = 0.0, 0.0
+                for i in range(n):
+                    cx += c[i] * x[i]
+                    cw += c[i] * w[i]
+                if cx < 0.0:
+                    ratio = max(cw, 0.0) / max(cw - cx, 1e-300)
+                    if not back or ratio < alpha:
+                        by_c = True
+                        alpha = ratio
+                    back = True
             if back:
                 for i in range(n):
                     if not free[i]:
                         w[i] = 0.0
-                    elif v[i] <= 0.0 and w[i] / max(w[i] - v[i], 1e-300) <= alpha * (1.0 + 1e-12):
+                    elif not by_c and x[i] <= 0.0 and w[i] / max(w[i] - x[i], 1e-300) <= alpha * (1.0 + 1e-12):
                         w[i] = 0.0
                         free[i] = False
                     else:
-                        w[i] = max(w[i] + alpha * (v[i] - w[i]), 0.0)
+                        w[i] = max(w[i] + alpha * (x[i] - w[i]), 0.0)
+                if by_c:
+                    active = True
                 continue
-            w[:n] = v[:n]
-            wgw = 0.0
+            w[:n] = x[:n]
             best, j_best = np.inf, -1
-            for i in range(n):
-                if free[i]:
-                    gi = 0.0
-                    for a in range(nf):
-                        gi += G[i, idx[a]] * v[idx[a]]
-                    wgw += v[i] * gi
             for i in range(n):
                 if not free[i]:
                     gi = 0.0
                     for a in range(nf):
-                        gi += G[i, idx[a]] * v[idx[a]]
+                        gi += G[i, idx[a]] * x[idx[a]]
+                    gi -= 0.5 * (l1 + lc * c[i])
                     if gi < best:
                         best, j_best = gi, i
-            if j_best >= 0 and best - wgw < -tol:
+            if active and 0.5 * lc * c_abs < min(best, -tol):
+                active = False
+                continue
+            if j_best >= 0 and best < -tol:
                 free[j_best] = True
                 continue
             finished = True
@@ -305,10 +367,10 @@ def _simplex_rows(points, cand, z, valid, start, max_rounds, w_out, unfinished):
 
 
 @numba.njit(cache=True, nogil=True)
-def _solve_ones(G, idx, nf, L, p):  # pragma: no cover (compiled)
-    """p = G_FF^{-1} 1 with F = idx[:nf], by Cholesky. G_FF is a Gram matrix plus the ridge
-    r = 1e-10 max G_ii, so its pivots are at least r less a round-off of about nf 1e-16
-    max G_ii; a pivot is kept at least 5e-11 max_F G_ii (<= r / 2) all the same."""
+def _cholesky(G, idx, nf, L):  # pragma: no cover (compiled)
+    """L L^T = G_FF with F = idx[:nf]. G_FF is a Gram matrix plus the ridge r = 1e-10 max G_ii,
+    so its pivots are at least r less a round-off of about nf 1e-16 max G_ii; a pivot is kept
+    at least 5e-11 max_F G_ii (<= r / 2) all the same."""
     floor = 0.0
     for a in range(nf):
         floor = max(floor, G[idx[a], idx[a]])
@@ -322,16 +384,21 @@ def _solve_ones(G, idx, nf, L, p):  # pragma: no cover (compiled)
                 L[a, a] = np.sqrt(max(s, floor, 1e-300))
             else:
                 L[a, b] = s / L[b, b]
-    for a in range(nf):   # L y = 1, then L^T p = y
-        s = 1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve(L, nf, rhs, out):  # pragma: no cover (compiled)
+    """out[:nf] = (L L^T)^-1 rhs[:nf] (:func:`_cholesky`): L y = rhs, then L^T out = y."""
+    for a in range(nf):
+        s = rhs[a]
         for c in range(a):
-            s -= L[a, c] * p[c]
-        p[a] = s / L[a, a]
+            s -= L[a, c] * out[c]
+        out[a] = s / L[a, a]
     for a in range(nf - 1, -1, -1):
-        s = p[a]
+        s = out[a]
         for c in range(a + 1, nf):
-            s -= L[c, a] * p[c]
-        p[a] = s / L[a, a]
+            s -= L[c, a] * out[c]
+        out[a] = s / L[a, a]
 
 
 class LocalConvexProjection(DataProjection):

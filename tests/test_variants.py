@@ -328,7 +328,7 @@ loops = [o for m in ("convex", "candidates", "admissible")
          if isinstance(o, numba.core.registry.CPUDispatcher)]
 called = {"_simplex_rows", "_recall_rows", "_keep_rows", "_admissible_rows", "_path_followers",
           "_first_admissible", "_hull_candidates", "_heaviest"}                    # from Python
-inner = {"_solve_ones"}                                                             # from those only
+inner = {"_cholesky", "_solve"}                                                           # from those only
 assert {o.__name__ for o in loops} == called | inner, [o.__name__ for o in loops]  # new loop: add it
 missed = [o.__name__ for o in loops if o.__name__ in called and not o.signatures]
 assert not missed, missed
