@@ -95,7 +95,7 @@ from .candidates import CandidateLists
 from .convex import LocalConvex, moved_beyond, simplex_combination
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
-from .states import MaterialStates, StateKey
+from .states import MaterialStates, StateKey, same_state_radius
 
 ADMISSIBILITY_MODES = ("balance", "second_law")
 ENERGY_SCALES = ("state", "transition")
@@ -165,20 +165,24 @@ class Admissibility:
             np.arange(n).reshape(n, 1))
 
     def admissible_candidates(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
-                              dataset, cand: np.ndarray, s0: float) -> np.ndarray:
+                              dataset, cand: np.ndarray, s0: float, *, combined: bool = False) -> np.ndarray:
         """(n, k) :meth:`admissible` of the data points ``cand`` (n, k) of ``dataset`` from
         the current states (eps_n, sig_n (n, ncomp); A_n, D_n (n,)), without gathering the
-        candidates' states."""
+        candidates' states. ``combined``: the candidates of a convex combination, whose own
+        dissipation is held to D >= D_n (:func:`ddfenics.convex.simplex_combination`'s
+        ``floor``); a candidate may then fall short of D_n by tau_E s, the balance's tolerance,
+        instead of tau_D s (the committed D of an interpolated state carries the interpolation
+        error of its support)."""
         if cand.size and (cand.min() < 0 or cand.max() >= len(dataset)):
             raise ValueError(f"admissible_candidates: candidates must index the {len(dataset)} data points, "
                              f"got indices {cand.min()} ... {cand.max()}")
         if cand.size and not (eps_n.shape[0] == sig_n.shape[0] == len(A_n) == len(D_n) == cand.shape[0]):
             raise ValueError("admissible_candidates: one current state per row of the candidates")
         return self._decide(eps_n, sig_n, A_n, D_n, dataset.strain, dataset.stress, dataset.free_energy,
-                            dataset.dissipation, cand, s0)
+                            dataset.dissipation, cand, s0, combined=combined)
 
     def _decide(self, eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand: np.ndarray, s0: float,
-                residual: np.ndarray | None = None) -> np.ndarray:
+                residual: np.ndarray | None = None, *, combined: bool = False) -> np.ndarray:
         """(n, k): the rule for the transitions from row i of the current states to the
         candidate rows ``cand[i]`` of (strain, stress, A, D) (:func:`_admissible_rows`), and
         their r / s into ``residual`` (n, k) if given."""
@@ -186,6 +190,7 @@ class Admissibility:
         if cand.size:
             c = (np.ascontiguousarray(x, dtype=float) for x in (eps_n, sig_n, A_n, D_n, strain, stress, A, D))
             _admissible_rows(*c, np.ascontiguousarray(cand, dtype=np.int64), float(s0), self.energy_tolerance,
+                             max(self.dissipation_tolerance, self.energy_tolerance) if combined else
                              self.dissipation_tolerance, self.mode == "balance", self.scale == "state", out,
                              np.empty((0, 0)) if residual is None else residual)
         return out
@@ -226,12 +231,13 @@ def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau
 
 
 @numba.njit(cache=True, nogil=True)
-def _path_followers(support, weights, cand, path_id, step, group, shared, keys, first_step, n_paths,
-                    out):  # pragma: no cover (compiled)
+def _path_followers(support, weights, cand, path_id, step, window, group, shared, keys, first_step, last_step,
+                    n_paths, out):  # pragma: no cover (compiled)
     """:meth:`AdmissibleProjection._on_paths_of_support`, point by point: candidate j follows
-    support point c if it has c's path and no earlier step, or, where c's state is shared, if
-    j's path passes through that state (``keys``: sorted group * n_paths + path) at a step no
-    later than j's."""
+    support point c if it has c's path at a step from c's up to the end of c's window
+    (``window``: :func:`_window_ends`), or, where c's state is shared, if j's path passes
+    through that state (``keys``: sorted group * n_paths + path) at a step no later than j's and
+    j lies within the window of that passage (``first_step`` ... ``last_step``)."""
     n, k = cand.shape
     for row in range(n):
         for col in range(support.shape[1]):
@@ -243,12 +249,12 @@ def _path_followers(support, weights, cand, path_id, step, group, shared, keys, 
                 if out[row, t]:
                     continue
                 j = cand[row, t]
-                if path_id[j] == path_id[c] and step[j] >= step[c]:
+                if path_id[j] == path_id[c] and step[c] <= step[j] <= window[c]:
                     out[row, t] = True
                 elif through:
                     key = group[c] * n_paths + path_id[j]
                     pos = min(np.searchsorted(keys, key), keys.size - 1)
-                    out[row, t] = keys[pos] == key and step[j] >= first_step[pos]
+                    out[row, t] = keys[pos] == key and first_step[pos] <= step[j] <= last_step[pos]
 
 
 def _successors(ds) -> np.ndarray:
@@ -260,29 +266,90 @@ def _successors(ds) -> np.ndarray:
     return nxt
 
 
+def _window_ends(ds, C: np.ndarray) -> np.ndarray:
+    """For every data point, the last step of its path that the material reaches from it
+    without a reversal of the loading: the end of the monotone stretch that the path's next
+    increment starts (its own step at a path's end).
+
+    Increment k of a path is eps_k - eps_{k-1}; increment k reverses the loading when
+    (eps_k - eps_{k-1}) . C (eps_{k-1} - eps_{k-2}) < 0 (the metric's energy product). From
+    step s the path continues with increment s + 1 up to the state before the next reversing
+    increment: the states of an unloading that follows are reachable from the peak, those of
+    the reloading after it are not (they lie beyond a closed or open loop of the path).
+    """
+    order = np.lexsort((ds.step, ds.path_id))
+    pid = ds.path_id[order]
+    inc = np.diff(ds.strain[order], axis=0)                      # increment ending at row i + 1
+    within = pid[1:] == pid[:-1]                                 # rows i, i + 1 on one path
+    turn = np.zeros(len(order), dtype=bool)                      # the increment into row i reverses
+    if len(order) > 2:
+        prod = np.einsum("ij,jk,ik->i", inc[1:], C, inc[:-1])
+        turn[2:] = within[1:] & within[:-1] & (prod < 0)
+    # stretch id of the increment into every row: a new one at every path start and reversal
+    sid = np.cumsum(np.concatenate([[True], ~within]) | turn) - 1
+    last = np.zeros(sid[-1] + 1 if len(order) else 0, dtype=np.int64)
+    np.maximum.at(last, sid, np.arange(len(order)))
+    end_row = np.arange(len(order))
+    nxt = np.flatnonzero(within)                                # rows followed by a row of their path
+    end_row[nxt] = last[sid[nxt + 1]]
+    out = np.empty(len(ds), dtype=np.int64)
+    out[order] = ds.step[order][end_row]
+    return out
+
+
+#: data points of one path whose states agree within this fraction of the RMS state-key norm
+#: (:mod:`ddfenics.states`) and whose dissipation is the same are two visits of one state (the
+#: peak before and after a closed elastic loop): :meth:`AdmissibleProjection.advance` labels a
+#: state with the visit that continues its own history
+VISIT_TOLERANCE = 1e-6
+
+
+def _revisits(ds, key, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (a, b), both ways and sorted by a, of data points of the same path whose state
+    keys lie within ``radius`` and whose dissipation agrees (to 1e-12 of the largest): the
+    visits of one state by one path. Found by one k-d tree over the keys with the path id as
+    an extra coordinate that keeps the paths apart."""
+    n = len(ds)
+    if n < 2 or radius <= 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    k = np.column_stack([key[0:n], ds.path_id * (4.0 * radius)])
+    pairs = cKDTree(k).query_pairs(radius, output_type="ndarray")
+    if pairs.size:
+        a, b = pairs[:, 0], pairs[:, 1]
+        keep = (ds.path_id[a] == ds.path_id[b]) & (np.abs(ds.dissipation[a] - ds.dissipation[b])
+                                                   <= 1e-12 * max(np.abs(ds.dissipation).max(), 1e-300))
+        pairs = pairs[keep]
+    a = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
+    b = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
+    order = np.argsort(a, kind="stable")
+    return a[order], b[order]
+
+
 class _PathEntries(NamedTuple):
     """Where the paths of a data set pass through states that several data points share."""
 
     keys: np.ndarray        #: sorted ``group * n_paths + path_id`` of every (shared state, path)
     first_step: np.ndarray  #: the first step of that path at that state
+    last_step: np.ndarray   #: the end of the window of that first passage (:func:`_window_ends`)
     n_paths: int            #: the number of paths
     shared: np.ndarray      #: per data point, whether its state is shared
 
 
-def _path_entries(ds, group: np.ndarray) -> _PathEntries:
+def _path_entries(ds, group: np.ndarray, window: np.ndarray) -> _PathEntries:
     """The :class:`_PathEntries` of data set ``ds`` whose data points have the state groups
-    ``group`` (the first data point of the same state)."""
+    ``group`` (the first data point of the same state) and the windows ``window``."""
     n_paths = int(ds.path_id.max()) + 1 if len(ds) else 1
     _, inverse, counts = np.unique(group, return_inverse=True, return_counts=True)
     shared = counts[inverse] > 1
     multi = np.flatnonzero(shared)
     if multi.size == 0:
-        return _PathEntries(np.zeros(0, np.int64), np.zeros(0, np.int64), n_paths, shared)
+        none = np.zeros(0, np.int64)
+        return _PathEntries(none, none, none, n_paths, shared)
     key = group[multi] * n_paths + ds.path_id[multi]
     order = np.lexsort((ds.step[multi], key))
-    key, step = key[order], ds.step[multi][order]
+    key, step, end = key[order], ds.step[multi][order], window[multi][order]
     first = np.concatenate([[True], key[1:] != key[:-1]])
-    return _PathEntries(key[first], step[first], n_paths, shared)
+    return _PathEntries(key[first], step[first], end[first], n_paths, shared)
 
 
 class AdmissibleProjection(DataProjection):
@@ -328,7 +395,12 @@ class AdmissibleProjection(DataProjection):
             raise ValueError(f"lookahead must be >= 0, got {lookahead}")
         self.lookahead = int(lookahead)
         self._next = [_successors(r.dataset) for r in self.regions]
-        self._entries = [_path_entries(r.dataset, g) for r, g in zip(self.regions, self._group)]
+        #: per region and data point: the last step of its path reachable without a reversal
+        self._window = [_window_ends(r.dataset, r.metric.C) for r in self.regions]
+        self._entries = [_path_entries(r.dataset, g, w) for r, g, w in zip(self.regions, self._group, self._window)]
+        #: per region: the revisits of a state by its path (:func:`_revisits`)
+        self._visits = [_revisits(r.dataset, self._keys(i), same_state_radius(self._keys(i), VISIT_TOLERANCE))
+                        for i, r in enumerate(self.regions)]
         self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), np.abs(r.dataset.dissipation).max(), 1e-300)
                     for r in self.regions]
         # the whitened data points, kept: the search, the candidate lists and the hulls read
@@ -379,16 +451,19 @@ class AdmissibleProjection(DataProjection):
         (e.g. every path starting at the consolidated state). One compiled loop
         (:func:`_path_followers`)."""
         ds = self.regions[r].dataset
-        keys, first_step, n_paths, shared = self._entries[r]
+        keys, first_step, last_step, n_paths, shared = self._entries[r]
         _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights), np.ascontiguousarray(cand),
-                        ds.path_id, ds.step, self._group[r], shared, keys, first_step, n_paths, out)
+                        ds.path_id, ds.step, self._window[r], self._group[r], shared, keys, first_step, last_step,
+                        n_paths, out)
 
-    def _reachable(self, r: int, sel: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    def _reachable(self, r: int, sel: np.ndarray, cand: np.ndarray, combined: bool) -> np.ndarray:
         """(n, k) admissibility of candidate data points ``cand`` from the committed states of
-        the points ``sel`` of region ``r`` (eq. 17, and the paths through their support)."""
+        the points ``sel`` of region ``r`` (eq. 17, and the paths through their support);
+        ``combined``: as candidates of a convex combination
+        (:meth:`Admissibility.admissible_candidates`)."""
         committed, (A, D) = self.current, self._current_energies
         ok = self.rule.admissible_candidates(committed.eps[sel], committed.sig[sel], A[sel], D[sel],
-                                             self.regions[r].dataset, cand, self._s0[r])
+                                             self.regions[r].dataset, cand, self._s0[r], combined=combined)
         if self.rule.follow_paths:
             self._on_paths_of_support(r, committed.neighbours[sel], committed.weights[sel], cand, ok)
         return ok
@@ -396,11 +471,40 @@ class AdmissibleProjection(DataProjection):
     # ------------------------------------------------------------------ the interface
     def advance(self, states: MaterialStates) -> None:
         """Commit the material states of a converged load step as the current states (the
-        admissible set changes: the candidate lists are dropped)."""
-        self._commit(MaterialStates(states.neighbours.copy(), states.weights.copy(), states.eps.copy(),
-                                    states.sig.copy()))
+        admissible set changes: the candidate lists are dropped). A data point of a state that
+        its path visits more than once (the peak before and after a closed elastic loop) is
+        labelled with the visit that continues the committed history (:meth:`_continued`)."""
+        self._commit(MaterialStates(self._continued(states.neighbours, states.weights), states.weights.copy(),
+                                    states.eps.copy(), states.sig.copy()))
         for lists in self._lists.values():
             lists.clear()
+
+    def _continued(self, neighbours: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """``neighbours`` with every data point that has other visits on its path (the same
+        state, :func:`_revisits`) replaced by the visit that continues the committed history:
+        the earliest one at or after the step of a committed support point on that path. The
+        two visits are one state (same strain, stress, A and D); which one a point holds
+        decides its successor (the unloading after the first visit of a peak, the loading on
+        past it after the second) and the window of its path (:func:`_window_ends`)."""
+        out = neighbours.copy()
+        old_nb, old_w = self.current.neighbours, self.current.weights
+        for r, sel in enumerate(self._members):
+            a, b = self._visits[r]
+            if a.size == 0 or sel.size == 0:
+                continue
+            ds = self.regions[r].dataset
+            rows, cols = np.nonzero(np.isin(out[sel], a) & (weights[sel] > 0))
+            for i, c in zip(rows.tolist(), cols.tolist()):
+                j = out[sel[i], c]
+                lo, hi = np.searchsorted(a, [j, j + 1])
+                visits = np.concatenate([[j], b[lo:hi]])
+                mine = old_nb[sel[i]][(old_w[sel[i]] > 0) & (ds.path_id[old_nb[sel[i]]] == ds.path_id[j])]
+                if mine.size == 0:
+                    continue
+                later = visits[ds.step[visits] >= ds.step[mine].min()]
+                if later.size:
+                    out[sel[i], c] = later[np.argmin(ds.step[later])]
+        return out
 
     def _commit(self, states: MaterialStates) -> None:
         """Make ``states`` the committed ones, with their free energy and dissipation (read by
@@ -472,14 +576,24 @@ class AdmissibleProjection(DataProjection):
         points. ``current``: the current iterate (its data points lose ties, and with
         interpolation they are candidates and the start of the weights)."""
         if self.interpolation is None:
-            idx, dist, tie = self._nearest_point(eps, sig, None if current is None else current.index)
-            return self.from_index(idx), dist, tie
+            return self._point_states(eps, sig, current)
         return self._nearest_combination(eps, sig, self.current if current is None else current)
+
+    def _point_states(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None
+                      ) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
+        """The nearest admissible data points as material states (states, distances, tie moves)."""
+        idx, dist, tie = self._nearest_point(eps, sig, None if current is None else current.index)
+        return self.from_index(idx), dist, tie
+
+    def vertices(self) -> "VertexProjection | None":
+        """With interpolated states, the nearest admissible data points of the same admissible
+        sets (:class:`VertexProjection`); None for the nearest-point projection itself."""
+        return None if self.interpolation is None else VertexProjection(self)
 
     # ------------------------------------------------------------------ the widening candidate search
     def _widening_search(self, r: int, sel: np.ndarray, z: np.ndarray, k: int,
                          take: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray],
-                         bound: np.ndarray | None = None) -> np.ndarray:
+                         bound: np.ndarray | None = None, *, combined: bool) -> np.ndarray:
         """The k nearest data points of the queries ``z`` of the points ``sel`` of region ``r``
         (nearer than ``bound``, if given), with their admissibility from the committed states, handed
         to ``take(todo, d, i, adm)`` (rows ``todo`` of ``sel``; distances, data indices and
@@ -497,7 +611,7 @@ class AdmissibleProjection(DataProjection):
             d, i = d.reshape(todo.size, -1), i.reshape(todo.size, -1)
             valid = (i < N) if b is None else (i < N) & (d <= b[:, None])
             ic = np.minimum(i, N - 1)
-            adm = self._reachable(r, sel[todo], ic) & valid
+            adm = self._reachable(r, sel[todo], ic, combined) & valid
             more = take(todo, d, ic, adm) & valid[:, -1] & (k < n_distinct)   # nearer candidates may remain unseen
             if k >= self.k_max:
                 capped += int(more.sum())
@@ -525,9 +639,11 @@ class AdmissibleProjection(DataProjection):
             # staying, or moving on along the own path: always admissible; the nearest of these
             # bounds the tree search (only nearer candidates can win)
             own = [cur]
-            if self.rule.follow_paths:
+            if self.rule.follow_paths:   # within the window of the own path (no reversal)
+                end, step = self._window[r][cur], reg.dataset.step
                 for _ in range(self.lookahead):
-                    own.append(self._next[r][own[-1]])
+                    nxt = self._next[r][own[-1]]
+                    own.append(np.where(step[nxt] <= end, nxt, own[-1]))
             own = np.stack(own, axis=1)
             d_own = np.sqrt(((z[:, None, :] - self._z[r][own]) ** 2).sum(axis=2))
             j = np.argmin(d_own, axis=1)
@@ -556,7 +672,7 @@ class AdmissibleProjection(DataProjection):
                 idx[sel[todo[rows]]] = ic[rows, pick]
                 dist[sel[todo[rows]]] = d[rows, pick]
                 return ~has
-            counts += self._widening_search(r, sel, z, min(self.k0, n_distinct), take, bound)
+            counts += self._widening_search(r, sel, z, min(self.k0, n_distinct), take, bound, combined=False)
         self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist()))
         return idx, dist, tie_move
 
@@ -607,16 +723,19 @@ class AdmissibleProjection(DataProjection):
                 for kk in np.unique(reach):
                     part = np.flatnonzero(reach == kk)
                     counts += self._widening_search(r, sel[rows[part]], q[rows[part]], int(kk),
-                                                    functools.partial(take, rows=rows[part]))
+                                                    functools.partial(take, rows=rows[part]), combined=True)
             chosen = np.concatenate(found, axis=1)
             # candidates: the iterate's support (the start), the successors of the committed
             # support, the admissible nearest; each state enters once (_hull_candidates)
             cand, valid, start = _hull_candidates(current.neighbours[sel], current.weights[sel],
                                                   self._next[r][committed.neighbours[sel]], committed.weights[sel],
                                                   chosen, self._group[r])
-            w, cut = simplex_combination(self._z[r], cand, z, valid, start, self.interpolation.max_rounds)
+            # the second law of the combination itself: sum_i w_i D_i >= D_n (eq. 17)
+            floor = np.where(valid, ds.dissipation[cand] - self._current_energies[1][sel, None], 0.0)
+            w, cut = simplex_combination(self._z[r], cand, z, valid, start, self.interpolation.max_rounds,
+                                         floor=floor)
             unfinished += int(cut.sum())
-            width = min(2 * k, int((w > 0).sum(axis=1).max(initial=1)))   # zero weights carry nothing
+            width = int((w > 0).sum(axis=1).max(initial=1))   # zero weights carry nothing; the rest keep D >= D_n
             nb, ww, part_eps, part_sig = _heaviest(cand, w, width, ds.strain, ds.stress)
             e_out[sel], s_out[sel] = part_eps, part_sig
             dist[sel] = np.sqrt(((reg.metric.whiten(part_eps, part_sig) - z) ** 2).sum(axis=1))
@@ -631,6 +750,41 @@ class AdmissibleProjection(DataProjection):
         self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist())) | {"unfinished": unfinished,
                                                                                   "proven": proven_total}
         return MaterialStates(nb_all, w_all, e_out, s_out), dist, np.zeros(M, dtype=bool)
+
+
+class VertexProjection:
+    """The nearest admissible data point of every material point (eq. 14 on eq. 17), from the
+    committed states of an :class:`AdmissibleProjection` with interpolated states: the
+    projection the solver polishes a converged step with (:class:`~ddfenics.solver.DDSolver`).
+    Where the data hold the solution itself (a point's own path, in ideal data), a combination
+    converges to it only as fast as the soft data let the staggered iteration go, while the
+    data point is the exact answer; the solver keeps the polished states when their global
+    distance is lower and none of them dissipates less than its committed state
+    (:meth:`keeps_second_law`).
+    """
+
+    def __init__(self, owner: AdmissibleProjection) -> None:
+        self._owner = owner
+
+    def project(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None = None,
+                warm_start: bool = True) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
+        """As :meth:`AdmissibleProjection.project` without interpolation."""
+        return self._owner._point_states(eps, sig, current)
+
+    def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],
+              distance: Callable[[], float]) -> np.ndarray:
+        """Points assigned another data state."""
+        return self._owner.changed(new.index, old.index)
+
+    def keeps_second_law(self, states: MaterialStates) -> np.ndarray:
+        """(M,) whether each state dissipates at least as much as the committed one (to 1e-12
+        of the largest |D| of its region's data)."""
+        owner = self._owner
+        D = owner.energies(states)[1]
+        floor = owner._current_energies[1].copy()
+        for r, sel in zip(owner.regions, owner._members):
+            floor[sel] -= 1e-12 * max(float(np.abs(r.dataset.dissipation).max(initial=0.0)), 1e-300)
+        return D >= floor
 
 
 @numba.njit(cache=True, nogil=True)
@@ -744,7 +898,8 @@ def compile_loops() -> None:
     Admissibility().balance_residual(*zeros, points[:2, :6], points[:2, 6:], np.zeros(2), np.zeros(2))
     out = np.zeros(cand.shape, dtype=bool)
     ids = np.zeros(6, dtype=np.int64)
-    _path_followers(cand, np.ones(cand.shape), cand, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0], 1, out)
+    _path_followers(cand, np.ones(cand.shape), cand, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0],
+                    ids[:0], 1, out)
     chosen = np.full((2, 2), -1, dtype=np.int64)
     _first_admissible(out, cand, chosen, np.arange(2))
     hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)

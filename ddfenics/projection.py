@@ -356,5 +356,11 @@ class DataProjection:
         ask for the mechanical state P_C(states) through ``mechanical``)."""
         return states
 
+    def vertices(self) -> "DataProjection | None":
+        """For a projection whose states are convex combinations of data points, the
+        projection onto single data points that a load step may end on (the solver's polish,
+        :class:`~ddfenics.solver.DDSolver`); None here, where every state is a data point."""
+        return None
+
     def advance(self, states: MaterialStates) -> None:
         """Commit the states of a converged load step (nothing to keep without history)."""

@@ -178,21 +178,28 @@ def test_own_path_is_followed_across_several_data_increments():
         assert np.all(d < 1e-12) == follow
 
 
-def test_every_path_from_a_shared_state_is_followed():
+@pytest.mark.parametrize("step, follow", [(30, True), (45, False)])
+def test_every_path_from_a_shared_state_is_followed_up_to_its_first_reversal(step, follow):
     """Paths that start at the same (consolidated) state: a point at that state may follow
-    any of them, however coarse its first step (the balance rule alone would refuse)."""
+    any of them, however coarse its first step (the balance rule alone would refuse), but
+    only as far as the path goes without a load reversal: path 2 loads for 40 steps and then
+    unloads, so its step 30 (1.5 % on the loading stretch) is reachable along the path and
+    its step 45 (in the unloading) is not (the state is neither admissible by the rule nor on
+    the stretch the point is loaded along)."""
 
     ds = _data()
     starts = np.flatnonzero(ds.step == 0)           # every path's consolidated state
     assert len(starts) == 4 and np.allclose(ds.stress[starts], ds.stress[starts[0]])
-    target = np.flatnonzero((ds.path_id == ds.path_id[starts[2]]) & (ds.step == 45))[0]  # 2.25 % on path 2
+    target = np.flatnonzero((ds.path_id == ds.path_id[starts[2]]) & (ds.step == step))[0]
     rule = Admissibility(energy_tolerance=1e-3, scale="transition")
     args = [a[starts[0]] for a in (ds.strain, ds.stress, ds.free_energy, ds.dissipation)]
     assert not rule.admissible(*args, ds.strain[target], ds.stress[target], ds.free_energy[target],
                                ds.dissipation[target], 1e-12)
     proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(2, dtype=int), np.full(2, starts[0]), rule)
     _, d, _ = proj.project(np.tile(ds.strain[target], (2, 1)), np.tile(ds.stress[target], (2, 1)))
-    assert np.all(d < 1e-12)
+    assert np.all(d < 1e-12) == follow
+    if not follow:
+        assert np.all(d > 1e-6)
 
 
 def test_run_dd_starts_history_problems_from_their_initial_states(tmp_path):
