@@ -40,7 +40,7 @@ from __future__ import annotations
 import logging
 import warnings
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from time import perf_counter
 
 import numpy as np
@@ -56,6 +56,13 @@ log = logging.getLogger("ddfenics")
 
 INITIAL_ASSIGNMENTS = ("random", "elastic", "current")
 PREDICTORS = ("path", "none")
+#: a step of plain updates ends when its global distance has not fallen by more than the
+#: relative STALL_DECREASE for STALL iterations: the points that still move hop between data
+#: points that are equally near to round-off (measured: stresses 1e-8 to 1e-7 apart, the
+#: global distance constant to 11 digits, for 200 iterations)
+STALL, STALL_DECREASE = 5, 1e-10
+#: iterations of the polish of a step with interpolated states (:meth:`DDSolver._polish`)
+POLISH_ITERATIONS = 10
 
 
 def checked_moved_fraction(phi: float) -> float:
@@ -76,7 +83,9 @@ class StepInfo:
     """Summary of one converged (or stopped) load step.
 
     ``restarts``: (iterations, global distance) of every start of a first step solved with
-    ``restarts > 1`` (empty otherwise); the step reports the one kept.
+    ``restarts > 1`` (empty otherwise); the step reports the one kept. ``polished``: the
+    step ended on single data points (:meth:`DDSolver._polish`; interpolated history states
+    only); its ``iterations`` and ``changed`` include the polish.
     """
 
     step: int
@@ -89,6 +98,7 @@ class StepInfo:
     platens: list[float] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     restarts: list[tuple[int, float]] = field(default_factory=list)
+    polished: bool = False
 
 
 @dataclass
@@ -252,6 +262,7 @@ class DDSolver:
         p = passes[best]
         if best != len(passes) - 1:
             cs.project(p.eps_star, p.sig_star)   # u, eta and the platens of the pass kept
+        p, polished = self._polish(p)
         if not p.converged:
             warnings.warn(f"load step t={t:g}: {p.changed[-1]} material state(s) still moved after "
                           f"{self.max_iterations} iterations; the step is not converged", ConvergenceWarning,
@@ -264,9 +275,34 @@ class DDSolver:
         timings = {k: cs.timings[k] - tm0[k] for k in cs.timings} | {"search": sum(q.search_time for q in passes)}
         info = StepInfo(len(self.steps), float(t), p.iterations, p.converged, p.global_distance, p.changed,
                         cs.reactions(p.sig).tolist(), [pl.delta for pl in cs.boundary.platens], timings,
-                        [(q.iterations, q.global_distance) for q in passes] if len(passes) > 1 else [])
+                        [(q.iterations, q.global_distance) for q in passes] if len(passes) > 1 else [], polished)
         self.steps.append(info)
         return info
+
+    def _polish(self, p: _Pass) -> tuple[_Pass, bool]:
+        """The step's answer on single data points, if it is better (and whether it was taken).
+
+        A step with interpolated states ends when no combination moves by more than the
+        projection's tolerance; where the data hold the solution itself, the combinations
+        still carry small weights on far data points, which the next step's predictions
+        inherit. From the vertex projection of the step's mechanical states
+        (:meth:`~ddfenics.projection.DataProjection.vertices`), at most
+        :data:`POLISH_ITERATIONS` plain iterations on single admissible data points; their
+        answer replaces the step's if it converged, its global distance (eq. 7) is lower and
+        no point dissipates less than its committed state (eq. 16). Otherwise the step's own
+        pair is restored. Collective."""
+        view = self.problem.projection.vertices()
+        if view is None:
+            return p, False
+        start = view.project(p.eps, p.sig, p.state)[0]
+        q = self._iterate(start, view, accelerate=False, max_iterations=POLISH_ITERATIONS,
+                          abandon_above=2.0 * p.global_distance)
+        better = q.converged and q.global_distance < p.global_distance
+        if self.comm.allreduce(better and bool(np.all(view.keeps_second_law(q.state))), op=MPI.LAND):
+            return replace(q, iterations=p.iterations + q.iterations, changed=p.changed + q.changed,
+                           search_time=p.search_time + q.search_time), True
+        self.problem.constraint.project(p.eps_star, p.sig_star)   # u and eta of the step's pair
+        return p, False
 
     def _starts(self) -> list[MaterialStates]:
         """The material states the step's iteration(s) start from."""
@@ -294,15 +330,22 @@ class DDSolver:
         return shifted_state(eps, sig, eps_star, sig_star, [r.metric for r in self.problem.regions],
                              self.problem.points.region, factor=self.shift)
 
-    def _iterate(self, state: MaterialStates) -> _Pass:
-        """The staggered iteration from ``state`` until no material state moves."""
-        pts, cs, proj = self.problem.points, self.problem.constraint, self.problem.projection
+    def _iterate(self, state: MaterialStates, projection=None, *, accelerate: bool | None = None,
+                 max_iterations: int | None = None, abandon_above: float = np.inf) -> _Pass:
+        """The staggered iteration from ``state`` until no material state moves (or, with
+        plain updates, the global distance has not fallen for :data:`STALL` iterations: only
+        near-ties still move). ``projection``: P_D (default the problem's); ``accelerate``:
+        the accelerated update (default as the solver's); ``abandon_above``: stop, not
+        converged, when the global distance of the first iteration exceeds it."""
+        pts, cs = self.problem.points, self.problem.constraint
+        proj = self.problem.projection if projection is None else projection
         t_search = 0.0
         changed: list[int] = []
         converged = False
-        gd_prev = np.inf
-        guard = _Safeguard(self.update == "accelerated")
-        for it in range(1, self.max_iterations + 1):
+        gd_prev = gd_best = np.inf
+        stalled = 0
+        guard = _Safeguard(self.update == "accelerated" if accelerate is None else accelerate)
+        for it in range(1, (self.max_iterations if max_iterations is None else max_iterations) + 1):
             y = state
             eps, sig = cs.project(y.eps, y.sig)
             ts = perf_counter()
@@ -323,8 +366,16 @@ class DDSolver:
                 dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, new.eps, new.sig), 0.0))
                 guard.update(np.sqrt(max(pts.integral(self._local_distance_sq(new.eps, new.sig, y.eps, y.sig)), 0.0)))
             gd = float(np.sqrt(pts.integral(dist**2)))
+            if it == 1 and gd > abandon_above:
+                break
             if n_strict == 0 and gd >= gd_prev * (1.0 - 1e-12):
                 # only tie moves and no progress: stay (tied data points would alternate)
+                converged = True
+                break
+            stalled = 0 if guard.accelerate or gd < gd_best * (1.0 - STALL_DECREASE) else stalled + 1
+            gd_best = min(gd_best, gd)
+            if stalled >= STALL:
+                # plain updates that no longer lower the global distance: near-ties hopping
                 converged = True
                 break
             gd_prev = gd
