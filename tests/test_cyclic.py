@@ -1,0 +1,151 @@
+"""History-dependent DD under unloading and reloading (paper §2.2, Fig. 2), against Newton FE.
+
+A unit block with a weaker inclusion, J2 plasticity with linear isotropic and kinematic
+hardening (:class:`ddfenics.materials.j2.J2Plasticity`), the bottom clamped and the top
+sheared: loaded into plasticity in 4 steps, unloaded elastically to 40 % in 2, reloaded to
+the old peak in 2 (every point back at its peak state: a closed elastic loop) and past it in
+2. The reference is :class:`ddfenics.materials.fe.ConstitutiveFE` with the same models; the
+data are ideal (:func:`ddfenics.materials.ideal_data.strain_path_data`), the models'
+responses along all or some of the Gauss points' own FE strain paths (bench/dd_cyclic.py
+is the full benchmark).
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+from dolfinx import fem
+from mpi4py import MPI
+
+import ddfenics as dd
+from ddfenics.materials.fe import ConstitutiveFE
+from ddfenics.materials.ideal_data import strain_path_data
+from ddfenics.materials.j2 import J2Plasticity
+import ddfenics.solver as solver_module
+from ddfenics.solver import ConvergenceWarning
+from meshes import create_box
+from meshes.tags import BOTTOM, TOP
+
+PEAK = 3e-3
+PROGRAMME = np.concatenate([np.linspace(0, PEAK, 5)[1:], [0.7 * PEAK, 0.4 * PEAK, 0.7 * PEAK, PEAK],
+                            [1.15 * PEAK, 1.3 * PEAK]])
+TIMES = np.arange(1.0, len(PROGRAMME) + 1)
+MODELS = [J2Plasticity(yield_stress=250.0, isotropic_hardening=2e3, kinematic_hardening=8e3),
+          J2Plasticity(yield_stress=150.0, isotropic_hardening=2e3, kinematic_hardening=8e3)]
+METRIC = dd.Metric(MODELS[0].elastic_stiffness(6))
+#: the old peak is step 8 (index 7); steps 5-8 are elastic in the FE solution
+PAST_PEAK = slice(8, None)
+
+
+def _shear(t: float) -> float:
+    return float(np.interp(t, np.concatenate([[0.0], TIMES]), np.concatenate([[0.0], PROGRAMME])))
+
+
+@pytest.fixture(scope="module")
+def block():
+    return _block()
+
+
+def _block():
+    """(V, tags, FE strain paths (M, steps + 1, 6), FE stresses per step, FE dissipation per
+    step, region of every point)."""
+    msh, _, ft = create_box(MPI.COMM_WORLD, lx=1.0, ly=1.0, lz=1.0, nx=4, ny=4, nz=4)
+    ct = dd.tag_cells(msh, {2: lambda x: (np.abs(x[0]) < 0.25) & (np.abs(x[1]) < 0.25) & (np.abs(x[2] - 0.5) < 0.25)},
+                      default=1)
+    V = fem.functionspace(msh, ("Lagrange", 1, (3,)))
+    pb0 = _problem(V, ft, ct, [dd.MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))] * 2)
+    fe = ConstitutiveFE.from_problem(pb0, MODELS)
+    strains, stresses, dissipation = [], [], []
+    for t in TIMES:
+        fe.solve(t)
+        strains.append(fe.strain.copy())
+        stresses.append(fe.stress.copy())
+        dissipation.append(pb0.points.integral(fe.dissipation))
+    D = np.array(dissipation)
+    assert D[3] > 0 and np.allclose(D[4:8], D[3], rtol=1e-9, atol=0), "steps 5-8 are elastic"
+    return V, ft, ct, np.array(strains).transpose(1, 0, 2), stresses, pb0.points.region
+
+
+def _problem(V, ft, ct, sets, **kw) -> dd.DDProblem:
+    regions = [dd.Region(ds, METRIC, tag=tag, name=name) for ds, tag, name in zip(sets, (1, 2), ("outside", "inside"))]
+    return dd.DDProblem(V, regions, [dd.Dirichlet(BOTTOM, 0.0), dd.Dirichlet(TOP, _shear, component=0),
+                                     dd.Dirichlet(TOP, 0.0, component=1), dd.Dirichlet(TOP, 0.0, component=2)],
+                        facet_tags=ft, cell_tags=ct, history=dd.Admissibility(), initial_state=[0, 0], **kw)
+
+
+def _run(block, fraction: float, problem_kw=None, solver_kw=None, *, near_copies: int = 0, n_steps: int | None = None):
+    """(stress errors per step, StepInfo per step, dissipation of the material states per
+    step (M,) with the initial states first, caught warnings). ``near_copies``: that many
+    copies of the data whose stresses differ by 1e-8 relative (as paths that run side by side
+    give), each a path of its own; ``n_steps``: the first steps only."""
+    V, ft, ct, paths, stresses, region = block
+    sets = []
+    rng = np.random.default_rng(3)
+    for r in (0, 1):
+        own = paths[region == r]
+        n_paths = max(1, int(round(fraction * len(own))))
+        ds = base = strain_path_data(MODELS[r], own, np.zeros(6), n_paths * (len(TIMES) + 1), seed=r)
+        for c in range(near_copies):
+            sig = base.stress * (1.0 + 1e-8 * rng.standard_normal(base.stress.shape))
+            ds = ds.appended(base.strain, sig, base.free_energy, base.dissipation,
+                             base.path_id + (c + 1) * (base.path_id.max() + 1), base.step)
+        sets.append(ds)
+    pb = _problem(V, ft, ct, sets, **(problem_kw or {}))
+    solver = dd.DDSolver(pb, **(solver_kw or {}))
+    errors, infos = [], []
+    D = [pb.projection.energies(pb.projection.from_index(np.zeros(pb.points.M, dtype=np.int64)))[1]]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for t, ref in zip(TIMES[:n_steps], stresses):
+            infos.append(solver.solve_step(t))
+            errors.append(dd.relative_l2_point_error(pb, solver.sig, ref))
+            D.append(pb.projection.energies(solver.state)[1])
+    return np.array(errors), infos, np.array(D), caught
+
+
+def test_a_state_after_a_closed_loop_continues_its_own_history(block):
+    """With every point's own path in the data, the defaults reproduce FE at every step to
+    1e-3, past the old peak included. After the closed elastic loop each point's state
+    equals its peak state, a state with two successors on its own path (the unloading step
+    and the reloading step past the peak); the committed state continues its own history,
+    the later visit (before the fix: 0.048 from the first step past the peak, the inclusion
+    back on the unloading branch)."""
+    errors, infos, _, caught = _run(block, 1.0)
+    assert np.all(errors < 1e-3), errors
+    assert errors[PAST_PEAK].max() < 1e-6, errors
+    assert all(i.converged for i in infos) and not caught
+
+
+@pytest.mark.parametrize("configuration", ["nearest", "interpolated"])
+def test_dissipation_never_decreases_at_any_material_point(block, configuration):
+    """eq. (17): D never decreases along a point's material states, for nearest data points
+    and for interpolated states, whose combination must itself be admissible (before the
+    fix: every run with interpolated states had point-steps where D fell)."""
+    kw = ({}, {}) if configuration == "nearest" else \
+        ({"local_convex": dd.history_interpolation(8)}, {"update": "accelerated"})
+    _, _, D, _ = _run(block, 0.3, *kw)
+    tol = 1e-12 * np.abs(D).max()
+    assert D.max() > 0
+    assert np.count_nonzero(np.diff(D, axis=0) < -tol) == 0
+
+
+def test_steps_end_when_only_near_ties_move(block, monkeypatch):
+    """30 % of the paths and three copies of them whose stresses differ by 1e-8: every step
+    ends well before the iteration limit, where the iteration capped at 200 iterations ends
+    (global distance and stress error to 1e-8 over the loading steps); before the fix every
+    step hit the cap, 20 to 330 points hopping between the copies while the global distance
+    stayed constant to 11 digits."""
+    errors, infos, _, caught = _run(block, 0.3, near_copies=3, n_steps=4)
+    assert all(i.converged for i in infos) and not [w for w in caught if w.category is ConvergenceWarning]
+    assert max(i.iterations for i in infos) <= 30, [i.iterations for i in infos]
+    monkeypatch.setattr(solver_module, "STALL", 10**9)
+    capped_errors, capped, _, caught = _run(block, 0.3, near_copies=3, n_steps=4)
+    assert all(i.iterations == 200 and not i.converged for i in capped)   # the hopping goes on
+    gd, gd_capped = (np.array([i.global_distance for i in x]) for x in (infos, capped))
+    assert np.allclose(gd, gd_capped, rtol=1e-8, atol=0) and np.allclose(errors, capped_errors, rtol=1e-8, atol=0)
+
+
+def test_the_error_falls_as_the_data_grow(block):
+    """The final stress error falls strictly from 10 % to 30 % to 100 % of the paths."""
+    finals = [_run(block, f)[0][-1] for f in (0.1, 0.3, 1.0)]
+    assert finals[0] > finals[1] > finals[2], finals
