@@ -5,7 +5,7 @@ eq. 9-13), project the mechanical states onto the data set (P_D, eq. 14), and re
 the assignment of data points to material points no longer changes. The first step starts
 from a seeded random assignment, later steps from the previous step's optimum.
 
-This plain scheme is the default and the reference. Options (measured against it by
+This plain scheme is the default without history and the reference. Options (measured against it by
 bench/variants.py):
 
 * ``update="accelerated"``: search from the mechanical state shifted by a multiple ``shift``
@@ -14,12 +14,23 @@ bench/variants.py):
 * ``restarts=n``: solve the first step from n seeded random assignments (seeds ``seed`` ...
   ``seed + n - 1``) and keep the one of lowest global distance (eq. 7); the choice is made on
   rank 0 and broadcast, the distances being reductions over all ranks.
-* a problem with a local convex projection (:mod:`ddfenics.convex`; the default of
-  history-dependent problems, :mod:`ddfenics.admissible`): the material states are convex
-  combinations of data points; a state has moved when it changes by more than the
+* a problem with a local convex projection (:mod:`ddfenics.convex`; with history,
+  interpolated admissible states, :mod:`ddfenics.admissible`): the material states are
+  convex combinations of data points; a state has moved when it changes by more than the
   projection's tolerance times the RMS state norm (eq. 8 metric), and, with
   ``LocalConvex.distance_fraction`` c, by more than c times the RMS local distance d(z, y) of
-  the iterate.
+  the iterate. With history, a converged step is then polished onto single admissible data
+  points (:meth:`DDSolver._polish`).
+
+History-dependent problems default to the nearest admissible data point and the accelerated
+update (``DDProblem(local_convex=None)``, ``DDSolver(update=None)``, which is
+:func:`~ddfenics.accelerated.default_update`): on the cyclic benchmark (bench/dd_cyclic.py,
+docs/history.md) it is exact with every point's path in the data, never lowers D, and costs a
+fraction of the interpolated states' iterations.
+
+A step of plain updates also ends when its global distance (eq. 7) has not fallen by more
+than :data:`STALL_DECREASE` (relative) for :data:`STALL` iterations: the points still moving
+then hop between data points that are as near as round-off.
 * ``moved_fraction=phi`` (approximate; default 0, exact): a step also ends when the material
   points whose state still moves hold at most the volume fraction phi of the body. The last
   iterations of a step often move a handful of points back and forth among nearly equidistant
@@ -47,7 +58,7 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from .accelerated import HISTORY_SHIFT, PATIENCE, SHIFT, UPDATES, checked_shift, shifted_state
+from .accelerated import HISTORY_SHIFT, PATIENCE, SHIFT, UPDATES, checked_shift, default_update, shifted_state
 from .metric import metric_rows
 from .problem import DDProblem
 from .states import MaterialStates
@@ -150,7 +161,9 @@ class DDSolver:
         (history-dependent problems: the initial material states), or an (M,) array of
         region-local data indices (an informed assignment, §4.2.5-4.2.6). Default: "current"
         for history-dependent problems, "random" otherwise.
-    update : "plain" (eq. 9-14, default) or "accelerated" (:mod:`ddfenics.accelerated`).
+    update : "plain" (eq. 9-14) or "accelerated" (:mod:`ddfenics.accelerated`). Default
+        (:func:`~ddfenics.accelerated.default_update`): "accelerated" for history-dependent
+        problems, "plain" otherwise.
     shift : the accelerated update's factor a of z~ = z + a J(z - y), 0 < a < 2 sqrt(2)
         (:mod:`ddfenics.accelerated`, point 5). Default: 2 (``HISTORY_SHIFT``) for
         history-dependent problems, whose plastic data are soft, 1/2 (``SHIFT``) otherwise.
@@ -178,15 +191,17 @@ class DDSolver:
     """
 
     def __init__(self, problem: DDProblem, *, max_iterations: int = 200, seed: int = 0, warm_start: bool = True,
-                 initial: str | np.ndarray | None = None, update: str = "plain", restarts: int = 1,
+                 initial: str | np.ndarray | None = None, update: str | None = None, restarts: int = 1,
                  predictor: str = "path", shift: float | None = None, moved_fraction: float = 0.0) -> None:
         if max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
         if predictor not in PREDICTORS:
             raise ValueError(f"predictor must be one of {PREDICTORS}, got {predictor!r}")
+        lc = problem.local_convex
+        if update is None:   # shifted candidates are the plain update's view of the shifted point
+            update = default_update(problem.history is not None and not (lc is not None and lc.shifted_candidates))
         if update not in UPDATES:
             raise ValueError(f"unknown update {update!r}; choose one of {UPDATES}")
-        lc = problem.local_convex
         if update == "accelerated" and lc is not None and lc.shifted_candidates:
             raise ValueError(f"LocalConvex.shifted_candidates={lc.shifted_candidates} shows the plain update the "
                              "accelerated update's search point; with update='accelerated' the search point is "

@@ -130,16 +130,17 @@ def test_dissipation_never_decreases_at_any_material_point(block, configuration)
 
 
 def test_steps_end_when_only_near_ties_move(block, monkeypatch):
-    """30 % of the paths and three copies of them whose stresses differ by 1e-8: every step
-    ends well before the iteration limit, where the iteration capped at 200 iterations ends
+    """30 % of the paths and three copies of them whose stresses differ by 1e-8, plain updates
+    (the accelerated update falls back to them): every step ends well before the iteration limit, where the iteration capped at 200 iterations ends
     (global distance and stress error to 1e-8 over the loading steps); before the fix every
     step hit the cap, 20 to 330 points hopping between the copies while the global distance
     stayed constant to 11 digits."""
-    errors, infos, _, caught = _run(block, 0.3, near_copies=3, n_steps=4)
+    plain = {"update": "plain"}
+    errors, infos, _, caught = _run(block, 0.3, None, plain, near_copies=3, n_steps=4)
     assert all(i.converged for i in infos) and not [w for w in caught if w.category is ConvergenceWarning]
     assert max(i.iterations for i in infos) <= 30, [i.iterations for i in infos]
     monkeypatch.setattr(solver_module, "STALL", 10**9)
-    capped_errors, capped, _, caught = _run(block, 0.3, near_copies=3, n_steps=4)
+    capped_errors, capped, _, caught = _run(block, 0.3, None, plain, near_copies=3, n_steps=4)
     assert all(i.iterations == 200 and not i.converged for i in capped)   # the hopping goes on
     gd, gd_capped = (np.array([i.global_distance for i in x]) for x in (infos, capped))
     assert np.allclose(gd, gd_capped, rtol=1e-8, atol=0) and np.allclose(errors, capped_errors, rtol=1e-8, atol=0)
