@@ -93,7 +93,12 @@ class ConvergenceWarning(UserWarning):
 class StepInfo:
     """Summary of one converged (or stopped) load step.
 
-    ``restarts``: (iterations, global distance) of every start of a first step solved with
+    ``reactions``: one number per Dirichlet condition of the problem, in the order given to
+    :class:`~ddfenics.problem.DDProblem` (rigid-body pins included): the reaction force, the
+    sum over the condition's dofs of the internal minus the external nodal forces of the
+    step's stress sigma = z (all ranks; a condition on one component gives that component's
+    force, one on all components the sum of all three). ``platens``: the displacement of
+    every platen. ``restarts``: (iterations, global distance) of every start of a first step solved with
     ``restarts > 1`` (empty otherwise); the step reports the one kept. ``polished``: the
     step ended on single data points (:meth:`DDSolver._polish`; interpolated history states
     only); its ``iterations`` and ``changed`` include the polish.
