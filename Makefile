@@ -19,9 +19,10 @@ test: setup
 test-all: setup
 	$(PY) -m pytest $(PYTEST_ARGS)
 
-# The tutorial's markdown from its literate script, and the API reference (pdoc) in out/docs/api.
+# The tutorials' markdown from their literate scripts, and the API reference (pdoc) in out/docs/api.
 docs: setup
 	$(PY) scripts/literate.py workflows/tutorial_plate.py docs/tutorial.md
+	$(PY) scripts/literate.py workflows/tutorial_cyclic.py docs/tutorial_cyclic.md
 	$(PY) scripts/build_docs.py --out out/docs/api
 
 clean:

@@ -13,10 +13,12 @@ sys.path.insert(0, str(ROOT / "scripts"))
 from literate import to_markdown  # noqa: E402
 
 
-def test_tutorial_markdown_is_made_from_the_script():
-    script = ROOT / "workflows" / "tutorial_plate.py"
-    assert (ROOT / "docs" / "tutorial.md").read_text() == to_markdown(script.read_text(), "workflows/tutorial_plate.py"), \
-        "docs/tutorial.md is out of date: run `make docs` (or scripts/literate.py)"
+@pytest.mark.parametrize("script, markdown", [("tutorial_plate.py", "tutorial.md"),
+                                              ("tutorial_cyclic.py", "tutorial_cyclic.md")])
+def test_tutorial_markdown_is_made_from_the_script(script, markdown):
+    source = ROOT / "workflows" / script
+    assert (ROOT / "docs" / markdown).read_text() == to_markdown(source.read_text(), f"workflows/{script}"), \
+        f"docs/{markdown} is out of date: run `make docs` (or scripts/literate.py)"
 
 
 def test_literate_cells():

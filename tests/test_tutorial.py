@@ -1,4 +1,5 @@
-"""The tutorial (workflows/tutorial_plate.py, docs/tutorial.md) runs and shows what it says."""
+"""The tutorials (workflows/tutorial_plate.py, docs/tutorial.md; workflows/tutorial_cyclic.py,
+docs/tutorial_cyclic.md) run and show what they say."""
 
 import json
 import re
@@ -11,8 +12,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(out: Path, *args: str) -> dict:
-    p = subprocess.run([sys.executable, str(ROOT / "workflows" / "tutorial_plate.py"), "--out", str(out), *args],
+def _run(out: Path, *args: str, script: str = "tutorial_plate.py") -> dict:
+    p = subprocess.run([sys.executable, str(ROOT / "workflows" / script), "--out", str(out), *args],
                        cwd=ROOT, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
     return json.loads((out / "summary.json").read_text())
@@ -52,3 +53,15 @@ def test_tutorial_default_size_gives_the_numbers_it_quotes(tmp_path):
         for text, value in ((dist, r["relative_distance"]), (u, r["displacement_error"]), (sig, r["stress_error"])):
             digits = len(text.split(".")[1])
             assert abs(float(text) - value) <= 0.6 * 10**-digits, (label, text, value)
+
+
+def test_cyclic_tutorial_quick(tmp_path):
+    """What docs/tutorial_cyclic.md says: with all paths DD is FE to round-off at every step
+    (loading, elastic unloading and reloading, past the old peak); with 30 % the force stays
+    within 1 % of FE's; lab data (dd.history_data) count the hardening energy as dissipated."""
+    s = _run(tmp_path, "--quick", script="tutorial_cyclic.py")
+    assert (tmp_path / "force_displacement.png").stat().st_size > 20_000
+    full, scarce = s["runs"]["all paths"], s["runs"]["30 % of the paths"]
+    assert max(full["stress_error"]) < 1e-10 and full["force_error"] < 1e-10
+    assert scarce["force_error"] < 0.01 and scarce["data_points"] < 0.5 * full["data_points"]
+    assert s["lab_dissipation_over_model"] > 1.0
