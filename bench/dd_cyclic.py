@@ -200,7 +200,7 @@ def run_case(setup: Setup, kind: str, fractions: Sequence[float], configurations
 
     def run_fe():
         t0 = time.perf_counter()
-        fe = ConstitutiveFE.from_problem(pb0, setup.models, initial_stress=setup.initial_stress)
+        fe = ConstitutiveFE.from_problem(pb0, setup.models, initial_stress=setup.initial_stress, max_halvings=6)
         eps0 = fe.strain.copy()
         out = {"eps": [], "sig": [], "D": [], "force": [], "newton": 0}
         for t in times:

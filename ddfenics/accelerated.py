@@ -51,7 +51,9 @@ z~ = z + 1/2 J (z - y): "half of the strain/stress-swapped difference".
    optimal). The shifted search gives that up: away from the ideal case (a metric much
    stiffer than the data, say) the assignment can cycle. The solver therefore falls back to
    plain updates (index and convex searches alike), for the rest of the step, after
-   :data:`PATIENCE` accelerated iterations without a new smallest step |y_new - y|; the
+   :data:`PATIENCE` (:func:`default_patience`: :data:`HISTORY_PATIENCE` for nearest admissible
+   data points) accelerated iterations
+   without a new smallest step |y_new - y|; the
    plain iterations then terminate as usual. In the ideal case an accelerated fixed point is
    also a plain one (the empty ball of radius |y - z_s|/2 about z_s + (y - z_s)/2 lies
    inside the one of radius 3|y - z_s|/4 about z_s + (y - z_s)/4), so the fall-back does not
@@ -118,6 +120,23 @@ def default_update(has_history: bool) -> str:
 
 #: accelerated iterations without a new smallest step |y_new - y| before plain updates take over
 PATIENCE = 10
+#: the same for history-dependent data searched for the nearest admissible data point
+#: (:func:`default_patience`). Measured on the cyclic benchmark (bench/dd_cyclic.py, coarse
+#: meshes, unload-reload, defaults): 3 instead of 10 takes 36-48 % fewer iterations with 10 %
+#: and 30 % of the paths (block 240 and 189 against 376 and 306, band 277 and 237 against
+#: 456 and 405), final stress errors within 10 % of each other, and keeps the exact answer
+#: with all paths (25 and 32 iterations either way). Interpolated states need the longer
+#: patience: with 3, bench/dd_vs_fe.py (paper mesh, k = 8) took 600 and 398 iterations
+#: instead of 272 and 224 at N = 1e3 and 1e4, and ended farther from FE (0.088 and 0.052
+#: against 0.083 and 0.049).
+HISTORY_PATIENCE = 3
+
+
+def default_patience(has_history: bool, interpolated: bool) -> int:
+    """The safeguard's patience (point 4) :class:`~ddfenics.solver.DDSolver` uses:
+    :data:`HISTORY_PATIENCE` for history-dependent problems with nearest admissible data
+    points, :data:`PATIENCE` otherwise."""
+    return HISTORY_PATIENCE if has_history and not interpolated else PATIENCE
 
 #: the shift factor a of z~ = z + a J(z - y) for data without history (point 2: rho = 1/4 on
 #: the elastic manifold)

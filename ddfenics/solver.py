@@ -58,7 +58,8 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from .accelerated import HISTORY_SHIFT, PATIENCE, SHIFT, UPDATES, checked_shift, default_update, shifted_state
+from .accelerated import (HISTORY_SHIFT, SHIFT, UPDATES, checked_shift, default_patience, default_update,
+                          shifted_state)
 from .metric import metric_rows
 from .problem import DDProblem
 from .states import MaterialStates
@@ -135,11 +136,12 @@ class _Pass:
 
 
 class _Safeguard:
-    """Falls back from accelerated to plain updates after :data:`~ddfenics.accelerated.PATIENCE`
-    iterations without a new smallest step |y_new - y| (ddfenics.accelerated, point 4)."""
+    """Falls back from accelerated to plain updates after ``patience`` iterations without a
+    new smallest step |y_new - y| (ddfenics.accelerated, point 4)."""
 
-    def __init__(self, accelerate: bool) -> None:
+    def __init__(self, accelerate: bool, patience: int) -> None:
         self.accelerate = accelerate
+        self.patience = patience
         self._best = np.inf
         self._stalled = 0
 
@@ -148,7 +150,7 @@ class _Safeguard:
             self._best, self._stalled = step, 0
         else:
             self._stalled += 1
-        self.accelerate = self.accelerate and self._stalled < PATIENCE
+        self.accelerate = self.accelerate and self._stalled < self.patience
 
 
 
@@ -230,6 +232,7 @@ class DDSolver:
         self._given: np.ndarray | None = None
         has_history = problem.history is not None
         self.shift = checked_shift(shift) if shift is not None else (HISTORY_SHIFT if has_history else SHIFT)
+        self._patience = default_patience(has_history, lc is not None)
         if initial is None:
             initial = "current" if has_history else "random"
         if isinstance(initial, str) and initial == "current" and not has_history:
@@ -364,7 +367,7 @@ class DDSolver:
         converged = False
         gd_prev = gd_best = np.inf
         stalled = 0
-        guard = _Safeguard(self.update == "accelerated" if accelerate is None else accelerate)
+        guard = _Safeguard(self.update == "accelerated" if accelerate is None else accelerate, self._patience)
         for it in range(1, (self.max_iterations if max_iterations is None else max_iterations) + 1):
             y = state
             eps, sig = cs.project(y.eps, y.sig)

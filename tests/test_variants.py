@@ -144,7 +144,7 @@ def test_accelerated_update_falls_back_to_plain_when_it_cycles(box, monkeypatch)
     u_plain = box.errors(pb, s)[0]
     pb, s, acc = _run(box, data, stiff, update="accelerated")
     assert acc.iterations <= 80 and box.errors(pb, s)[0] <= 0.5 * u_plain
-    monkeypatch.setattr(ddfenics.solver, "PATIENCE", 10**9)
+    monkeypatch.setattr(ddfenics.accelerated, "PATIENCE", 10**9)
     with pytest.warns(ConvergenceWarning, match="not converged"):
         DDSolver(box.problem(data, stiff), max_iterations=300, update="accelerated").solve_step(1.0)
 
