@@ -35,6 +35,7 @@ _LAZY = {
     "DDProblem": "problem", "DDSolver": "solver", "StepInfo": "solver", "ConvergenceWarning": "solver",
     "LinearElasticFE": "reference", "relative_l2_displacement_error": "reference",
     "relative_l2_point_error": "reference", "relative_l2_element_error": "reference",
+    "abort_on_error": "abort", "aborting": "abort",
     "ResultsWriter": "results_writer", "ParaViewWriter": "results_writer", "DDResults": "results",
 }
 

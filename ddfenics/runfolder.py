@@ -12,7 +12,8 @@
   left out by the caller).
 
 This module imports neither MPI nor dolfinx (the collective wrapper is
-:func:`ddfenics.run.prepare_output`).
+:func:`ddfenics.run.prepare_output`; :func:`run_cli` aborts an MPI job through
+:mod:`ddfenics.abort`, which uses MPI only if the process started it).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from .abort import aborting
 from .atomic import write_json
 from .errors import RunFolderError
 
@@ -151,11 +153,14 @@ def _number(v: Any) -> bool:
 
 def run_cli(main: Callable[[], Any]) -> None:
     """Run a workflow's ``main``; a :class:`RunFolderError` ends it with its message (exit
-    status 1) instead of a traceback."""
-    try:
-        main()
-    except RunFolderError as exc:
-        raise SystemExit(f"error: {exc}") from None
+    status 1) instead of a traceback. Under ``mpiexec``, a failure on any rank (an exception,
+    or a non-zero ``SystemExit``) aborts every rank with that rank's message
+    (:func:`ddfenics.abort.aborting`) instead of leaving the others waiting in a collective."""
+    with aborting():
+        try:
+            main()
+        except RunFolderError as exc:
+            raise SystemExit(f"error: {exc}") from None
 
 
 def _plain(v: Any) -> Any:

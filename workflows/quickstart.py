@@ -17,6 +17,8 @@ from mpi4py import MPI
 
 from meshes import COARSE, create_cylinder
 
+dd.abort_on_error()   # under mpiexec, an exception on one rank ends every rank (ddfenics.abort)
+
 ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 ap.add_argument("--out", type=Path, default=Path("out/quickstart"))
 ap.add_argument("--points", type=int, default=20000, help="size of the random data set")

@@ -36,6 +36,8 @@ from dolfinx import fem, io
 from dolfinx.io import gmsh as gmshio
 from mpi4py import MPI
 
+dd.abort_on_error()   # under mpiexec, an exception on one rank ends every rank, with its message
+
 ap = argparse.ArgumentParser(description="ddfenics tutorial: a plate with a hole from a data table")
 ap.add_argument("--out", type=Path, default=Path("out/tutorial"))
 ap.add_argument("--quick", action="store_true", help="coarser mesh, smaller data set (the test)")
