@@ -10,7 +10,7 @@ from typing import Any
 
 from mpi4py import MPI
 
-from .errors import RunFolderError
+from .collective import on_root
 from .problem import DDProblem
 from .results_writer import ParaViewWriter, ResultsWriter
 from .runfolder import claim
@@ -22,15 +22,7 @@ def prepare_output(out: str | os.PathLike, fresh: bool, comm: MPI.Comm = MPI.COM
     0 (with ``fresh``, empty it first if ddfenics made it; refuse a folder of other files),
     then every rank raises the same :class:`~ddfenics.errors.RunFolderError` or goes on.
     Returns the progress logger: ``print`` on rank 0, a no-op elsewhere."""
-    error = None
-    if comm.rank == 0:
-        try:
-            claim(out, fresh=fresh)
-        except RunFolderError as exc:
-            error = str(exc)
-    error = comm.bcast(error)
-    if error is not None:
-        raise RunFolderError(error)
+    on_root(comm, claim, out, fresh=fresh, broadcast=False)
     return print if comm.rank == 0 else (lambda *a, **k: None)
 
 
@@ -45,7 +37,8 @@ def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLik
     states).
     ``writers``: more objects with ``write(solver, info)``, called after every step.
     Prints one line per load step (rank 0): step, time, DD iterations, global distance.
-    Returns the path of the results file. The file is marked complete only if every step ran.
+    Returns the path of the results file, on every rank once rank 0 has closed it (collective).
+    The file is marked complete only if every step ran.
     """
     out = Path(out_dir)
     solver = DDSolver(problem, **solver_options)
@@ -63,4 +56,5 @@ def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLik
         if paraview:
             files.append(stack.enter_context(ParaViewWriter(out / "paraview.xdmf", problem)))
         solver.run(times, files + list(writers), progress)
+    problem.points.comm.barrier()   # rank 0 has closed the file: every rank may read it now
     return path
