@@ -13,13 +13,18 @@ solution satisfies.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 from meshes.tags import BOTTOM, LATERAL, TOP
 
 from .bcs import Dirichlet, Platen, Pressure
 from .metric import isotropic_stiffness
 from .notation import deviatoric_strain
+
+if TYPE_CHECKING:
+    from mpi4py.MPI import Comm as MPIComm
 
 #: distance from the planes x = 0, y = 0 and z = 0 of the nodes :func:`rigid_body_pins` holds
 PIN_TOLERANCE = 1e-8
@@ -106,7 +111,8 @@ class TriaxialTest:
 
 
 def macroscopic_response(strain: np.ndarray, stress: np.ndarray, weight: np.ndarray, z: np.ndarray,
-                         height: float, top_fraction: float = 0.15) -> dict[str, np.ndarray]:
+                         height: float, top_fraction: float = 0.15, comm: MPIComm | None = None
+                         ) -> dict[str, np.ndarray]:
     """Macroscopic triaxial response of point fields (paper §4.2.6), per step.
 
     ``strain``, ``stress``: (steps, M, 6); ``weight``, ``z``: (M,) volume weights and heights of
@@ -114,17 +120,40 @@ def macroscopic_response(strain: np.ndarray, stress: np.ndarray, weight: np.ndar
     sig_zz^t averaged over the points in the top ``top_fraction`` of the height and the lateral
     stresses over the whole specimen (the paper averages nodal stresses the same way), and the
     volumetric strain averaged over all points.
+
+    ``comm``: the points are this rank's share of a distributed field (e.g. a solver's
+    Gauss-point arrays); every sum is then taken over all ranks of ``comm`` (collective), and
+    every rank returns the response of the whole specimen. None: the points are all there are
+    (e.g. :class:`~ddfenics.results.DDResults` fields).
     """
-    w = weight / weight.sum()
     top = z >= (1.0 - top_fraction) * height
-    if not top.any():
+    wt = np.where(top, weight, 0.0)
+    volume, top_volume, n_top, lateral, szz_top, ev = _sums(
+        comm, weight.sum(), wt.sum(), np.count_nonzero(top),
+        0.5 * (np.einsum("m,sm->s", weight, stress[..., 0]) + np.einsum("m,sm->s", weight, stress[..., 1])),
+        np.einsum("m,sm->s", wt, stress[..., 2]), np.einsum("m,sm->s", weight, strain[..., :3].sum(axis=-1)))
+    if n_top == 0:
         raise ValueError(f"no material point in the top {top_fraction:.0%} of the height {height}")
-    wt = np.where(top, weight, 0.0) / weight[top].sum()
-    lateral = 0.5 * (np.einsum("m,sm->s", w, stress[..., 0]) + np.einsum("m,sm->s", w, stress[..., 1]))
-    szz_top = np.einsum("m,sm->s", wt, stress[..., 2])
-    ev = np.einsum("m,sm->s", w, strain[..., :3].sum(axis=-1))
-    return {"stress_ratio": szz_top / lateral, "volumetric_strain": ev, "sigma_zz_top": szz_top,
+    lateral, szz_top = lateral / volume, szz_top / top_volume
+    return {"stress_ratio": szz_top / lateral, "volumetric_strain": ev / volume, "sigma_zz_top": szz_top,
             "sigma_lateral": lateral}
+
+
+def _sums(comm: MPIComm | None, *parts: npt.ArrayLike) -> list[np.ndarray]:
+    """The ``parts`` (numbers or arrays) summed over the ranks of ``comm`` in one reduction
+    (collective; None: as given), in float64 and their own shapes."""
+    arrays = [np.asarray(p, dtype=np.float64) for p in parts]
+    if comm is None:
+        return arrays
+    from mpi4py import MPI
+
+    flat = np.concatenate([a.ravel() for a in arrays])
+    comm.Allreduce(MPI.IN_PLACE, flat, op=MPI.SUM)
+    out, i = [], 0
+    for a in arrays:
+        out.append(flat[i:i + a.size].reshape(a.shape))
+        i += a.size
+    return out
 
 
 def curve_error(values: np.ndarray, reference: np.ndarray) -> float:
@@ -134,7 +163,8 @@ def curve_error(values: np.ndarray, reference: np.ndarray) -> float:
     return num / den if den > 0 else num
 
 
-def localisation_ratio(strain: np.ndarray, weight: np.ndarray, inside: np.ndarray) -> np.ndarray:
+def localisation_ratio(strain: np.ndarray, weight: np.ndarray, inside: np.ndarray,
+                       comm: MPIComm | None = None) -> np.ndarray:
     """Band/outside ratio of the volume-averaged deviatoric strain, per step (Fig. 8b's measure).
 
     ``strain``: (steps, M, 6) or (M, 6) Mandel strains of the material points, measured from
@@ -142,12 +172,17 @@ def localisation_ratio(strain: np.ndarray, weight: np.ndarray, inside: np.ndarra
     volume weights; ``inside``: (M,) bool, the points in the band. Returns
     ``<eps_S>_band / <eps_S>_outside`` with ``eps_S = sqrt(2/3)|dev eps|`` and ``<.>`` the
     weighted mean over the points of a region, shape (steps,) (or a scalar for one step).
+    ``comm``: as for :func:`macroscopic_response` (the means over all ranks' points; collective).
     """
     inside = np.asarray(inside, dtype=bool)
-    if inside.shape != weight.shape or not inside.any() or inside.all():
-        raise ValueError("inside must be a boolean mask of the points with points in both regions, "
-                         f"got {int(inside.sum())} of {inside.size} points inside (weights {weight.shape})")
+    if inside.shape != weight.shape:
+        raise ValueError(f"inside must be a boolean mask of the points, got shape {inside.shape} for weights "
+                         f"{weight.shape}")
     es = deviatoric_strain(strain)
-    band = es[..., inside] @ weight[inside] / weight[inside].sum()
-    outside = es[..., ~inside] @ weight[~inside] / weight[~inside].sum()
-    return band / outside
+    n_in, n_all, w_in, w_out, band, outside = _sums(
+        comm, np.count_nonzero(inside), inside.size, weight[inside].sum(), weight[~inside].sum(),
+        es[..., inside] @ weight[inside], es[..., ~inside] @ weight[~inside])
+    if n_in == 0 or n_in == n_all:
+        raise ValueError("inside must be a boolean mask of the points with points in both regions, "
+                         f"got {int(n_in)} of {int(n_all)} points inside")
+    return ((band / w_in) / (outside / w_out))[()]   # a number for one step
