@@ -126,22 +126,27 @@ def check_options(folder: str | os.PathLike, options: Mapping[str, Any], *, firs
     return recorded
 
 
-def differences(recorded: Any, current: Any, where: str = "") -> list[str]:
-    """Human-readable differences between two JSON values (dotted keys)."""
+def differences(recorded: Any, current: Any, where: str = "", *, rel_tol: float = 1e-12,
+                skip: Callable[[str], bool] | None = None) -> list[str]:
+    """Human-readable differences between two JSON values (dotted keys). Numbers agree within
+    ``rel_tol`` (relative); the entries of dicts whose key ``skip(key)`` accepts are left out."""
     if isinstance(recorded, dict) and isinstance(current, dict):
         out = []
         for k in sorted(set(recorded) | set(current)):
+            if skip is not None and skip(str(k)):
+                continue
             key = f"{where}.{k}" if where else str(k)
             if k not in recorded:
                 out.append(f"{key}: not recorded, now {json.dumps(current[k])}")
             elif k not in current:
                 out.append(f"{key}: recorded {json.dumps(recorded[k])}, now absent")
             else:
-                out += differences(recorded[k], current[k], key)
+                out += differences(recorded[k], current[k], key, rel_tol=rel_tol, skip=skip)
         return out
     if isinstance(recorded, list) and isinstance(current, list) and len(recorded) == len(current):
-        return [d for i, (a, b) in enumerate(zip(recorded, current)) for d in differences(a, b, f"{where}[{i}]")]
-    if _number(recorded) and _number(current) and math.isclose(recorded, current, rel_tol=1e-12, abs_tol=1e-300):
+        return [d for i, (a, b) in enumerate(zip(recorded, current))
+                for d in differences(a, b, f"{where}[{i}]", rel_tol=rel_tol, skip=skip)]
+    if _number(recorded) and _number(current) and math.isclose(recorded, current, rel_tol=rel_tol, abs_tol=1e-300):
         return []       # a float recomputed from the same inputs (e.g. a fitted metric) may differ in its last bit
     return [] if recorded == current else [f"{where or 'options'}: recorded {json.dumps(recorded)}, "
                                             f"now {json.dumps(current)}"]
