@@ -20,6 +20,11 @@ refused with the list of differences (:func:`ddfenics.runfolder.check_options`).
 ``summary.json`` (the records of all iterations, the options, and what the caller adds with
 :meth:`AdaptiveSampling.write_summary`) is written atomically after every iteration and
 rebuilt from the records when a run resumes, so a damaged summary never stops a resume.
+
+Under MPI (``comm``) every rank runs the loop: the DD simulation and the evaluation are
+collective, while rank 0 alone analyses the results, runs the experiments, expands the data
+sets and writes every file; the others wait for it without spinning and receive its record
+(:func:`ddfenics.collective.on_root`), so an error there reaches every rank.
 """
 
 from __future__ import annotations
@@ -30,11 +35,12 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..atomic import write_json
+from ..collective import on_root
 from ..dataset import MaterialDataSet, load_datasets, save_datasets
 from ..metric import Metric
 from ..oracle import Oracle
@@ -45,6 +51,9 @@ from .clustering import Clustering
 from .coverage import Coverage, check_volume_weight, parse_threshold
 from .experiments import mechanical_path, state_path
 from .expansion import expand
+
+if TYPE_CHECKING:
+    from mpi4py.MPI import Comm
 
 #: simulate(datasets, iteration, out_dir) -> path of the results file it wrote
 Simulation = Callable[[dict[str, MaterialDataSet], int, Path], Path]
@@ -135,12 +144,16 @@ class AdaptiveSampling:
     run_options : the caller's options the results depend on (JSON values), recorded with the
         loop's own at the first run and checked on resume; e.g.
         :func:`ddfenics.runfolder.options_of` of a workflow's command line.
+    comm : under MPI, the communicator of the DD simulations (every rank runs the loop, and
+        ``simulate`` and ``evaluate`` on all of them); rank 0 alone writes every file, runs the
+        experiments and decides the expansion, and the other ranks receive its record and
+        read its files (:func:`ddfenics.collective.on_root`). None: one process.
     """
 
     def __init__(self, workdir: str | os.PathLike, simulate: Simulation, sampling: Mapping[str, RegionSampling],
                  initial: Mapping[str, MaterialDataSet], options: SamplingOptions | None = None,
                  evaluate: Evaluation | None = None, log: Callable[[str], None] = print, *,
-                 run_options: Mapping[str, Any] | None = None) -> None:
+                 run_options: Mapping[str, Any] | None = None, comm: Comm | None = None) -> None:
         self.workdir = Path(workdir)
         self.simulate = simulate
         self.sampling = dict(sampling)
@@ -152,6 +165,7 @@ class AdaptiveSampling:
         self.evaluate = evaluate
         self.log = log
         self.run_options = dict(run_options or {})
+        self.comm = comm
         self._recorded_options: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ paths
@@ -187,20 +201,15 @@ class AdaptiveSampling:
     # ------------------------------------------------------------------ the loop
     def run(self) -> list[dict[str, Any]]:
         """Run (or resume) the loop; returns the records of all iterations. Raises
-        :class:`~ddfenics.errors.RunFolderError` if a resume would change the options."""
+        :class:`~ddfenics.errors.RunFolderError` if a resume would change the options.
+        Collective over ``comm``."""
         records = self.records()
-        self.workdir.mkdir(parents=True, exist_ok=True)
-        self._recorded_options = check_options(self.workdir, self.options_record(), first_run=not records)
-        if records:
-            self.write_summary(records)   # rebuilt from the records: a damaged summary does not matter
+        self._recorded_options = on_root(self.comm, self._start, records)
         if records and records[-1].get("stop"):
             self.log(f"sampling: run in {self.workdir} already finished ({records[-1]['stop']})")
             return records
         k = len(records)
-        if k == 0:
-            self.iteration_dir(0).mkdir(parents=True, exist_ok=True)
-            save_datasets(self.iteration_dir(0) / "datasets.h5", self.initial)
-        else:
+        if k > 0:
             self.log(f"sampling: resuming after iteration {k - 1}")
         while True:
             rec = self._iteration(k)
@@ -211,9 +220,22 @@ class AdaptiveSampling:
                 return records
             k += 1
 
+    def _start(self, records: list[dict[str, Any]]) -> dict[str, Any]:
+        """Check (or record) the options, rebuild the summary of a resumed run, save the
+        initial data sets of a new one; returns the recorded options."""
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self._recorded_options = check_options(self.workdir, self.options_record(), first_run=not records)
+        if records:
+            self.write_summary(records)   # rebuilt from the records: a damaged summary does not matter
+        else:
+            self.iteration_dir(0).mkdir(parents=True, exist_ok=True)
+            save_datasets(self.iteration_dir(0) / "datasets.h5", self.initial)
+        return self._recorded_options
+
     def _iteration(self, k: int) -> dict[str, Any]:
+        """Iteration k: the DD simulation and the evaluation (every rank), then its
+        conclusion (:meth:`_conclude`, on rank 0); returns its record."""
         t0 = time.perf_counter()
-        opt = self.options
         d = self.iteration_dir(k)
         datasets = load_datasets(d / "datasets.h5")
         size = sum(len(ds) for ds in datasets.values())
@@ -222,6 +244,17 @@ class AdaptiveSampling:
         results = DDResults(self.simulate(datasets, k, d))
         if not results.complete:
             raise RuntimeError(f"iteration {k}: the DD results file {results.path} is incomplete")
+        extra = {} if self.evaluate is None else self.evaluate(k, results, datasets)
+        return on_root(self.comm, self._conclude, k, results, datasets, extra, t0)
+
+    def _conclude(self, k: int, results: DDResults, datasets: dict[str, MaterialDataSet], extra: dict[str, Any],
+                  t0: float) -> dict[str, Any]:
+        """The coverage analysis, the stop decision, the experiments and expansion of
+        iteration k, and its files (the next data sets, the analysis, the record written
+        last); returns the record."""
+        opt = self.options
+        d = self.iteration_dir(k)
+        size = sum(len(ds) for ds in datasets.values())
         cov = Coverage.analyse(results, opt.mode, opt.threshold, volume_weight=opt.volume_weight)
         rec: dict[str, Any] = {
             "iteration": k, "database_size": size, "dataset_sizes": {n: len(ds) for n, ds in datasets.items()},
@@ -231,8 +264,7 @@ class AdaptiveSampling:
             "n_poorly_covered": cov.n_poorly_covered, "converged_steps": int(results.converged.sum()),
             "n_steps": results.n_steps,
         }
-        if self.evaluate is not None:
-            rec.update(self.evaluate(k, results, datasets))
+        rec.update(extra)
         last = k + 1 >= opt.max_iterations
         stop = None
         if rec["global_distance"] <= opt.global_distance_tol:
@@ -338,9 +370,11 @@ class AdaptiveSampling:
 
     def write_summary(self, records: list[dict[str, Any]] | None = None, **extra: Any) -> dict[str, Any]:
         """Write ``summary.json`` atomically: the records (default: those on disk), the
-        recorded options and ``extra`` fields (JSON values; others as strings); returns it."""
+        recorded options and ``extra`` fields (JSON values; others as strings); returns it.
+        Not collective: under MPI, rank 0 writes and every rank returns the summary."""
         summary = {"iterations": self.records() if records is None else records,
                    "options": self._recorded_options if self._recorded_options is not None else self.options_record()}
         summary |= extra
-        write_json(self.workdir / "summary.json", summary, default=str)
+        if self.comm is None or self.comm.Get_rank() == 0:
+            write_json(self.workdir / "summary.json", summary, default=str)
         return summary
