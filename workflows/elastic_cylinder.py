@@ -214,7 +214,8 @@ def main() -> None:
 
     # call the library: the adaptive loop, then the data efficiency of the baselines
     loop = AdaptiveSampling(args.out, case.simulate, sampling, {REGION: initial_data(case.test, case.metric.C)},
-                            options, case.evaluation(not args.no_baselines), log, run_options=options_of(args))
+                            options, case.evaluation(not args.no_baselines), log, run_options=options_of(args),
+                            comm=comm)
     t0 = time.perf_counter()
     records = loop.run()
     efficiency = None if args.no_baselines else data_efficiency(

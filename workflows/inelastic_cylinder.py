@@ -249,19 +249,16 @@ def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm,
         stresses.append(fe.stress.copy())
     log(f"reference: direct FE with the Drucker-Prager model, {case.n_steps} steps in "
         f"{time.perf_counter() - t_fe:.1f} s, {sum(halvings)} halving(s)")
-    curves = macroscopic_response(np.array(strains), np.array(stresses), pb0.points.weights,
-                                  pb0.points.coordinates[:, 2], H)
-    everywhere = np.concatenate(strains)
-    box = (comm.allreduce(everywhere.min(axis=0), op=MPI.MIN), comm.allreduce(everywhere.max(axis=0), op=MPI.MAX))
+    pts = pb0.points
+    curves = macroscopic_response(np.array(strains), np.array(stresses), pts.weights, pts.coordinates[:, 2], H,
+                                  comm=comm)
     ref = Reference(curves, writers=lambda pb, k, d: [ErrorHistory(pb, fields.__getitem__)],
-                    summary={"fe_halvings": halvings}, strain_box=box)
+                    summary={"fe_halvings": halvings}, strain_box=strain_range(strains, comm))
     fe_ratio = None
-    if localise:   # band/outside strain ratio of the FE solution, from all ranks' points
-        ref.fe_strain = [pb0.points.gather_points(e) for e in strains]
-        inside = pb0.points.gather_points(pb0.points.region.astype(float)[:, None])
-        weight = pb0.points.gather_points(pb0.points.weights[:, None])
-        fe_ratio = comm.bcast(None if comm.rank else
-                              localisation_ratio(np.array(ref.fe_strain), weight[:, 0], inside[:, 0] == 1).tolist())
+    if localise:   # band/outside strain ratio of the FE solution, over all ranks' points
+        ref.fe_strain = [pts.gather_points(e) for e in strains]
+        fe_ratio = localisation_ratio(np.array(strains), pts.weights, pts.region == names.index("inside"),
+                                      comm=comm).tolist()
         log("reference: band/outside deviatoric strain ratio per step " + " ".join(f"{r:.2f}" for r in fe_ratio))
         ref.summary["localisation_ratio_fe_per_step"] = fe_ratio
 
@@ -270,13 +267,24 @@ def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm,
             (out_dir / "errors.json").write_text(json.dumps(extra[0].summary()))
 
     def extra(k, results):
-        out = json.loads((Path(results.path).parent / "errors.json").read_text())
+        path = Path(results.path).parent / "errors.json"   # written by rank 0 in finish
+        out = comm.bcast(json.loads(path.read_text()) if comm.rank == 0 else None)
         if localise:
             out |= {"localisation_ratio_fe": fe_ratio[-1]} | case.localisation(results)
         return out
 
     ref.finish, ref.extra = finish, extra
     return ref
+
+
+def strain_range(strains: list[np.ndarray], comm) -> tuple[np.ndarray, np.ndarray]:
+    """Componentwise minimum and maximum of the strains of every step and point of all ranks
+    (collective)."""
+    everywhere = np.concatenate(strains)
+    lo, hi = everywhere.min(axis=0), everywhere.max(axis=0)
+    comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
+    comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
+    return lo, hi
 
 
 def oracle_reference(case: TriaxialCase, oracle: DruckerPragerOracle) -> Reference:
@@ -378,7 +386,7 @@ def main() -> None:
     options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering)
     loop = AdaptiveSampling(args.out, case.simulation(log, "inelastic_cylinder", ref.writers, ref.finish), sampling,
                             initial, options, case.evaluation(ref.curves, ref.extra), log,
-                            run_options=options_of(args, added=ADDED_OPTIONS))
+                            run_options=options_of(args, added=ADDED_OPTIONS), comm=comm)
     t0 = time.perf_counter()
     records = loop.run()
     efficiency = None
