@@ -71,6 +71,8 @@ from meshes import BandSpec, create_cylinder
 P0, H, EPS_A, STEPS = 100.0, 2.3, 0.15, 15
 MODELS = [DruckerPrager(friction_angle=35.0), DruckerPrager(friction_angle=30.0)]
 SIG0 = isotropic_stress(P0)
+#: print on rank 0 only (under mpiexec every rank runs the benchmark)
+say = print if MPI.COMM_WORLD.rank == 0 else (lambda *a, **k: None)
 MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.07)}
 
 
@@ -106,13 +108,12 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     t_first, fe, fe_eps, fe_sig, newton = run_fe()
     fe_times = [t_first]
     u_fe = fe.u.x.array.copy()
-    paths = np.array(fe_eps).transpose(1, 0, 2)          # (points, steps, 6)
-    region = pb0.points.region
-    out = {"mesh": name, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
+    paths, region = global_paths(pb0.points, fe_eps)    # (points, steps, 6) of all ranks, global order
+    out = {"mesh": name, "ranks": msh.comm.size, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
            "steps": STEPS, "metric_scale": metric_scale, "distance_fraction": distance_fraction,
            "moved_fraction": moved_fraction, "fe_time_s": t_first, "fe_times_s": fe_times,
            "fe_newton_iterations": newton, "fe_timings": fe.timings, "dd": []}
-    print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_first:.2f} s "
+    say(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_first:.2f} s "
           f"({newton} iterations)", flush=True)
     runs = [(N, u, k, s, a) for N in sizes for u in updates for k in interpolations for s in screenings
             for a in (shifts if u == "accelerated" else (None,))]
@@ -134,7 +135,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
                 info = solver.solve_step(t)
                 per_step.append({"iterations": info.iterations, "converged": info.converged,
                                  "stress_error": relative_l2_point_error(pb, solver.sig, fe_sig[j])})
-                print(f"    step {j + 1}/{len(times)}: {info.iterations} iterations"
+                say(f"    step {j + 1}/{len(times)}: {info.iterations} iterations"
                       f"{'' if info.converged else ' (not converged)'}, stress error vs FE "
                       f"{per_step[-1]['stress_error']:.3e}, {time.perf_counter() - t0:.0f} s", file=sys.stderr,
                       flush=True)
@@ -158,12 +159,24 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
                "timings": {k: sum(h.timings[k] for h in solver.steps) for k in solver.steps[0].timings}}
         out["dd"].append(row)
         label = f"{update} a={solver.shift:g}" if update == "accelerated" else update
-        print(f"  DD N={row['N']:7d} {label:>17s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s"
+        say(f"  DD N={row['N']:7d} {label:>17s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s"
               f"{_of(dd_times)} ({its} iterations), DD/FE = {row['ratio_dd_over_fe']:.2f}"
               f"{'' if repeat < 2 else ' (median of ' + ', '.join(f'{x:.2f}' for x in pairs) + ')'}, "
               f"stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
               f"search {row['timings']['search']:.2f} s, solves {row['timings']['solve']:.2f} s", flush=True)
     return out
+
+
+def global_paths(points, strains: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The strain paths (points, steps, ncomp) and regions of every material point of all ranks
+    in the global (partition-independent) point order, on every rank (collective): the data
+    sets built from them are the same whatever the partition (each rank's own points gave
+    each rank another data set, and under MPI another answer; issue 37)."""
+    local = np.array(strains).transpose(1, 0, 2)
+    n, steps, ncomp = local.shape
+    rows = np.column_stack([local.reshape(n, -1), points.region.astype(float)])
+    full = points.comm.bcast(points.gather_points(rows), root=0)
+    return full[:, :-1].reshape(-1, steps, ncomp), full[:, -1].astype(np.int64)
 
 
 def _of(times: list[float]) -> str:
@@ -219,7 +232,7 @@ def main() -> None:
     updates = tuple(args.updates.split(","))
     ks = tuple(int(k) for k in args.interpolation.split(","))
     t_jit = compile_kernels()
-    print(f"compiled loops ready in {t_jit:.1f} s (compiled at the first run after an install; not in the DD times)",
+    say(f"compiled loops ready in {t_jit:.1f} s (compiled at the first run after an install; not in the DD times)",
           flush=True)
     res = [bench(n, *MESHES[n], sizes, updates, ks, max_iterations=args.max_iterations,
                  shifted_candidates=args.shifted_candidates,
@@ -228,7 +241,7 @@ def main() -> None:
                  repeat=args.repeat, metric_scale=args.metric_scale,
                  distance_fraction=args.distance_fraction, moved_fraction=args.moved_fraction) for n in names]
     if args.json:
-        print(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
+        say(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
 
 
 if __name__ == "__main__":
