@@ -21,6 +21,12 @@ iterations and the stress error (and, as it goes, one line per load step on stde
         [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
         [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5] [--screening on,off]
         [--shift 0.5,2] [--metric-scale 1] [--distance-fraction 0] [--moved-fraction 0] [--repeat 3]
+        [--dd-steps K]
+
+Under ``mpiexec -n R`` the data sets are drawn from all ranks' FE paths in the global point
+order (:func:`global_paths`), so every rank count gives the serial data and iterates.
+``--dd-steps K`` solves only the first K load steps by DD (data and FE as for all 15; the
+displacement error, of the last step, is then NaN): a timing of the first history steps.
 
 ``--repeat R`` runs every DD case R times (the same iterates each time), each time just after a
 Newton FE run of its own. ``ratio_dd_over_fe`` is the median of the R ratios of these pairs: on
@@ -79,7 +85,7 @@ MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(8,), *,
           max_iterations: int = 100, shifted_candidates: float = 0.0, screenings=(True,),
           shifts=(None,), repeat: int = 1, metric_scale: float = 1.0,
-          distance_fraction: float = 0.0, moved_fraction: float = 0.0) -> dict:
+          distance_fraction: float = 0.0, moved_fraction: float = 0.0, dd_steps: int | None = None) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     metric = Metric(metric_scale * MODELS[0].elastic_stiffness(6))
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], metric, P0, EPS_A, H, STEPS)
@@ -131,7 +137,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
             solver = DDSolver(pb, max_iterations=max_iterations, update=update, shift=shift,
                               moved_fraction=moved_fraction)
             per_step = []
-            for j, t in enumerate(times):
+            for j, t in enumerate(times[:dd_steps]):
                 info = solver.solve_step(t)
                 per_step.append({"iterations": info.iterations, "converged": info.converged,
                                  "stress_error": relative_l2_point_error(pb, solver.sig, fe_sig[j])})
@@ -144,16 +150,16 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         t_dd = min(dd_times)
         fe_times += pair_fe
         pairs = [d / f for d, f in zip(dd_times, pair_fe)]
-        err = relative_l2_point_error(pb, solver.sig, fe_sig[-1])
+        err = relative_l2_point_error(pb, solver.sig, fe_sig[len(per_step) - 1])
         u_ref = fem.Function(V)
         u_ref.x.array[:] = u_fe
-        u_err = relative_l2_displacement_error(pb.constraint.u, u_ref)
+        u_err = relative_l2_displacement_error(pb.constraint.u, u_ref) if len(per_step) == len(times) else float("nan")
         row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k,
                "shifted_candidates": a, "screening": screening,
                "shift": solver.shift if update == "accelerated" else None, "dd_time_s": t_dd, "dd_times_s": dd_times,
                "dd_iterations": its, "fe_pair_times_s": pair_fe, "ratio_pairs": pairs,
                "ratio_dd_over_fe": float(np.median(pairs)), "ratio_fastest": t_dd / min(pair_fe),
-               "stress_error_final": err,
+               "dd_steps": len(per_step), "stress_error_final": err,
                "displacement_error_final": u_err, "global_distance_final": solver.steps[-1].global_distance,
                "max_iterations": max_iterations, "per_step": per_step,
                "timings": {k: sum(h.timings[k] for h in solver.steps) for k in solver.steps[0].timings}}
@@ -211,6 +217,8 @@ def main() -> None:
     ap.add_argument("--moved-fraction", type=float, default=0.0, metavar="PHI",
                     help="a step ends when the points whose state still moves hold at most this volume fraction "
                          "(DDSolver.moved_fraction; 0: when none moves)")
+    ap.add_argument("--dd-steps", type=int, default=None, metavar="K",
+                    help="DD solves only the first K load steps (the data and the FE run as for all; for timings)")
     ap.add_argument("--repeat", type=int, default=1, help="run every DD case this many times, each after a Newton FE "
                     "run of its own; DD/FE is the median of the pair ratios")
     args = ap.parse_args()
@@ -239,7 +247,8 @@ def main() -> None:
                  screenings=tuple(x == "on" for x in args.screening.split(",")),
                  shifts=(None,) if args.shift is None else tuple(float(a) for a in args.shift.split(",")),
                  repeat=args.repeat, metric_scale=args.metric_scale,
-                 distance_fraction=args.distance_fraction, moved_fraction=args.moved_fraction) for n in names]
+                 distance_fraction=args.distance_fraction, moved_fraction=args.moved_fraction,
+                 dd_steps=args.dd_steps) for n in names]
     if args.json:
         say(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
 
