@@ -19,7 +19,9 @@ their region in the first iterations and shared by all points in the last ones
 (``--shared-from``; §4.2.6, Fig. 14), the initial material state still informed by region.
 Unit-cell jobs run in parallel through the campaign executor (a local pool, one job
 per core; ``--dask local`` for a Dask cluster in this process, ``--dask ADDRESS`` for a running
-one: docs/micro_yade.md, "Running on a cluster"). An interrupted run resumes.
+one: docs/micro_yade.md, "Running on a cluster"). An interrupted run resumes. Under
+``mpiexec -n R`` the DD simulations run on all R ranks and the unit cells from rank 0 alone
+(its executor; docs/parallel.md).
 
 ``--case homogeneous``: the consistency reference: one region (the outside cell), and the DD
 response must match the cell's own triaxial response (its initial triaxial history, the same
@@ -55,6 +57,7 @@ from mpi4py import MPI
 
 from ddfenics import plotting
 from ddfenics.admissible import Admissibility
+from ddfenics.collective import on_root
 from ddfenics.convex import history_interpolation
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.metric import Metric, isotropic_stiffness
@@ -151,18 +154,25 @@ def parse_args() -> argparse.Namespace:
     return ap.parse_args()
 
 
-def unit_cells(cfg: dict, regions: list[str], args: argparse.Namespace, executor, log) -> dict[str, YadeUnitCellOracle]:
-    """One YADE cell per region (seeds 1, 2, ...), consolidated to p0 once (§4.2.2-4.2.3)."""
+def unit_cells(cfg: dict, regions: list[str], args: argparse.Namespace, executor) -> dict[str, YadeUnitCellOracle]:
+    """One YADE cell per region (seeds 1, 2, ...), not yet consolidated (:func:`prepare_cells`)."""
     oracles = {}
     for seed, region in enumerate(regions, start=1):
         cell = dict(cfg["cell"], p0_Pa=P0_KPA * 1e3, seed=seed, void_ratio=cfg["void_ratio"][region])
         oracles[region] = YadeUnitCellOracle(cell, workdir=args.yade_workdir or args.out / "yade",
                                              stress_unit="kPa", executor=executor,
                                              name=f"yade:{region}")
-        facts = oracles[region].prepare()
-        log(f"unit cell {region}: {cell['n_particles']} {cell['shape']}, void ratio "
-            f"{facts.get('void_ratio', float('nan')):.3f}, consolidated at {P0_KPA:g} kPa")
     return oracles
+
+
+def prepare_cells(oracles: dict[str, YadeUnitCellOracle], log) -> dict[str, dict]:
+    """Consolidate every cell to p0 once (§4.2.2-4.2.3); returns per region the cell spec and
+    its facts (for summary.json)."""
+    for region, oracle in oracles.items():
+        facts = oracle.prepare()
+        log(f"unit cell {region}: {oracle.cell['n_particles']} {oracle.cell['shape']}, void ratio "
+            f"{facts.get('void_ratio', float('nan')):.3f}, consolidated at {P0_KPA:g} kPa")
+    return {r: {"spec": o.cell, "facts": o.cell_info} for r, o in oracles.items()}
 
 
 def initial_database(oracles: dict[str, YadeUnitCellOracle], n: int, out: Path):
@@ -198,9 +208,7 @@ def main() -> None:
     regions = ["outside", "inside"] if band else ["outside"]
     cfg = dict(SIZES[name], mesh=MESHES[args.mesh] if args.mesh else SIZES[name]["mesh"])
     cfg["void_ratio"] = cfg["void_ratio"] | parse_void_ratios(args.void_ratio, regions)
-    comm = MPI.COMM_WORLD
-    if comm.size > 1:
-        raise SystemExit("sand_cylinder.py runs the unit cells from one process: start it without mpiexec")
+    comm = MPI.COMM_WORLD   # under mpiexec: DD on every rank, the unit cells from rank 0 (on_root)
     log = prepare_output(args.out, args.fresh, comm)
     iterations = args.iterations or cfg["iterations"]
     shared_from = args.shared_from if args.shared_from is not None else (
@@ -212,16 +220,17 @@ def main() -> None:
         beyond = " (beyond the last)" if shared_from >= iterations else ""
         log(f"data sets (--shared-from; iterations numbered from 0): each region's own in iterations {own}, "
             f"all regions' from iteration {shared_from} on{beyond}")
-    try:
-        executor = executor_from_args(args, args.workers)
+    try:   # the campaign executor lives on rank 0 (None on the other ranks)
+        executor = on_root(comm, executor_from_args, args, args.workers, broadcast=False)
     except ClusterError as exc:
         raise SystemExit(f"sand_cylinder.py: {exc}") from None
     max_exp = args.max_experiments or cfg["max_experiments"]
 
     # call the library: the cells, the initial database, the case and the adaptive loop
     t_start = time.perf_counter()
-    oracles = unit_cells(cfg, regions, args, executor, log)
-    initial, triaxial_responses = initial_database(oracles, cfg["increments"], args.out)
+    oracles = unit_cells(cfg, regions, args, executor)   # experiments run on rank 0 only
+    cells = on_root(comm, prepare_cells, oracles, log)
+    initial, triaxial_responses = on_root(comm, initial_database, oracles, cfg["increments"], args.out)
     log(f"initial database: {sum(len(d) for d in initial.values())} points "
         f"({', '.join(f'{r}: {len(d)}' for r, d in initial.items())}), {time.perf_counter() - t_start:.0f} s")
     mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
@@ -241,19 +250,20 @@ def main() -> None:
     loop = AdaptiveSampling(args.out, case.simulation(log, "sand_cylinder"), sampling, initial, options,
                             case.evaluation(reference, (lambda k, res: case.localisation(res)) if band else None), log,
                             run_options=options_of(args, ignore=("out", "fresh", "workers", "dask", "yade_workdir"),
-                                                added=ADDED_OPTIONS))
+                                                added=ADDED_OPTIONS), comm=comm)
     records = loop.run()
 
     # record and plot
     loop.write_summary([rec | {"unit_cell_jobs": rec["n_experiments"]} for rec in records],
                        size=name, case=args.case, shared_from=shared_from,
-                       cells={r: {"spec": oracles[r].cell, "facts": oracles[r].cell_info} for r in regions},
+                       cells=cells,
                        metric={"C": metric.C.tolist()}, reference=None if reference is None else
                        {k: v.tolist() for k, v in reference.items()},
                        outside_cell_triaxial={k: v.tolist() for k, v in outside_curve.items()},
                        axial_strain=(EPS_A * case.times).tolist(), total_wall_time_s=time.perf_counter() - t_start)
-    case.figures(args.out, loop, records, outside_curve,
-                 "outside cell, homogeneous triaxial" if band else "unit cell (reference)")
+    if comm.rank == 0:
+        case.figures(args.out, loop, records, outside_curve,
+                     "outside cell, homogeneous triaxial" if band else "unit cell (reference)")
     last = records[-1]
     msg = (f"sand cylinder ({name}, {args.case}): {len(records)} iterations, "
            f"{sum(r['n_experiments'] for r in records)} unit-cell jobs, database {records[0]['database_size']} -> "
@@ -264,7 +274,8 @@ def main() -> None:
     if reference is not None:
         msg += f", response error {records[0]['response_error']:.3e} -> {last['response_error']:.3e}"
     log(msg + f"; {time.perf_counter() - t_start:.0f} s in all")
-    close_executor(executor)
+    if executor is not None:
+        close_executor(executor)
 
 
 def plot_history(responses, labels, path: Path, region: str) -> None:
