@@ -55,11 +55,13 @@ def _same_indices(serial: Path, mpi: Path) -> None:
         assert np.array_equal(a.iterations, b.iterations), path
 
 
+@pytest.mark.slow
 def test_quickstart_on_two_ranks(tmp_path):
     serial, mpi = _serial_and_two_ranks(tmp_path, "quickstart.py", "--points", "2000")
     assert run_differences(serial, mpi) == []
 
 
+@pytest.mark.slow
 def test_tutorial_on_two_ranks(tmp_path):
     serial, mpi = _serial_and_two_ranks(tmp_path, "tutorial_plate.py", "--quick")
     assert (serial / "summary.json").exists()
