@@ -21,6 +21,12 @@ iterations and the stress error (and, as it goes, one line per load step on stde
         [--meshes coarse,paper,refined-2x] [--sizes 1e4,1e5] [--updates plain,accelerated]
         [--interpolation 0,8] [--max-iterations 100] [--shifted-candidates 0.5] [--screening on,off]
         [--shift 0.5,2] [--metric-scale 1] [--distance-fraction 0] [--moved-fraction 0] [--repeat 3]
+        [--dd-steps K]
+
+Under ``mpiexec -n R`` the data sets are drawn from all ranks' FE paths in the global point
+order (:func:`global_paths`), so every rank count gives the serial data and iterates.
+``--dd-steps K`` solves only the first K load steps by DD (data and FE as for all 15; the
+displacement error, of the last step, is then NaN): a timing of the first history steps.
 
 ``--repeat R`` runs every DD case R times (the same iterates each time), each time just after a
 Newton FE run of its own. ``ratio_dd_over_fe`` is the median of the R ratios of these pairs: on
@@ -71,13 +77,15 @@ from meshes import BandSpec, create_cylinder
 P0, H, EPS_A, STEPS = 100.0, 2.3, 0.15, 15
 MODELS = [DruckerPrager(friction_angle=35.0), DruckerPrager(friction_angle=30.0)]
 SIG0 = isotropic_stress(P0)
+#: print on rank 0 only (under mpiexec every rank runs the benchmark)
+say = print if MPI.COMM_WORLD.rank == 0 else (lambda *a, **k: None)
 MESHES = {"coarse": (0.3, 0.28), "paper": (0.15, 0.14), "refined-2x": (0.075, 0.07)}
 
 
 def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpolations=(8,), *,
           max_iterations: int = 100, shifted_candidates: float = 0.0, screenings=(True,),
           shifts=(None,), repeat: int = 1, metric_scale: float = 1.0,
-          distance_fraction: float = 0.0, moved_fraction: float = 0.0) -> dict:
+          distance_fraction: float = 0.0, moved_fraction: float = 0.0, dd_steps: int | None = None) -> dict:
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=h_xy, h_z=h_z, band=BandSpec())
     metric = Metric(metric_scale * MODELS[0].elastic_stiffness(6))
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], metric, P0, EPS_A, H, STEPS)
@@ -106,13 +114,12 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     t_first, fe, fe_eps, fe_sig, newton = run_fe()
     fe_times = [t_first]
     u_fe = fe.u.x.array.copy()
-    paths = np.array(fe_eps).transpose(1, 0, 2)          # (points, steps, 6)
-    region = pb0.points.region
-    out = {"mesh": name, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
+    paths, region = global_paths(pb0.points, fe_eps)    # (points, steps, 6) of all ranks, global order
+    out = {"mesh": name, "ranks": msh.comm.size, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
            "steps": STEPS, "metric_scale": metric_scale, "distance_fraction": distance_fraction,
            "moved_fraction": moved_fraction, "fe_time_s": t_first, "fe_times_s": fe_times,
            "fe_newton_iterations": newton, "fe_timings": fe.timings, "dd": []}
-    print(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_first:.2f} s "
+    say(f"\n{name}: {out['dofs']} dofs, {out['material_points']} points; Newton FE {t_first:.2f} s "
           f"({newton} iterations)", flush=True)
     runs = [(N, u, k, s, a) for N in sizes for u in updates for k in interpolations for s in screenings
             for a in (shifts if u == "accelerated" else (None,))]
@@ -130,11 +137,11 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
             solver = DDSolver(pb, max_iterations=max_iterations, update=update, shift=shift,
                               moved_fraction=moved_fraction)
             per_step = []
-            for j, t in enumerate(times):
+            for j, t in enumerate(times[:dd_steps]):
                 info = solver.solve_step(t)
                 per_step.append({"iterations": info.iterations, "converged": info.converged,
                                  "stress_error": relative_l2_point_error(pb, solver.sig, fe_sig[j])})
-                print(f"    step {j + 1}/{len(times)}: {info.iterations} iterations"
+                say(f"    step {j + 1}/{len(times)}: {info.iterations} iterations"
                       f"{'' if info.converged else ' (not converged)'}, stress error vs FE "
                       f"{per_step[-1]['stress_error']:.3e}, {time.perf_counter() - t0:.0f} s", file=sys.stderr,
                       flush=True)
@@ -143,27 +150,39 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
         t_dd = min(dd_times)
         fe_times += pair_fe
         pairs = [d / f for d, f in zip(dd_times, pair_fe)]
-        err = relative_l2_point_error(pb, solver.sig, fe_sig[-1])
+        err = relative_l2_point_error(pb, solver.sig, fe_sig[len(per_step) - 1])
         u_ref = fem.Function(V)
         u_ref.x.array[:] = u_fe
-        u_err = relative_l2_displacement_error(pb.constraint.u, u_ref)
+        u_err = relative_l2_displacement_error(pb.constraint.u, u_ref) if len(per_step) == len(times) else float("nan")
         row = {"N": sum(len(s) for s in sets), "update": update, "interpolation": k,
                "shifted_candidates": a, "screening": screening,
                "shift": solver.shift if update == "accelerated" else None, "dd_time_s": t_dd, "dd_times_s": dd_times,
                "dd_iterations": its, "fe_pair_times_s": pair_fe, "ratio_pairs": pairs,
                "ratio_dd_over_fe": float(np.median(pairs)), "ratio_fastest": t_dd / min(pair_fe),
-               "stress_error_final": err,
+               "dd_steps": len(per_step), "stress_error_final": err,
                "displacement_error_final": u_err, "global_distance_final": solver.steps[-1].global_distance,
                "max_iterations": max_iterations, "per_step": per_step,
                "timings": {k: sum(h.timings[k] for h in solver.steps) for k in solver.steps[0].timings}}
         out["dd"].append(row)
         label = f"{update} a={solver.shift:g}" if update == "accelerated" else update
-        print(f"  DD N={row['N']:7d} {label:>17s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s"
+        say(f"  DD N={row['N']:7d} {label:>17s} k={k}{'' if screening else ' (no screening)'}: {t_dd:.2f} s"
               f"{_of(dd_times)} ({its} iterations), DD/FE = {row['ratio_dd_over_fe']:.2f}"
               f"{'' if repeat < 2 else ' (median of ' + ', '.join(f'{x:.2f}' for x in pairs) + ')'}, "
               f"stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
               f"search {row['timings']['search']:.2f} s, solves {row['timings']['solve']:.2f} s", flush=True)
     return out
+
+
+def global_paths(points, strains: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The strain paths (points, steps, ncomp) and regions of every material point of all ranks
+    in the global (partition-independent) point order, on every rank (collective): the data
+    sets built from them are the same whatever the partition (each rank's own points gave
+    each rank another data set, and under MPI another answer; issue 37)."""
+    local = np.array(strains).transpose(1, 0, 2)
+    n, steps, ncomp = local.shape
+    rows = np.column_stack([local.reshape(n, -1), points.region.astype(float)])
+    full = points.comm.bcast(points.gather_points(rows), root=0)
+    return full[:, :-1].reshape(-1, steps, ncomp), full[:, -1].astype(np.int64)
 
 
 def _of(times: list[float]) -> str:
@@ -198,6 +217,8 @@ def main() -> None:
     ap.add_argument("--moved-fraction", type=float, default=0.0, metavar="PHI",
                     help="a step ends when the points whose state still moves hold at most this volume fraction "
                          "(DDSolver.moved_fraction; 0: when none moves)")
+    ap.add_argument("--dd-steps", type=int, default=None, metavar="K",
+                    help="DD solves only the first K load steps (the data and the FE run as for all; for timings)")
     ap.add_argument("--repeat", type=int, default=1, help="run every DD case this many times, each after a Newton FE "
                     "run of its own; DD/FE is the median of the pair ratios")
     args = ap.parse_args()
@@ -219,16 +240,17 @@ def main() -> None:
     updates = tuple(args.updates.split(","))
     ks = tuple(int(k) for k in args.interpolation.split(","))
     t_jit = compile_kernels()
-    print(f"compiled loops ready in {t_jit:.1f} s (compiled at the first run after an install; not in the DD times)",
+    say(f"compiled loops ready in {t_jit:.1f} s (compiled at the first run after an install; not in the DD times)",
           flush=True)
     res = [bench(n, *MESHES[n], sizes, updates, ks, max_iterations=args.max_iterations,
                  shifted_candidates=args.shifted_candidates,
                  screenings=tuple(x == "on" for x in args.screening.split(",")),
                  shifts=(None,) if args.shift is None else tuple(float(a) for a in args.shift.split(",")),
                  repeat=args.repeat, metric_scale=args.metric_scale,
-                 distance_fraction=args.distance_fraction, moved_fraction=args.moved_fraction) for n in names]
+                 distance_fraction=args.distance_fraction, moved_fraction=args.moved_fraction,
+                 dd_steps=args.dd_steps) for n in names]
     if args.json:
-        print(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
+        say(json.dumps({"benchmark": "dd_vs_fe", "kernels_s": t_jit, "results": res}, indent=1))
 
 
 if __name__ == "__main__":
