@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 import warnings
@@ -59,7 +60,7 @@ from ddfenics.convex import history_interpolation
 from ddfenics.jit import compile_kernels
 from ddfenics.materials import DruckerPrager, isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE, NewtonConvergenceError
-from ddfenics.materials.ideal_data import strain_path_data
+from ddfenics.materials.ideal_data import global_strain_paths, strain_path_data
 from ddfenics.triaxial import rigid_body_pins
 from meshes import BandSpec, create_box, create_cylinder
 from meshes.tags import BAND, BOTTOM, LATERAL, OUTSIDE, TOP
@@ -219,13 +220,13 @@ def run_case(setup: Setup, kind: str, fractions: Sequence[float], configurations
         return [{"geometry": setup.name, "programme": kind, "error": f"FE reference failed: {exc}"}]
     D_fe = np.array([pts.integral(D) for D in ref["D"]])
     elastic = np.diff(np.concatenate([[0.0], D_fe])) <= ELASTIC_STEP * np.maximum(D_fe, 1e-300)
-    paths = np.array(ref["eps"]).transpose(1, 0, 2)
-    n_points = [int(pts.comm.allreduce(int((pts.region == r).sum()))) for r in range(len(setup.models))]
+    paths, region = global_strain_paths(pts, ref["eps"])   # all ranks' points, in the global order
+    n_points = [int((region == r).sum()) for r in range(len(setup.models))]
     print(f"\n{setup.name} / {kind}: {pts.n_global} points, Newton FE {t_fe:.2f} s ({ref['newton']} iterations); "
           f"FE elastic at steps {[k + 1 for k in np.flatnonzero(elastic)]}", flush=True)
     rows = []
     for frac in fractions:
-        sets = [strain_path_data(setup.models[r], paths[pts.region == r], setup.initial_stress
+        sets = [strain_path_data(setup.models[r], paths[region == r], setup.initial_stress
                                  if setup.initial_stress is not None else np.zeros(6),
                                  max(1, int(round(frac * n_points[r]))) * (N_STEPS + 1), seed=r)
                 for r in range(len(setup.models))]
@@ -282,6 +283,8 @@ def _initial(pb: dd.DDProblem):
 
 
 def main() -> None:
+    if MPI.COMM_WORLD.rank != 0:   # rank 0 reports; the others compute
+        sys.stdout = sys.stderr = open(os.devnull, "w")
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--quick", action="store_true", help="coarse meshes, fractions 0.3 and 1, unload-reload only")
@@ -308,7 +311,7 @@ def main() -> None:
         setup = GEOMETRIES[g](args.quick, args.mesh)
         for kind in programmes:
             rows += run_case(setup, kind, fractions, confs, args.max_iterations)
-    if args.json:
+    if args.json and MPI.COMM_WORLD.rank == 0:
         print(json.dumps({"benchmark": "dd_cyclic", "kernels_s": t_jit, "results": rows}, indent=1))
 
 

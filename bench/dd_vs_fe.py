@@ -65,7 +65,7 @@ from ddfenics.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
-from ddfenics.materials.ideal_data import strain_path_data
+from ddfenics.materials.ideal_data import global_strain_paths, strain_path_data
 from ddfenics.metric import Metric
 from ddfenics.convex import LocalConvex, history_interpolation
 from ddfenics.jit import compile_kernels
@@ -114,7 +114,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     t_first, fe, fe_eps, fe_sig, newton = run_fe()
     fe_times = [t_first]
     u_fe = fe.u.x.array.copy()
-    paths, region = global_paths(pb0.points, fe_eps)    # (points, steps, 6) of all ranks, global order
+    paths, region = global_strain_paths(pb0.points, fe_eps)    # (points, steps, 6) of all ranks, global order
     out = {"mesh": name, "ranks": msh.comm.size, "dofs": V.dofmap.index_map.size_global * 3, "material_points": pb0.points.n_global,
            "steps": STEPS, "metric_scale": metric_scale, "distance_fraction": distance_fraction,
            "moved_fraction": moved_fraction, "fe_time_s": t_first, "fe_times_s": fe_times,
@@ -171,18 +171,6 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
               f"stress error vs FE {err:.3e}, displacement error {u_err:.3e}; "
               f"search {row['timings']['search']:.2f} s, solves {row['timings']['solve']:.2f} s", flush=True)
     return out
-
-
-def global_paths(points, strains: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """The strain paths (points, steps, ncomp) and regions of every material point of all ranks
-    in the global (partition-independent) point order, on every rank (collective): the data
-    sets built from them are the same whatever the partition (each rank's own points gave
-    each rank another data set, and under MPI another answer; issue 37)."""
-    local = np.array(strains).transpose(1, 0, 2)
-    n, steps, ncomp = local.shape
-    rows = np.column_stack([local.reshape(n, -1), points.region.astype(float)])
-    full = points.comm.bcast(points.gather_points(rows), root=0)
-    return full[:, :-1].reshape(-1, steps, ncomp), full[:, -1].astype(np.int64)
 
 
 def _of(times: list[float]) -> str:

@@ -84,7 +84,7 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -372,12 +372,15 @@ class AdmissibleProjection(DataProjection):
     screening : with interpolation, keep every point's admissible candidates between the
         iterations of a load step and search only the points whose list does not prove their
         k nearest admissible data points (:mod:`ddfenics.candidates`; exact, the same states).
+    comm : the communicator of the material points (an mpi4py communicator; None: one
+        process). The prediction at shared states (:meth:`predict`) takes its means over all
+        ranks, so that the answer does not depend on the partition.
     """
 
     def __init__(self, regions: Sequence[Region], point_region: np.ndarray, initial_state: np.ndarray,
                  rule: Admissibility | None = None, interpolation: LocalConvex | None = None, *,
                  backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8, k0: int = 16,
-                 k_max: int = 1024, lookahead: int = 4, screening: bool = True) -> None:
+                 k_max: int = 1024, lookahead: int = 4, screening: bool = True, comm: Any = None) -> None:
         for r in regions:
             if not r.dataset.has_history:
                 raise ValueError(f"region {r.name!r}: history-dependent DD needs data with free energy and "
@@ -388,6 +391,7 @@ class AdmissibleProjection(DataProjection):
                          screening=screening)
         self.rule = rule or Admissibility()
         self.interpolation = interpolation
+        self.comm = comm
         if not 2 <= k0 <= k_max:
             raise ValueError(f"need 2 <= k0 <= k_max, got k0={k0}, k_max={k_max}")
         self.k0, self.k_max = int(k0), int(k_max)
@@ -543,24 +547,43 @@ class AdmissibleProjection(DataProjection):
 
     def _shared_starts(self, states: MaterialStates, mechanical) -> list[tuple[np.ndarray, int]]:
         """(rows, successor) for the points whose state is one data point that several paths
-        share: all of them, per region and state, start from one successor of that state."""
+        share: all of them, per region and state, start from the successor nearest to their
+        mean mechanical state (over all ranks; of successors tied within ``tie_tolerance``, the
+        lowest data index). Collective:
+        ``mechanical()`` is called on every rank if any rank holds such a point."""
         if not states.single or mechanical is None:
             return []
-        out, z_mech = [], None
-        for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
+        comm = self.comm
+        found = []   # (region, group, successors, local rows)
+        for r, sel in enumerate(self._members):
             g = self._group[r]
             gc = g[states.neighbours[sel, 0]]
             shared = self._entries[r].shared[states.neighbours[sel, 0]]
-            for grp in np.unique(gc[shared]):
+            groups = np.unique(gc[shared])
+            if comm is not None and comm.size > 1:
+                groups = np.unique(np.concatenate([groups, *comm.allgather(groups)]))
+            for grp in groups:
                 succ = np.unique(self._next[r][np.flatnonzero(g == grp)])
                 succ = succ[self.distinct(r, succ, np.full(succ.size, grp))]
-                if succ.size < 2:
-                    continue
-                if z_mech is None:
-                    z_mech = mechanical()
-                rows = sel[shared & (gc == grp)]
-                zbar = reg.metric.whiten(z_mech[0][rows], z_mech[1][rows]).mean(axis=0)
-                out.append((rows, int(succ[cKDTree(self._z[r][succ]).query(zbar)[1]])))
+                if succ.size >= 2:
+                    found.append((r, int(grp), succ, sel[shared & (gc == grp)]))
+        if not found:
+            return []
+        z_mech = mechanical()
+        sums = np.zeros((len(found), 2 * self.ncomp + 1))
+        for f, (r, _, _, rows) in enumerate(found):
+            sums[f, :-1] = self.regions[r].metric.whiten(z_mech[0][rows], z_mech[1][rows]).sum(axis=0)
+            sums[f, -1] = rows.size
+        if comm is not None and comm.size > 1:
+            sums = comm.allreduce(sums)
+        out = []
+        for (r, _, succ, rows), row in zip(found, sums):
+            if rows.size:
+                d = np.sqrt(((self._z[r][succ] - row[:-1] / row[-1]) ** 2).sum(axis=1))
+                # ties (within tie_tolerance, e.g. mirror-symmetric successors about a symmetric
+                # mean) go to the lowest data index, not to round-off
+                tied = d <= d.min() * (1.0 + self.tie_tolerance) + 1e-300
+                out.append((rows, int(succ[np.flatnonzero(tied)[0]])))
         return out
 
     def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],

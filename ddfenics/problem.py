@@ -112,7 +112,8 @@ class DDProblem:
                 state = state[self.points.region]
             self.projection = AdmissibleProjection(regions, self.points.region, state, history, local_convex,
                                                    backend=search_backend, workers=search_workers,
-                                                   tie_tolerance=tie_tolerance, screening=search_screening)
+                                                   tie_tolerance=tie_tolerance, screening=search_screening,
+                                                   comm=self.points.comm)
         self.history = history
         self.local_convex = local_convex
 
@@ -136,7 +137,7 @@ def cell_regions(msh: dmesh.Mesh, tags: Sequence[int | None], cell_tags: dmesh.M
         cells = cells[cells < n]
         if msh.comm.allreduce(len(cells)) == 0:
             raise ValueError(f"region {name!r}: no cell carries tag {tag}")
-        if np.any(out[cells] >= 0):
+        if msh.comm.allreduce(int(np.count_nonzero(out[cells] >= 0))):   # every rank raises, none waits
             raise ValueError(f"region {name!r} overlaps another region")
         out[cells] = i
     missing = msh.comm.allreduce(int(np.count_nonzero(out < 0)))

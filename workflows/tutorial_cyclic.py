@@ -40,6 +40,7 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
+from ddfenics.materials.ideal_data import global_strain_paths
 from ddfenics.materials.j2 import J2Plasticity
 from meshes import create_box
 from meshes.tags import BOTTOM, TOP
@@ -109,7 +110,6 @@ for t in times:
     fe_force.append(float(fe.reactions[1]))
     fe_strain.append(fe.strain.copy())
     fe_stress.append(fe.stress.copy())
-paths = np.array(fe_strain).transpose(1, 0, 2)        # (points, steps, 6)
 
 # %% [markdown]
 # ## History data
@@ -119,7 +119,7 @@ paths = np.array(fe_strain).transpose(1, 0, 2)        # (points, steps, 6)
 # gives them with the model's exact free energy A and dissipation D. We make two data
 # sets per region: all the paths, and a random 30 % of them (a scarce database). Under
 # `mpiexec` every rank builds the same data from all ranks' paths, in the global order of
-# the points.
+# the points (`global_strain_paths`).
 #
 # Laboratory data carry strain and stress only. `dd.history_data(paths, C)` makes A the
 # energy of the elastic strain C^-1 sigma and D the rest of the work (trapezoidal rule); it
@@ -128,10 +128,7 @@ paths = np.array(fe_strain).transpose(1, 0, 2)        # (points, steps, 6)
 # energy).
 
 # %%
-points = fe.points
-order = comm.allgather((points.global_index, paths))
-everything = np.concatenate([p for _, p in order])[np.argsort(np.concatenate([g for g, _ in order]))]
-region = np.concatenate(comm.allgather(points.region))[np.argsort(np.concatenate([g for g, _ in order]))]
+everything, region = global_strain_paths(fe.points, fe_strain)   # all ranks' points, global order
 
 
 def data(fraction: float) -> list[dd.MaterialDataSet]:

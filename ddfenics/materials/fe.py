@@ -358,7 +358,7 @@ class ConstitutiveFE:
             t4 = perf_counter()
             eps = self.initial_strain + self.points.evaluate(self._eps_expr)
             t5 = perf_counter()
-            if not np.all(np.isfinite(eps)):
+            if not self.mesh.comm.allreduce(bool(np.all(np.isfinite(eps))), op=MPI.LAND):   # all ranks alike
                 return history, "non-finite displacement", None
             sig, C = self._sig_n.copy(), self._C_n.copy()
             for r, (model, idx, st) in enumerate(zip(self.models, self._index, self.states)):

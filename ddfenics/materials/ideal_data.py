@@ -19,6 +19,20 @@ from .driver import MaterialModel
 PERTURBATION = 0.1
 
 
+def global_strain_paths(points, strains: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The strain paths (points, steps, ncomp) and the regions of the material points of all
+    ranks, in the global (partition-independent) point order, on every rank; ``points`` a
+    :class:`~ddfenics.material_points.MaterialPoints`, ``strains`` one (M, ncomp) array per
+    step of this rank's points (e.g. ``ConstitutiveFE.strain`` after each step). Data drawn
+    from them (:func:`strain_path_data`) are the same whatever the partition; each rank's own
+    points would give each rank another data set, and under MPI another answer. Collective."""
+    local = np.array(strains).transpose(1, 0, 2)
+    n, steps, ncomp = local.shape
+    rows = np.column_stack([local.reshape(n, -1), points.region.astype(float)])
+    full = points.comm.bcast(points.gather_points(rows), root=0)
+    return full[:, :-1].reshape(-1, steps, ncomp), full[:, -1].astype(np.int64)
+
+
 def strain_path_data(model: MaterialModel, strain_paths: npt.ArrayLike, initial_stress: npt.ArrayLike,
                      n_target: int, *, seed: int = 0) -> MaterialDataSet:
     """The responses of ``model`` along strain histories, as a data set of about
