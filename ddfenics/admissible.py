@@ -673,8 +673,13 @@ class AdmissibleProjection(DataProjection):
             rows_all = np.arange(sel.size)
             idx[sel], dist[sel] = own[rows_all, j], d_own[rows_all, j]
             d_best = d_own[rows_all, j]
-            prev = cur if previous is None else previous[sel]
-            bound = d_best * (1.0 + 1e-9) + 1e-300
+            # an own state at round-off distance (1e-12 of the state norm): no distinct data point
+            # can be nearer, and the tree search is skipped (the steps where the data hold the
+            # solution: one iteration each, the search its whole cost)
+            search = d_best > 1e-3 * self._same[r]
+            sel_s = sel[search]
+            prev = (cur if previous is None else previous[sel])[search]
+            bound = d_best[search] * (1.0 + 1e-9) + 1e-300
 
             def take(todo, d, ic, adm):
                 """The nearest admissible candidate (ties: not the previous one); more where none."""
@@ -691,11 +696,12 @@ class AdmissibleProjection(DataProjection):
                     d1, d2 = d[rows, first], d[rows, second]
                     tie = (has2 & ~self.distinct(r, best, prev[todo[rows]]) & (d2 <= d1 * (1 + self.tie_tolerance)))
                     pick = np.where(tie, second, first)
-                    tie_move[sel[todo[rows]]] = tie
-                idx[sel[todo[rows]]] = ic[rows, pick]
-                dist[sel[todo[rows]]] = d[rows, pick]
+                    tie_move[sel_s[todo[rows]]] = tie
+                idx[sel_s[todo[rows]]] = ic[rows, pick]
+                dist[sel_s[todo[rows]]] = d[rows, pick]
                 return ~has
-            counts += self._widening_search(r, sel, z, min(self.k0, n_distinct), take, bound, combined=False)
+            counts += self._widening_search(r, sel_s, z[search], min(self.k0, n_distinct), take, bound,
+                                            combined=False)
         self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist()))
         return idx, dist, tie_move
 
