@@ -71,8 +71,8 @@ class MaterialDataSet:
     provenance: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.strain = np.ascontiguousarray(self.strain, dtype=np.float64)
-        self.stress = np.ascontiguousarray(self.stress, dtype=np.float64)
+        self.strain = np.ascontiguousarray(as_floats(self.strain, "strain"))
+        self.stress = np.ascontiguousarray(as_floats(self.stress, "stress"))
         n = self.strain.shape[0] if self.strain.ndim == 2 else 0
         if self.path_id is None:
             self.path_id = np.arange(n, dtype=np.int64)
@@ -87,7 +87,7 @@ class MaterialDataSet:
         for name in ("free_energy", "dissipation"):
             v = getattr(self, name)
             if v is not None:
-                setattr(self, name, np.asarray(v, dtype=np.float64))
+                setattr(self, name, as_floats(v, name))
         defect = self.defect()
         if defect:
             raise ValueError(defect)
@@ -110,6 +110,8 @@ class MaterialDataSet:
         if self.strain.ndim != 2 or self.strain.shape[1] not in COMPONENTS:
             return f"strain must have shape (N, 6) or (N, 3) (plane strain), got {self.strain.shape}"
         n = self.strain.shape[0]
+        if n == 0:
+            return "the data set is empty (0 points): give at least one strain-stress point"
         if self.stress.shape != self.strain.shape:
             return f"stress has shape {self.stress.shape} but strain has {self.strain.shape}"
         if (self.free_energy is None) != (self.dissipation is None):
@@ -124,9 +126,9 @@ class MaterialDataSet:
                 rows = np.flatnonzero(~np.isfinite(v).reshape(n, -1).all(axis=1))
                 first = ", ".join(str(r) for r in rows[:5]) + (", ..." if len(rows) > 5 else "")
                 return f"{name} has NaN/inf values in {len(rows)} of {n} row(s): row(s) {first}"
-        if n and (self.path_id.min() < 0 or self.step.min() < 0):
+        if self.path_id.min() < 0 or self.step.min() < 0:
             return "path_id and step must be >= 0"
-        if n and (self.batch.min() < 0 or self.batch.max() >= len(self.provenance)):
+        if self.batch.min() < 0 or self.batch.max() >= len(self.provenance):
             return f"batch indices must lie in [0, {len(self.provenance)}) (one provenance record per batch)"
         if n > 1:
             order = np.lexsort((self.step, self.path_id))
@@ -147,7 +149,7 @@ class MaterialDataSet:
         are renumbered after the existing paths; default: every point its own path."""
         _check_history(self.has_history, free_energy)
         batch = _batch(strain, stress, free_energy, dissipation, path_id, step, len(self.provenance),
-                       int(self.path_id.max()) + 1 if len(self) else 0, provenance)
+                       int(self.path_id.max()) + 1, provenance)
         cat = lambda a, x: None if a is None else np.concatenate([a, x])  # noqa: E731
         return MaterialDataSet(*(cat(getattr(self, k), getattr(batch, k)) for k in _ARRAYS),
                                self.provenance + batch.provenance[-1:])
@@ -182,6 +184,15 @@ class MaterialDataSet:
         return write_table(self, path, notation=notation, delimiter=delimiter)
 
 
+def as_floats(values: npt.ArrayLike, name: str) -> np.ndarray:
+    """``values`` as a float64 array; a ValueError names the array that holds something else
+    than numbers (a string, an object)."""
+    try:
+        return np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must hold numbers: {exc}") from None
+
+
 def as_index(values: npt.ArrayLike, name: str) -> np.ndarray:
     """``values`` as an int64 array; a ValueError names the first value that is not an
     integer (a float such as 0.5 is refused, never truncated; 2.0 is 2)."""
@@ -209,15 +220,20 @@ def _batch(strain: npt.ArrayLike, stress: npt.ArrayLike, free_energy: npt.ArrayL
     """One batch as a validated data set: its ``path_id`` values (local to the batch; default:
     every point its own path) renumbered from ``first_path_id``, its points in batch
     ``batch``, its provenance record last in ``provenance`` (the earlier ones empty)."""
-    eps = np.atleast_2d(np.asarray(strain, dtype=np.float64))
-    m = eps.shape[0]
+    eps = np.atleast_2d(as_floats(strain, "strain"))
+    m = eps.shape[0] if eps.size else 0
+    if m == 0:
+        raise ValueError("the batch is empty (0 points): nothing to append")
     pid = np.arange(m) if path_id is None else as_index(path_id, "path_id")
-    if pid.shape != (m,) or (m and pid.min() < 0):
+    if pid.shape != (m,) or pid.min() < 0:
         raise ValueError(f"path_id must be ({m},) non-negative integers")
     _, pid = np.unique(pid, return_inverse=True)
-    vec = lambda x: None if x is None else np.asarray(x, dtype=np.float64).reshape(-1)  # noqa: E731
-    return MaterialDataSet(eps, np.atleast_2d(np.asarray(stress, dtype=np.float64)), vec(free_energy),
-                           vec(dissipation), pid.reshape(-1) + first_path_id,
+
+    def vec(x: npt.ArrayLike | None, name: str) -> np.ndarray | None:
+        return None if x is None else as_floats(x, name).reshape(-1)
+
+    return MaterialDataSet(eps, np.atleast_2d(as_floats(stress, "stress")), vec(free_energy, "free_energy"),
+                           vec(dissipation, "dissipation"), pid.reshape(-1) + first_path_id,
                            np.zeros(m, np.int64) if step is None else step,
                            np.full(m, batch, np.int64),
                            [{}] * batch + [_provenance(batch, m, **provenance)])
@@ -337,8 +353,7 @@ def _append_group(path: object, g: h5py.Group, name: str, strain, stress, free_e
             g[k][n:] = getattr(batch, k)
     g["provenance"].resize(b + 1, axis=0)
     g["provenance"][b] = json.dumps(batch.provenance[-1])
-    if m:
-        g.attrs[NEXT_PATH_ID] = int(batch.path_id.max()) + 1
+    g.attrs[NEXT_PATH_ID] = int(batch.path_id.max()) + 1
     return n + m
 
 
@@ -446,7 +461,7 @@ def _write_group(f: h5py.File, name: str, ds: MaterialDataSet, description: str 
     g.attrs["notation"] = "mandel"
     g.attrs["ncomp"] = ds.ncomp
     g.attrs["description"] = description
-    g.attrs[NEXT_PATH_ID] = int(ds.path_id.max()) + 1 if len(ds) else 0
+    g.attrs[NEXT_PATH_ID] = int(ds.path_id.max()) + 1
     rows = _chunk_rows(len(ds))
     for k in _ARRAYS:
         v = getattr(ds, k)

@@ -4,7 +4,8 @@ The MPICH of the dolfinx wheel uses UCX (ch4:ucx). By default UCX opens a TCP li
 every network interface (a random port on the external address, and one on 127.0.0.1) in
 every process that initialises MPI, serial runs included. :data:`LOCAL_TRANSPORTS` restricts
 UCX to the in-process and shared-memory transports (``UCX_TLS=self,sm``): a serial process, a
-pool worker and every rank of a single-host ``mpiexec`` run then open no socket of their own.
+pool worker and every rank of a single-host ``mpiexec`` run then open no internet socket of
+their own, only the two local Unix datagram sockets of the shared-memory transport.
 The variables are set with ``os.environ.setdefault`` before MPI initialises (by
 ``import ddfenics``), so a user who sets them keeps them: a run over several hosts needs a
 network transport, e.g. ``UCX_TLS=self,sm,tcp UCX_NET_DEVICES=eth0`` (docs/reliability.md).

@@ -67,6 +67,19 @@ def checked_moved_fraction(phi: float) -> float:
     return phi
 
 
+def checked_time(t: float, name: str = "t") -> float:
+    """``t`` as a float if it is a finite number (the time of a load step), otherwise a
+    ValueError naming ``name``. Any finite time is a load step (see :meth:`DDSolver.run`)."""
+    try:
+        value = float(t)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {t!r}") from None
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}: the boundary values and loads of a load step "
+                         "are evaluated at its time")
+    return value
+
+
 class ConvergenceWarning(UserWarning):
     """The staggered iteration reached its iteration limit before the assignment settled."""
 
@@ -241,7 +254,9 @@ class DDSolver:
 
     # ------------------------------------------------------------------ one step
     def solve_step(self, t: float) -> StepInfo:
-        """Solve the load step at time ``t`` (eq. 9-14 until no material state moves)."""
+        """Solve the load step at time ``t`` (eq. 9-14 until no material state moves); ``t``
+        must be finite (:meth:`run` says what any finite time means)."""
+        t = checked_time(t)
         pb = self.problem
         cs, proj = pb.constraint, pb.projection
         cs.set_time(t)
@@ -350,8 +365,16 @@ class DDSolver:
     # ------------------------------------------------------------------ load stepping
     def run(self, times: Iterable[float], writers: Sequence = (),
             progress: Callable[[StepInfo], None] | None = None) -> list[StepInfo]:
-        """Solve a sequence of load steps; ``writers`` get ``write(solver, info)`` after each."""
-        times = [float(t) for t in times]
+        """Solve a sequence of load steps; ``writers`` get ``write(solver, info)`` after each.
+
+        Every time must be finite (all are checked before the first step). They need not
+        increase or be positive: a time is the load parameter at which the boundary values
+        and loads are evaluated, and the steps are solved in the order given, each from the
+        last one's state. With history-dependent data the state of every step is committed in
+        that order, so a time below the previous one is an unloading (a load cycle is
+        ``[0.5, 1, 0.5, 0, 0.5, 1]``); a negative time evaluates callable values there (a ramp
+        held at its first value, a linear law reversed)."""
+        times = [checked_time(t, f"times[{i}]") for i, t in enumerate(times)]
         if not times:
             raise ValueError("times is empty")
         out = []

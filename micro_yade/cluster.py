@@ -10,7 +10,7 @@ nowhere, a workstation pool started from the command line, a SLURM recipe.
   :class:`distributed.security.Security` with certificates (:func:`tls_security`).
 * :func:`local_client` is ``--dask local``: a Dask cluster of threads in this process
   (in-process transport), with no HTTP server (no dashboard, no ``/info``, ``/metrics`` or
-  ``/health``): it opens no socket at all.
+  ``/health``): it opens no listening socket at all.
 * :func:`cli_cluster` starts ``dask scheduler`` and ``dask worker`` processes on
   127.0.0.1 (a workstation pool, and the real cluster of the tests and benchmarks), and
   kills them at the end.

@@ -392,3 +392,33 @@ def test_concurrent_writers_serialise_and_readers_see_whole_batches(tmp_path):
         rows = ds.batch == b
         assert np.array_equal(ds.strain[rows], rng.normal(size=(300, 6)))
     assert reads > 1
+
+
+def test_empty_data_and_empty_batches_are_refused(tmp_path):
+    """Before: an empty data set was accepted (and failed later, in Region), and an empty
+    append_batch added a batch of 0 points to the file."""
+    with pytest.raises(ValueError, match=r"^the data set is empty \(0 points\)"):
+        MaterialDataSet(np.zeros((0, 6)), np.zeros((0, 6)))
+    f = tmp_path / "d.h5"
+    _ds().save(f, "d")
+    before = f.read_bytes()
+    for empty in (np.zeros((0, 6)), []):
+        with pytest.raises(ValueError, match=r"^the batch is empty \(0 points\): nothing to append$"):
+            append_batch(f, "d", empty, empty)
+        with pytest.raises(ValueError, match=r"^the batch is empty"):
+            _ds().appended(empty, empty)
+    assert f.read_bytes() == before and len(load_dataset(f, "d").provenance) == 1
+
+
+@pytest.mark.parametrize("bad", ["strain", "stress", "free_energy", "dissipation"])
+def test_an_array_of_strings_is_named(tmp_path, bad):
+    """Before: "could not convert string to float: np.str_('a')", without the array's name."""
+    arrays = {"strain": np.zeros((2, 6)), "stress": np.zeros((2, 6)), "free_energy": np.zeros(2),
+              "dissipation": np.zeros(2)}
+    arrays[bad] = np.full(arrays[bad].shape, "a")
+    with pytest.raises(ValueError, match=rf"^{bad} must hold numbers: could not convert string to float"):
+        MaterialDataSet(**arrays)
+    f = tmp_path / "d.h5"
+    _ds(history=True).save(f, "d")
+    with pytest.raises(ValueError, match=rf"^{bad} must hold numbers"):
+        append_batch(f, "d", *arrays.values())

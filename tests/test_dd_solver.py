@@ -214,6 +214,33 @@ def test_iteration_limit_warns():
     assert not info.converged and info.iterations == 2
 
 
+def test_times_must_be_finite_and_may_decrease_or_be_negative():
+    """Before: t = NaN with constant loads gave a "converged" step recorded at t = nan. Now a
+    time that is not a finite number is refused, naming it, before any step is solved; times
+    that decrease or are negative are load steps like any other (docs: DDSolver.run), here
+    each reproduced exactly from the exact triaxial states among the data."""
+    msh, ft = tagged_box((2, 2, 3), (1.0, 1.0, H))
+    bcs, loads = triaxial_bcs(H, lambda t: 0.15 * t, P0)
+    order = [0.6, 1.0, 0.2, -0.2, 0.6]
+    pb = DDProblem(vector_space(msh), [Region(_exact_triaxial_data(sorted(set(order)), n_noise=50), METRIC)],
+                   bcs, loads, facet_tags=ft)
+    solver = DDSolver(pb, seed=1)
+    for times, msg in (([0.5, np.nan], r"^times\[1\] must be finite, got nan"),
+                       ([np.inf], r"^times\[0\] must be finite, got inf"),
+                       ([0.5, "a"], r"^times\[1\] must be a number, got 'a'")):
+        with pytest.raises(ValueError, match=msg):
+            solver.run(times)
+    with pytest.raises(ValueError, match=r"^t must be finite, got nan"):
+        solver.solve_step(float("nan"))
+    assert solver.steps == []
+    history = solver.run(order)
+    assert [info.t for info in history] == order
+    for info in history:
+        eps_x, sig_x = triaxial_exact(E, NU, P0, -0.15 * info.t)
+        assert info.converged and info.global_distance < 1e-9 * np.linalg.norm(sig_x)
+    assert np.abs(solver.sig - triaxial_exact(E, NU, P0, -0.15 * 0.6)[1]).max() < 1e-9 * P0
+
+
 def test_user_errors_are_clear():
     msh, ft = tagged_box((2, 2, 2))
     V = vector_space(msh)

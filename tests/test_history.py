@@ -42,8 +42,10 @@ def _data():
     for j in (1, 2, 3):
         paths.append(np.concatenate([np.full(20 * j, -DE), np.full(10, DE), np.full(20, -DE)]))
     responses = [ORACLE.run(_path(p)) for p in paths]
-    ds = MaterialDataSet(np.zeros((0, 6)), np.zeros((0, 6)), np.zeros(0), np.zeros(0))
-    for k, r in enumerate(responses):
+    first = responses[0]
+    ds = MaterialDataSet(first.strain, first.stress, first.free_energy, first.dissipation, np.zeros(first.n_states),
+                         np.arange(first.n_states))
+    for k, r in enumerate(responses[1:], start=1):
         ds = ds.appended(r.strain, r.stress, r.free_energy, r.dissipation, np.zeros(r.n_states), np.arange(r.n_states),
                          source="drucker_prager", path=k)
     return ds

@@ -23,8 +23,11 @@ def listening(p):
 me = psutil.Process()
 launcher = sorted({{a for q in me.parents() if q.name().startswith("mpiexec") for a in listening(q)}})
 shm = sorted(l.split()[-1] for l in open("/proc/self/maps") if "/dev/shm/mpich_shm_" in l and "(deleted)" not in l)
+# every socket: family, type, bound to an abstract name (laddr "@..."), connected (a peer address)
+sockets = sorted([c.family.name, c.type.name, str(c.laddr).startswith("@"), bool(c.raddr)]
+                 for c in me.net_connections("all"))
 print(json.dumps({{"rank": MPI.COMM_WORLD.rank, "listen": listening(me), "launcher": launcher, "shm": shm,
-                  "ucx_tls": os.environ.get("UCX_TLS")}}), flush=True)
+                  "ucx_tls": os.environ.get("UCX_TLS"), "sockets": sockets}}), flush=True)
 """
 
 
@@ -55,6 +58,9 @@ def test_import_ddfenics_opens_no_listener():
     (r,) = _report("import ddfenics")
     assert r["listen"] == [] and r["ucx_tls"] == "self,sm"
     assert r["shm"] == []
+    # what it does hold (docs/reliability.md): the two local datagram sockets of UCX's shared-memory
+    # transport, bound to abstract names and unconnected; no internet socket of any kind
+    assert r["sockets"] == [["AF_UNIX", "SOCK_DGRAM", True, False]] * 2
 
 
 def test_micro_yade_host_side_opens_no_listener():
@@ -122,6 +128,9 @@ def test_two_ranks_open_no_listener_of_their_own():
     ranks = _report("import ddfenics", [str(gforker), "-n", "2"])
     assert [r["rank"] for r in ranks] == [0, 1]
     assert all(r["listen"] == [] for r in ranks)
+    for r in ranks:   # UCX's two datagram sockets, and unnamed stream sockets to the launcher (PMI)
+        assert [s for s in r["sockets"] if s[1] == "SOCK_DGRAM"] == [["AF_UNIX", "SOCK_DGRAM", True, False]] * 2
+        assert {tuple(s) for s in r["sockets"] if s[1] != "SOCK_DGRAM"} <= {("AF_UNIX", "SOCK_STREAM", False, False)}
     ranks = _report("import ddfenics", [str(hydra), "-n", "2"])
     assert [r["rank"] for r in ranks] == [0, 1]
     for r in ranks:
