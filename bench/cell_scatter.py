@@ -38,6 +38,7 @@ import numpy as np
 from ddfenics.cases.triaxial import monotonic_path
 from ddfenics.loading_path import LoadingPath
 from ddfenics.notation import axial_strain, volumetric_strain
+from ddfenics.runfolder import claim, exit_on_refusal
 from ddfenics.triaxial import curve_error
 from micro_yade import YadeUnitCellOracle
 from micro_yade.campaign import default_executor
@@ -141,7 +142,6 @@ def plot(rows: list[dict], out: Path) -> None:
     axes[1].set_ylabel("stress-ratio difference (relative L2)")
     axes[1].legend(fontsize=8)
     fig.tight_layout()
-    out.mkdir(parents=True, exist_ok=True)
     fig.savefig(out / "cell_scatter.png", dpi=120)
     plt.close(fig)
 
@@ -162,6 +162,9 @@ def main() -> None:
     seeds = [int(x) for x in args.seeds.split(",")]
     if not sizes or not seeds or len(set(seeds)) != len(seeds):
         raise SystemExit("--sizes and --seeds need one or more values, the seeds distinct")
+    if args.plot:                               # before hours of YADE: a folder of other files is refused
+        with exit_on_refusal():
+            claim(args.plot)
     executor = default_executor(args.workers)
     rows = []
     try:

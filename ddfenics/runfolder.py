@@ -1,6 +1,8 @@
 """A workflow's output folder: whose it is (a marker file), and the options its results depend on.
 
-* :func:`claim` starts an output folder. A folder ddfenics made holds the marker file
+* :func:`claim` starts an output folder; every script of the project that writes one (the
+  workflows, the tutorial, the benchmarks' figure folders, the API reference) calls it
+  first, before it computes anything (through :func:`ddfenics.run.prepare_output` under MPI). A folder ddfenics made holds the marker file
   :data:`MARKER`; only such a folder (or an empty one) is written into, and only such a folder
   is emptied by ``--fresh``: a folder of other files (a thesis, a home directory) is refused
   with a clear error and left untouched. The claiming process holds an exclusive lock on
@@ -18,13 +20,14 @@ This module imports neither MPI nor dolfinx (the collective wrapper is
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as _dt
 import fcntl
 import json
 import math
 import os
 import shutil
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +49,9 @@ def claim(out: str | os.PathLike, *, fresh: bool = False) -> Path:
     nor deleted), or is in use by another process."""
     out = Path(out)
     marker = out / MARKER
+    if out.is_symlink() and not out.exists():
+        raise RunFolderError(f"{out} is a symbolic link to {os.readlink(out)}, which does not exist: create the "
+                             "folder it points to, or choose another --out")
     if out.exists() and not out.is_dir():
         raise RunFolderError(f"{out} is not a folder: choose another --out")
     if out.is_dir() and not marker.exists() and any(out.iterdir()):
@@ -149,13 +155,20 @@ def _number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def run_cli(main: Callable[[], Any]) -> None:
-    """Run a workflow's ``main``; a :class:`RunFolderError` ends it with its message (exit
-    status 1) instead of a traceback."""
+@contextlib.contextmanager
+def exit_on_refusal() -> Iterator[None]:
+    """A :class:`RunFolderError` raised inside ends the script with its message (exit status
+    1) instead of a traceback: the command-line form of the refusals of this module."""
     try:
-        main()
+        yield
     except RunFolderError as exc:
         raise SystemExit(f"error: {exc}") from None
+
+
+def run_cli(main: Callable[[], Any]) -> None:
+    """Run a workflow's ``main`` under :func:`exit_on_refusal`."""
+    with exit_on_refusal():
+        main()
 
 
 def _plain(v: Any) -> Any:

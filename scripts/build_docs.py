@@ -24,6 +24,7 @@ from pathlib import Path
 # during imports unless allowed, and says so with a warning.
 os.environ.setdefault("PDOC_ALLOW_EXEC", "1")
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 PACKAGES = ("ddfenics", "meshes", "micro_yade")
 EXCLUDED = ("micro_yade.cell",)
 
@@ -48,7 +49,6 @@ def _expose(package) -> None:
 
 def build(out: Path) -> list[str]:
     """Render the reference into ``out``; returns the warnings (empty: a clean build)."""
-    sys.path.insert(0, str(ROOT))
     import ddfenics  # noqa: F401  (MPI before dolfinx, as in every entry point)
     import pdoc
     import pdoc.render
@@ -67,6 +67,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "docs" / "api")
     args = ap.parse_args()
+    from ddfenics.runfolder import claim, exit_on_refusal
+    with exit_on_refusal():          # a new or empty folder, or one it wrote before (docs/reliability.md)
+        claim(args.out)
     problems = build(args.out)
     for p in problems:
         print(p, file=sys.stderr)

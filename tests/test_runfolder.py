@@ -66,6 +66,51 @@ def test_workflow_refuses_fresh_on_a_foreign_folder(tmp_path):
     assert (d / "thesis.tex").exists() and (d / "sub" / "fig.pdf").exists()
 
 
+#: every script that writes an output folder, with its option naming the folder
+SCRIPTS = {"workflows/quickstart.py": "--out", "workflows/tutorial_plate.py": "--out",
+           "workflows/calibrate_unit_cell.py": "--out", "workflows/elastic_cylinder.py": "--out",
+           "workflows/inelastic_cylinder.py": "--out", "workflows/sand_cylinder.py": "--out",
+           "bench/cell_scatter.py": "--plot", "scripts/build_docs.py": "--out"}
+
+
+def _snapshot(folder: Path) -> dict[str, bytes | None]:
+    return {str(p.relative_to(folder)): None if p.is_dir() else p.read_bytes() for p in folder.rglob("*")}
+
+
+def test_every_script_refuses_a_folder_of_other_files(tmp_path):
+    """One rule for every script that writes an output folder (before: quickstart.py overwrote a
+    foreign folder's results.h5 and added ParaView files, tutorial_plate.py its summary.json and
+    plate.png, calibrate_unit_cell.py had no check): a folder of other files is refused at once,
+    with the message and no traceback, and left as it was."""
+    assert set(SCRIPTS) >= {f"workflows/{p.name}" for p in (ROOT / "workflows").glob("*.py")}
+    runs = {}
+    for script, option in SCRIPTS.items():
+        d = _foreign(tmp_path / Path(script).stem)
+        (d / "results.h5").write_bytes(b"my own results")
+        (d / "summary.json").write_text('{"mine": true}')
+        runs[script] = d, _snapshot(d), subprocess.Popen(
+            [sys.executable, str(ROOT / script), option, str(d)], cwd=ROOT, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True, env=os.environ | {"PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"})
+    for script, (d, before, p) in runs.items():
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 1 and f"error: {d} holds files that ddfenics did not write" in err, (script, err)
+        assert "Traceback" not in err, (script, err)
+        assert _snapshot(d) == before, script
+
+
+def test_a_dangling_link_is_refused_with_its_target(tmp_path):
+    """Before: a raw FileExistsError from mkdir."""
+    link = tmp_path / "out"
+    link.symlink_to(tmp_path / "gone")
+    with pytest.raises(RunFolderError, match=rf"^{link} is a symbolic link to {tmp_path / 'gone'}, which does not "
+                                             r"exist: create the folder it points to, or choose another --out$"):
+        claim(link)
+    p = subprocess.run([sys.executable, str(ROOT / "workflows" / "quickstart.py"), "--out", str(link)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300, env=os.environ | {"PYTHONPATH": str(ROOT)})
+    assert p.returncode == 1 and "is a symbolic link to" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert link.is_symlink() and not link.exists()
+
+
 _MPI_FRESH = """
 import sys, ddfenics
 from mpi4py import MPI

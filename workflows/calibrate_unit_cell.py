@@ -29,6 +29,7 @@ import numpy as np
 
 from ddfenics.loading_path import LoadingPath
 from ddfenics.notation import to_tensor, volumetric_strain
+from ddfenics.runfolder import claim, exit_on_refusal
 from micro_yade import JobError, YadeUnitCellOracle
 from micro_yade.cluster import add_arguments, close_executor, executor_from_args
 from micro_yade.errors import ClusterError
@@ -116,7 +117,8 @@ def plot(r, out: Path, title: str) -> Path:
 def main(argv: list[str] | None = None) -> int:
     args = parse(argv)
     out = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    with exit_on_refusal():                     # a new or empty folder, or one ddfenics wrote
+        claim(out)
     cell = {"shape": args.shape, "n_particles": args.grains, "seed": args.seed,
             "p0_Pa": args.p0 * 1e3, "friction": args.friction,
             "void_ratio": args.void_ratio if args.void_ratio > 0 else None}

@@ -2,7 +2,8 @@
 
 Random linear elastic data (E = 100 kPa, nu = 0.3), isotropic compression to 10 kPa, then
 axial compression to 15 %; prints the DD solution per step against the exact homogeneous
-answer and writes results (HDF5) and ParaView (XDMF) files to --out.
+answer and writes results (HDF5) and ParaView (XDMF) files to --out (a new or empty folder,
+or one this script wrote before: docs/reliability.md).
 
     .venv/bin/python workflows/quickstart.py --out out/quickstart
 """
@@ -15,12 +16,16 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
+from ddfenics.run import prepare_output
+from ddfenics.runfolder import exit_on_refusal
 from meshes import COARSE, create_cylinder
 
 ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 ap.add_argument("--out", type=Path, default=Path("out/quickstart"))
 ap.add_argument("--points", type=int, default=20000, help="size of the random data set")
 args = ap.parse_args()
+with exit_on_refusal():                          # a folder of other files is refused, never written into
+    prepare_output(args.out, fresh=False)
 
 mesh, cell_tags, facet_tags = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z)
 metric = dd.Metric.isotropic(E=100.0, nu=0.3)                      # C of eq. (8), Mandel notation

@@ -36,6 +36,9 @@ from dolfinx import fem, io
 from dolfinx.io import gmsh as gmshio
 from mpi4py import MPI
 
+from ddfenics.run import prepare_output
+from ddfenics.runfolder import exit_on_refusal
+
 ap = argparse.ArgumentParser(description="ddfenics tutorial: a plate with a hole from a data table")
 ap.add_argument("--out", type=Path, default=Path("out/tutorial"))
 ap.add_argument("--quick", action="store_true", help="coarser mesh, smaller data set (the test)")
@@ -43,9 +46,8 @@ args = ap.parse_args()
 comm = MPI.COMM_WORLD
 rank0 = comm.rank == 0
 out = args.out
-if rank0:
-    out.mkdir(parents=True, exist_ok=True)
-comm.barrier()
+with exit_on_refusal():      # a new or empty folder, or one ddfenics wrote: never a folder of other files
+    prepare_output(out, fresh=False, comm=comm)
 
 # %% [markdown]
 # ## The mesh: your own gmsh script, with physical groups
