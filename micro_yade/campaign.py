@@ -16,7 +16,10 @@ and validates them. So:
 * outputs are written as each job finishes, so a campaign that dies (host killed, cluster
   lost) keeps its finished jobs for a rerun with ``reuse``;
 * a worker killed mid-job (its process SIGKILLed; the YADE job dies with it) makes the
-  Dask scheduler run the job again on another worker, in a new scratch folder.
+  Dask scheduler run the job again on another worker, in a new scratch folder;
+* the scratch folders a killed host (or worker) leaves behind are removed by the next
+  campaign on that host (or the worker's first job): their owner is dead
+  (:func:`micro_yade.runner.remove_stale_scratch`).
 
 Executors: ``None`` (a local pool of threads, one per core, each waiting on its YADE
 subprocess: :func:`default_executor`), any ``concurrent.futures.Executor``, or a Dask
@@ -49,7 +52,7 @@ from ddfenics.dataset import append_batch
 from .errors import ClusterError, JobError
 from .jobs import JobResult, check_inputs, finished_result, job_paths, next_spec, read_job, unpack
 from .lock import JobLock
-from .runner import abort, execute, identity, pack
+from .runner import abort, execute, identity, pack, remove_stale_scratch
 
 #: Seconds a Dask client may stay disconnected from its scheduler before the campaign fails.
 SCHEDULER_LOST_S = 20.0
@@ -171,6 +174,7 @@ def run_jobs(job_files: Sequence[str | os.PathLike], executor: Any = None,
         paths = job_paths(f, spec)
         check_inputs(f, spec, paths)
         jobs[f] = _Job(f, spec, paths, JobLock(f.parent))
+    remove_stale_scratch()             # the scratch folders of killed hosts and pool workers
     own = executor is None
     ex = default_executor(min(len(jobs), os.cpu_count() or 1)) if own else executor
     shipper = _Shipper(ex, share_cells, timeout, uuid.uuid4().hex[:12])

@@ -17,7 +17,8 @@ listener; the host validates the outputs (:mod:`micro_yade.jobs`).
   :func:`execute`, on the worker, writes them into a fresh scratch folder of its own (so
   two runs of one request never share a folder), runs the attempt and returns the outputs
   (status, response, partial rows, prepared cell, logs) as bytes; the host writes them into
-  its own job folder.
+  its own job folder. A scratch folder is named after the process that made it, and the
+  folders of dead processes are removed when a campaign starts (:func:`remove_stale_scratch`).
 """
 
 from __future__ import annotations
@@ -39,7 +40,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import psutil
+
 from .cell.guard import GRACE_S, LIMIT_ENV, PARENT_ENV
+from .lock import is_alive
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 #: Folder to put on YADE's PYTHONPATH so that ``micro_yade.cell`` imports.
@@ -247,6 +251,52 @@ def identity(x: bytes) -> bytes:
     return x
 
 
+#: Scratch job folders are named ``micro-yade-job-<pid>-<start>-<host>-<random>``: the process
+#: that made them (its pid and start time in centiseconds) on this host, so that a folder whose
+#: owner is dead can be told from one in use (:func:`remove_stale_scratch`).
+SCRATCH_PREFIX = "micro-yade-job-"
+_SCRATCH_NAME = re.compile(rf"^{SCRATCH_PREFIX}(\d+)-(\d+)-(.+)-[a-z0-9_]+$")
+_swept: set[str] = set()               # the scratch roots this process has cleaned once
+
+
+def new_scratch_folder(root: str | None = None) -> Path:
+    """A fresh scratch folder in ``root`` (default :func:`scratch_root`) named after this process."""
+    start = psutil.Process().create_time()
+    prefix = f"{SCRATCH_PREFIX}{os.getpid()}-{round(start * 100)}-{socket.gethostname()}-"
+    return Path(tempfile.mkdtemp(prefix=prefix, dir=root or scratch_root()))
+
+
+def remove_stale_scratch(root: str | os.PathLike | None = None) -> list[Path]:
+    """Delete the scratch folders in ``root`` (default :func:`scratch_root`) whose owner was a
+    process of this host that is no longer alive (same pid *and* start time, so a reused pid
+    is not taken for the owner); returns them. Folders of live processes, of other hosts (a
+    shared ``$MICRO_YADE_SCRATCH``), of other users and of other names are left alone. A
+    killed host or worker leaves its in-flight folders behind (its ``execute`` never reaches
+    its ``finally``); every campaign removes them when it starts."""
+    folder = Path(root or scratch_root())
+    _swept.add(str(folder))
+    removed = []
+    try:
+        entries = list(folder.iterdir())
+    except OSError:
+        return []
+    host, uid = socket.gethostname(), os.getuid()
+    for entry in entries:
+        m = _SCRATCH_NAME.match(entry.name)
+        if m is None or m.group(3) != host:
+            continue
+        try:
+            if not entry.is_dir() or entry.is_symlink() or entry.stat().st_uid != uid:
+                continue
+        except OSError:
+            continue
+        if is_alive({"pid": int(m.group(1)), "start_time": int(m.group(2)) / 100}):
+            continue
+        shutil.rmtree(entry, ignore_errors=True)
+        removed.append(entry)
+    return removed
+
+
 def scratch_root() -> str:
     """Where a worker makes its scratch job folders: $MICRO_YADE_SCRATCH, else the Dask
     worker's local directory, else the system's temporary folder."""
@@ -284,7 +334,10 @@ def execute(bundle: dict[str, Any], cell: bytes | None, timeout: float, attempt:
         files |= {"loading_path": "path.json", "response": "response.npz",
                   "cell": bundle.get("cell_path") or "cell.yade.gz"}
     spec["files"] = files
-    folder = Path(tempfile.mkdtemp(prefix="micro-yade-job-", dir=scratch_root()))
+    root = scratch_root()
+    if root not in _swept:            # a worker cleans up once after the killed workers before it
+        remove_stale_scratch(root)
+    folder = new_scratch_folder(root)
     try:
         for role, data in bundle["inputs"].items():
             (folder / files[role]).write_bytes(data)

@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import psutil
 import pytest
@@ -93,3 +94,42 @@ def test_acquire_waits_for_the_holder(tmp_path, holder):
     killer.wait()
     assert (tmp_path / "job" / LOCK_NAME).exists()
     assert not psutil.pid_exists(holder.pid) or psutil.Process(holder.pid).status() == psutil.STATUS_ZOMBIE
+
+
+SCRATCH_HOLDER = """
+import time
+from pathlib import Path
+from micro_yade.runner import new_scratch_folder
+print(new_scratch_folder(), flush=True)
+time.sleep(60)
+"""
+
+
+def test_scratch_folders_of_dead_owners_are_removed_and_the_others_kept(tmp_path, monkeypatch):
+    """Before: every SIGKILL of a campaign host left its in-flight micro-yade-job-* folders in
+    the temporary folder for good. A scratch folder is named after the process that made it;
+    one of a killed process goes, those of live processes, of other hosts and of other names stay."""
+    from micro_yade.runner import SCRATCH_ENV, new_scratch_folder, remove_stale_scratch
+    monkeypatch.setenv(SCRATCH_ENV, str(tmp_path))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    procs = [subprocess.Popen([sys.executable, "-c", SCRATCH_HOLDER], stdout=subprocess.PIPE, text=True, env=env)
+             for _ in range(2)]
+    try:
+        killed, alive = (Path(p.stdout.readline().strip()) for p in procs)
+        (killed / "job.json").write_text("{}")
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait()
+        mine = new_scratch_folder()
+        pid, start = killed.name.split("-")[3:5]
+        other_host = tmp_path / f"micro-yade-job-{pid}-{start}-not-{socket.gethostname()}-abc123"
+        unknown = tmp_path / "micro-yade-job-q1w2e3"            # a name this version does not write
+        for d in (other_host, unknown):
+            d.mkdir()
+        assert killed.parent == alive.parent == mine.parent == tmp_path and killed.exists()
+        assert remove_stale_scratch() == [killed]
+        assert sorted(tmp_path.iterdir()) == sorted([alive, mine, other_host, unknown])
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+    assert remove_stale_scratch() == [alive]                    # its owner has ended now

@@ -22,7 +22,7 @@ from ddfenics.loading_path import LoadingPath
 from micro_yade import run_job, run_jobs
 from micro_yade.cell.spec import file_sha256
 from micro_yade.jobs import write_job
-from micro_yade.runner import HOOK, kill_group, yade_environment, yade_executable
+from micro_yade.runner import HOOK, SCRATCH_ENV, kill_group, yade_environment, yade_executable
 from yade_support import SPHERE_CELL, TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 
 pytestmark = YADE_MARKS
@@ -100,10 +100,14 @@ print(json.dumps({"ok": r.ok, "attempts": r.attempts, "error": str(r.error)}), f
 
 
 @pytest.mark.parametrize("how", ["campaign", "in_place"])
-def test_jobs_die_with_their_host(oracle, hosts, how):
+def test_jobs_die_with_their_host(oracle, hosts, how, tmp_path, monkeypatch):
     """A host killed by SIGKILL leaves no YADE job behind (one ran 13+ minutes in the
-    audit); a rerun then runs the job, alone."""
+    audit); a rerun then runs the job, alone. The scratch folder a killed campaign host
+    leaves behind (before: for good) is removed by the next campaign."""
     [job] = oracle.job_files([triaxial(40, de=-0.0011 if how == "campaign" else -0.0012)])
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setenv(SCRATCH_ENV, str(scratch))
     host = hosts.start(HOST, how, str(job))
     t0 = time.time()
     while not (jobs := yade_jobs([host.pid])):
@@ -117,7 +121,13 @@ def test_jobs_die_with_their_host(oracle, hosts, how):
     while psutil.pid_exists(yade.pid) and yade.status() != psutil.STATUS_ZOMBIE:
         assert time.time() - t0 < 5, "the YADE job outlived its host"
         time.sleep(0.1)
-    again = run_job(job, retries=0, timeout=120)
+    if how == "in_place":
+        again = run_job(job, retries=0, timeout=120)
+    else:
+        [left] = scratch.iterdir()
+        assert left.name.startswith(f"micro-yade-job-{host.pid}-") and (left / "job.json").exists()
+        [again] = run_jobs([job], retries=0, timeout=120)
+        assert list(scratch.iterdir()) == []
     assert again.ok and again.attempts == 1
 
 
