@@ -61,3 +61,5 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     .venv/bin/python -m pip install -q -e ".[test]"
     echo "$want" > "$stamp"
 fi
+# the startup hook of the environment (ddfenics_startup.py): `import ddfenics` first, whatever the order
+.venv/bin/python -m ddfenics_startup

@@ -77,9 +77,18 @@ def test_user_setting_wins():
     assert r["listen"] and all(a.startswith("127.0.0.1:") for a in r["listen"])
 
 
+def test_mpi_first_goes_through_ddfenics():
+    """A script that starts MPI before it imports ddfenics: the environment's startup hook
+    (ddfenics_startup) imports ddfenics first, so MPI starts with no listener all the same."""
+    (r,) = _report("")
+    assert r["listen"] == [] and r["ucx_tls"] == "self,sm"
+    assert r["sockets"] == [["AF_UNIX", "SOCK_DGRAM", True, False]] * 2
+
+
 def test_mpi_started_first_is_warned_about():
+    """Without the startup hook (DDFENICS_STARTUP=0, or another environment)."""
     p = subprocess.run([sys.executable, "-W", "error", "-c", "from mpi4py import MPI\nimport ddfenics"],
-                       env=_clean_env(), capture_output=True, text=True, timeout=120)
+                       env=_clean_env(DDFENICS_STARTUP="0"), capture_output=True, text=True, timeout=120)
     assert p.returncode != 0 and "MPI was initialised before `import ddfenics`" in p.stderr
 
 
