@@ -1,4 +1,4 @@
-"""Run a DD simulation to files: the results time series, ParaView output and progress lines."""
+"""Run a DD simulation to files: the results time series, ParaView output and progress (lines, a bar at a terminal)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from mpi4py import MPI
 
 from .errors import RunFolderError
 from .problem import DDProblem
+from .progress import Tracker
 from .results_writer import ParaViewWriter, ResultsWriter
 from .runfolder import claim
 from .solver import DDSolver, StepInfo
@@ -44,7 +45,8 @@ def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLik
     defaults are the solver's own (a history-dependent problem starts from its initial material
     states).
     ``writers``: more objects with ``write(solver, info)``, called after every step.
-    Prints one line per load step (rank 0): step, time, DD iterations, global distance.
+    Prints one line per load step (rank 0): step, time, DD iterations, global distance; at a
+    terminal, with a live bar of the load steps (:mod:`ddfenics.progress`).
     Returns the path of the results file. The file is marked complete only if every step ran.
     """
     out = Path(out_dir)
@@ -52,13 +54,15 @@ def run_dd(problem: DDProblem, times: Iterable[float], out_dir: str | os.PathLik
     rank0 = problem.points.comm.rank == 0
     times = list(times)
 
-    def progress(info: StepInfo) -> None:
-        if log is not None and rank0:
-            log(f"  {label}step {info.step + 1}/{len(times)} t={info.t:.3f}: {info.iterations} DD iterations, "
-                f"global distance {info.global_distance:.4e}{'' if info.converged else ' (NOT converged)'}")
-
     path = out / "results.h5"
     with contextlib.ExitStack() as stack:
+        bar = stack.enter_context(Tracker(f"{label}DD load steps", len(times), log if rank0 else None))
+
+        def progress(info: StepInfo) -> None:
+            bar.line(f"  {label}step {info.step + 1}/{len(times)} t={info.t:.3f}: {info.iterations} DD iterations, "
+                     f"global distance {info.global_distance:.4e}{'' if info.converged else ' (NOT converged)'}")
+            bar.advance()
+
         files = [stack.enter_context(ResultsWriter(path, problem, metadata))]
         if paraview:
             files.append(stack.enter_context(ParaViewWriter(out / "paraview.xdmf", problem)))

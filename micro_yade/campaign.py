@@ -39,7 +39,7 @@ import json
 import os
 import time
 import uuid
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import CancelledError, Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from ddfenics.dataset import append_batch
+from ddfenics.progress import Tracker, clock
 
 from .errors import ClusterError, JobError
 from .jobs import JobResult, check_inputs, finished_result, job_paths, next_spec, read_job, unpack
@@ -156,11 +157,15 @@ def _failure(job: _Job, exc: BaseException) -> JobResult:
 
 def run_jobs(job_files: Sequence[str | os.PathLike], executor: Any = None,
              timeout: float = 3600.0, retries: int = 1, reuse: bool = False,
-             share_cells: bool = False) -> list[JobResult]:
+             share_cells: bool = False, log: Callable[[str], None] | None = print) -> list[JobResult]:
     """Run jobs on ``executor`` (default: a local pool, closed afterwards); the results come
     back in the order of ``job_files`` (a file given twice runs once). ``timeout`` is the
     wall-clock limit of each attempt. Failed jobs are results with ``ok == False``. With
     ``reuse``, jobs that already finished well are read back instead of run again.
+
+    ``log`` gets one line per finished job, with the estimated time left (the mean wall time
+    per job so far); at a terminal the campaign shows a live bar with it instead
+    (:mod:`ddfenics.progress`). ``log=None``: silent.
 
     Raises SpecError/FormatError for a bad job file (before anything runs) and
     :class:`~micro_yade.errors.ClusterError` if the Dask scheduler is lost.
@@ -182,6 +187,7 @@ def run_jobs(job_files: Sequence[str | os.PathLike], executor: Any = None,
     waiting = list(jobs)
     running: list[Path] = []
     failed = True
+    bar = Tracker("unit-cell jobs", len(jobs), log, eta=True).__enter__()
     try:
         while waiting or running:
             for f in list(waiting):
@@ -193,6 +199,7 @@ def run_jobs(job_files: Sequence[str | os.PathLike], executor: Any = None,
                 if done is not None:
                     results[f] = done
                     job.lock.release()
+                    bar.advance()
                     continue
                 job.attempt, job.t0 = 1, time.time()
                 shipper.submit(job)
@@ -222,11 +229,15 @@ def run_jobs(job_files: Sequence[str | os.PathLike], executor: Any = None,
                 results[f] = result
                 running.remove(f)
                 job.lock.release()
+                bar.advance()
+                bar.line(f"campaign: job {len(results)}/{len(jobs)} {'done' if result.ok else 'FAILED'} "
+                         f"({f.parent.name}, {result.wall_time_s:.1f} s), about {clock(bar.time_left())} left")
             shipper.check()
             if not progressed:
                 time.sleep(0.1)
         failed = False
     finally:
+        bar.close()
         for job in jobs.values():
             if job.future is not None and not job.future.done():
                 job.future.cancel()

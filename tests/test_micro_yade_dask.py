@@ -57,13 +57,19 @@ def test_dask_local_cluster_gives_the_same_responses(oracle, pool_results):
         assert np.array_equal(a.dissipation, b.dissipation)
 
 
-def test_any_executor_and_partial_failure(oracle, pool_results):
+def test_any_executor_and_partial_failure(oracle, pool_results, capsys):
     twin = LoadingPath(paths()[0].increments, FREE, metadata={"k": "twin"})   # its own folder
     ok, bad = oracle.job_files([paths()[0], twin])
     (bad.parent / "path.json").write_text("{not json")
+    capsys.readouterr()
     with ThreadPoolExecutor(2) as ex:
         res = run_jobs([ok, bad], ex, retries=0)
     assert res[0].ok and not res[1].ok and res[1].error.kind == "spec"
+    # one progress line per finished job (not a terminal: plain lines), the last with nothing left
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and all(line.startswith("campaign: job ") for line in lines), lines
+    assert sorted(line.split()[3] for line in lines) == ["FAILED", "done"]
+    assert lines[-1].startswith("campaign: job 2/2 ") and lines[-1].endswith("about 0:00:00 left")
     assert np.array_equal(res[0].response.stress, pool_results[0].stress)
     with pytest.raises(TypeError, match="Executor"):
         run_jobs([ok], executor="not an executor")

@@ -38,6 +38,7 @@ from ..atomic import write_json
 from ..dataset import MaterialDataSet, load_datasets, save_datasets
 from ..metric import Metric
 from ..oracle import Oracle
+from ..progress import Tracker
 from ..results import DDResults
 from ..runfolder import check_options
 from .analysis import FILENAME as ANALYSIS_FILE, Analysis, RegionAnalysis
@@ -131,7 +132,8 @@ class AdaptiveSampling:
     initial : the initial data sets (used only when the run starts afresh).
     options : :class:`SamplingOptions`.
     evaluate : optional extra per-iteration metrics (errors against a reference, ...).
-    log : progress printer (default ``print``).
+    log : progress printer (default ``print``; at a terminal, lines above a live bar of the
+        iterations: :mod:`ddfenics.progress`).
     run_options : the caller's options the results depend on (JSON values), recorded with the
         loop's own at the first run and checked on resume; e.g.
         :func:`ddfenics.runfolder.options_of` of a workflow's command line.
@@ -153,6 +155,7 @@ class AdaptiveSampling:
         self.log = log
         self.run_options = dict(run_options or {})
         self._recorded_options: dict[str, Any] | None = None
+        self._say = log          # the lines of an iteration: through the progress tracker while the loop runs
 
     # ------------------------------------------------------------------ paths
     def iteration_dir(self, k: int) -> Path:
@@ -202,14 +205,18 @@ class AdaptiveSampling:
             save_datasets(self.iteration_dir(0) / "datasets.h5", self.initial)
         else:
             self.log(f"sampling: resuming after iteration {k - 1}")
-        while True:
-            rec = self._iteration(k)
-            records.append(rec)
-            self.write_summary(records)
-            if rec.get("stop"):
-                self.log(f"sampling: stop after iteration {k}: {rec['stop']}")
-                return records
-            k += 1
+        with Tracker("sampling iterations", self.options.max_iterations, self.log) as bar:
+            bar.advance(k)
+            self._say = bar.line
+            while True:
+                rec = self._iteration(k)
+                records.append(rec)
+                self.write_summary(records)
+                bar.advance()
+                if rec.get("stop"):
+                    bar.line(f"sampling: stop after iteration {k}: {rec['stop']}")
+                    return records
+                k += 1
 
     def _iteration(self, k: int) -> dict[str, Any]:
         t0 = time.perf_counter()
@@ -217,7 +224,7 @@ class AdaptiveSampling:
         d = self.iteration_dir(k)
         datasets = load_datasets(d / "datasets.h5")
         size = sum(len(ds) for ds in datasets.values())
-        self.log(f"sampling: iteration {k}: DD simulation with {size} data points "
+        self._say(f"sampling: iteration {k}: DD simulation with {size} data points "
                  f"({', '.join(f'{n}: {len(ds)}' for n, ds in datasets.items())})")
         results = DDResults(self.simulate(datasets, k, d))
         if not results.complete:
@@ -249,7 +256,7 @@ class AdaptiveSampling:
         Analysis(cov.distance, cov.cell, cov.step, cov.region, cov.poorly_covered, analysis).save(d / ANALYSIS_FILE)
         rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, failed_experiments=failed,
                    stop=stop, wall_time_s=time.perf_counter() - t0)
-        self.log(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
+        self._say(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
                  f"{cov.n_poorly_covered} poorly covered, {n_clusters} cluster(s), {n_added} point(s) added, "
                  f"{rec['wall_time_s']:.1f} s")
         if stop is None:
@@ -309,18 +316,18 @@ class AdaptiveSampling:
                              else mechanical_path(e[rep], s[rep], path_masks, meta))
             outcomes = []
             if paths:
-                self.log(f"sampling: iteration {k}: {len(paths)} experiment(s) in region {name!r} "
+                self._say(f"sampling: iteration {k}: {len(paths)} experiment(s) in region {name!r} "
                          f"({clusters.n_clusters} cluster(s), {clusters.n_noise} noise sample(s)) with {rs.oracle.name}")
                 t_exp = time.perf_counter()
                 outcomes = rs.oracle.run_many(paths)
-                self.log(f"sampling: iteration {k}: region {name!r}: experiments done in "
+                self._say(f"sampling: iteration {k}: region {name!r}: experiments done in "
                          f"{time.perf_counter() - t_exp:.1f} s")
             responses = []
             for i, (path, resp) in enumerate(zip(paths, outcomes)):
                 path.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}_path.json")
                 if isinstance(resp, BaseException):
                     failed.append({"region": name, "experiment": i, "error": f"{type(resp).__name__}: {resp}"})
-                    self.log(f"sampling: iteration {k}: experiment {name}/{i} failed and is skipped: {resp}")
+                    self._say(f"sampling: iteration {k}: experiment {name}/{i} failed and is skipped: {resp}")
                     continue
                 resp.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}.npz")
                 responses.append(resp)
