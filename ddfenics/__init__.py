@@ -14,7 +14,7 @@ from . import import_order as _import_order
 from . import mpi_setup as _mpi_setup
 
 _mpi_setup.confine_transports()  # before MPI initialises: no TCP listener (docs/reliability.md)
-_import_order.load_h5py()        # before PETSc's HDF5: h5py binds to its own (ddfenics.import_order)
+_import_order.h5py_before_petsc()  # h5py binds to its own HDF5, not PETSc's (ddfenics.import_order)
 try:  # the dolfinx wheel needs MPI loaded before dolfinx/petsc4py: make `import ddfenics` enough
     import dolfinx_solver
 except ImportError:  # data sets, paths and oracles work without dolfinx

@@ -6,11 +6,13 @@ global symbol scope (a cffi ``dlopen`` of libpetsc). An h5py imported after that
 PETSc's HDF5, warns "h5py is running against HDF5 1.14.6 when it was built against 2.0.0"
 and fails with ``ValueError: Not a datatype``, at its import or at the first file. h5py
 loads every compiled module of its own when it is imported, so what counts is what is
-loaded at that moment: :func:`load_h5py` (called by ``import ddfenics``, before it loads
-MPI and dolfinx) imports h5py plainly if no other HDF5 is mapped yet, and otherwise with
-``RTLD_DEEPBIND``, which makes h5py's modules bind to the HDF5 they were built with. An
-h5py already bound to another HDF5 cannot be repaired in the process: it is refused at
-once, saying which order works.
+loaded at that moment: :func:`load_h5py` imports h5py plainly if no other HDF5 is mapped
+yet, and otherwise with ``RTLD_DEEPBIND``, which makes h5py's modules bind to the HDF5 they
+were built with. An h5py already bound to another HDF5 cannot be repaired in the process:
+it is refused at once, saying which order works. ``import ddfenics`` calls
+:func:`h5py_before_petsc`, which keeps the import cheap: h5py is loaded at the first import
+of ``dolfinx.fem.petsc`` or ``petsc4py.PETSc`` (whoever asks for it), or at once if PETSc's
+HDF5 is already there.
 
 The other half of the import order, MPI before dolfinx and petsc4py, is the dolfinx wheel's
 (``dolfinx_solver``, which ``import ddfenics`` imports), and the startup hook
@@ -20,8 +22,11 @@ The other half of the import order, MPI before dolfinx and petsc4py, is the dolf
 
 from __future__ import annotations
 
+import importlib.abc
 import os
 import sys
+from collections.abc import Sequence
+from importlib.machinery import ModuleSpec
 from pathlib import Path
 from types import ModuleType
 
@@ -59,3 +64,32 @@ def load_h5py() -> ModuleType:
     finally:
         sys.setdlopenflags(flags)
     return h5py
+
+
+#: the modules that load PETSc (``dolfinx.fem.petsc`` into the global symbol scope); other
+#: modules of dolfinx map PETSc's HDF5 too, but privately, and h5py loaded after them with
+#: ``RTLD_DEEPBIND`` is sound. (Not the packages: ``dolfinx_solver`` looks petsc4py up at import.)
+PETSC_MODULES = frozenset({"dolfinx.fem.petsc", "petsc4py.PETSc", "slepc4py.SLEPc"})
+
+
+class _H5pyFirst(importlib.abc.MetaPathFinder):
+    """Loads h5py at the first import of a module of :data:`PETSC_MODULES`, once."""
+
+    done = False
+
+    def find_spec(self, fullname: str, path: Sequence[str] | None = None,
+                  target: ModuleType | None = None) -> ModuleSpec | None:
+        if not self.done and fullname in PETSC_MODULES:
+            self.done = True          # (not removed from sys.meta_path while it is being walked)
+            load_h5py()
+        return None
+
+
+def h5py_before_petsc() -> None:
+    """Make h5py load before PETSc's HDF5: now, if that is already mapped (or h5py is imported),
+    else at the first import of a module of :data:`PETSC_MODULES` (a finder at the front of
+    ``sys.meta_path``)."""
+    if "h5py" in sys.modules or other_hdf5_loaded():
+        load_h5py()
+    elif not any(isinstance(f, _H5pyFirst) for f in sys.meta_path):
+        sys.meta_path.insert(0, _H5pyFirst())
