@@ -16,7 +16,8 @@ nowhere, a workstation pool started from the command line, a SLURM recipe.
   kills them at the end.
 * :func:`slurm_cluster` is the dask-jobqueue recipe for SLURM (docs/micro_yade.md).
 * :func:`add_arguments` / :func:`executor_from_args` / :func:`close_executor` are the
-  command-line plumbing of the workflows (``--dask ADDRESS``, ``--insecure``, ``--tls-*``).
+  command-line plumbing of the workflows (``--dask ADDRESS``, ``--dask-timeout S``,
+  ``--insecure``, ``--tls-*``).
 """
 
 from __future__ import annotations
@@ -158,12 +159,14 @@ def close_executor(executor: Any) -> None:
 
 # ---------------------------------------------------------------------- command line
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--dask [ADDRESS]``, ``--insecure`` and ``--tls-ca-file/--tls-cert/--tls-key``."""
+    """``--dask [ADDRESS]``, ``--dask-timeout S``, ``--insecure`` and ``--tls-ca-file/--tls-cert/--tls-key``."""
     g = parser.add_argument_group("unit-cell cluster (docs/micro_yade.md, 'Running on a cluster')")
     g.add_argument("--dask", nargs="?", const="local", metavar="ADDRESS",
                    help="run the unit-cell jobs on Dask: 'local' (the default without ADDRESS; "
                         "threads of this process, nothing listens), tcp://HOST:PORT, "
                         "tls://HOST:PORT or a scheduler file")
+    g.add_argument("--dask-timeout", type=_positive_seconds, default=CONNECT_TIMEOUT_S, metavar="S",
+                   help=f"seconds to wait for the scheduler at ADDRESS (default {CONNECT_TIMEOUT_S:g})")
     g.add_argument("--insecure", action="store_true",
                    help="allow an unencrypted tcp:// scheduler that is not on this machine")
     g.add_argument("--tls-ca-file", help="TLS: certificate of the authority that signed the "
@@ -184,7 +187,18 @@ def executor_from_args(args: argparse.Namespace, workers: int) -> Any:
     if any(tls) and not all(tls):
         raise ClusterError("TLS needs all of --tls-ca-file, --tls-cert and --tls-key")
     security = tls_security(*tls) if all(tls) else None
-    return connect(args.dask, security=security, insecure=args.insecure)
+    return connect(args.dask, security=security, insecure=args.insecure,
+                   timeout=getattr(args, "dask_timeout", CONNECT_TIMEOUT_S))
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
 
 
 # ---------------------------------------------------------------------- CLI clusters

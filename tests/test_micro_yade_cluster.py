@@ -168,12 +168,16 @@ def test_workflow_refuses_an_unencrypted_remote_scheduler(tmp_path):
     assert "Traceback" not in r.stderr
 
 
-def test_workflow_with_an_unreachable_scheduler_fails_within_a_minute(tmp_path):
+def test_workflow_with_an_unreachable_scheduler_fails_within_its_timeout(tmp_path):
+    """The default wait is CONNECT_TIMEOUT_S (under a minute: test_unreachable_scheduler_fails_with_its_address);
+    ``--dask-timeout`` shortens it, and a bad value is refused by the parser."""
     t0 = time.time()
-    r = _workflow("calibrate_unit_cell.py", "--dask", "tcp://127.0.0.1:9", tmp_path=tmp_path)
-    assert time.time() - t0 < 60
+    r = _workflow("calibrate_unit_cell.py", "--dask", "tcp://127.0.0.1:9", "--dask-timeout", "2", tmp_path=tmp_path)
+    assert time.time() - t0 < 30
     assert r.returncode != 0 and "Traceback" not in r.stderr
-    assert "tcp://127.0.0.1:9" in r.stderr and "could not be reached" in r.stderr
+    assert "tcp://127.0.0.1:9" in r.stderr and "could not be reached within 2 s" in r.stderr, r.stderr
+    bad = _workflow("calibrate_unit_cell.py", "--dask", "tcp://127.0.0.1:9", "--dask-timeout", "0", tmp_path=tmp_path)
+    assert bad.returncode == 2 and "positive number of seconds" in bad.stderr
 
 
 def test_a_worker_with_other_cell_code_refuses_the_job():
