@@ -13,11 +13,12 @@ setup:
 demo: setup
 	$(PY) workflows/elastic_cylinder.py --quick --out $(OUT)
 
+# `make test`: under 4 minutes on a quiet 2-core machine; the 15 slowest tests are printed.
 test: setup
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not slow" --durations=15 $(PYTEST_ARGS)
 
 test-all: setup
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest --durations=15 $(PYTEST_ARGS)
 
 # The tutorial's markdown from its literate script, and the API reference (pdoc) in out/docs/api.
 docs: setup

@@ -70,6 +70,7 @@ def yade_under(pids: list[int]) -> list[psutil.Process]:
     return out
 
 
+@pytest.mark.slow   # 29 s (make test-all); the lost scheduler and the wall-clock limit on a worker stay in make test
 def test_killed_worker_mid_job_gives_the_results_of_a_clean_local_run(oracle, cluster, tmp_path):
     cl, client = cluster
     local = oracle.results(paths())                       # the local pool, clean

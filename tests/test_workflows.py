@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
+from ddfenics.dataset import load_datasets
 from ddfenics.results import DDResults
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,6 +105,7 @@ def test_inelastic_cylinder_homogeneous_validation_1(tmp_path):
                               figs["fig12_material_response_stress_ratio"])
 
 
+@pytest.mark.slow   # 19 s (make test-all); the homogeneous validation runs the same workflow in make test
 def test_inelastic_cylinder_band_validation_2(tmp_path):
     """Two regions, direct FE reference (observed over 3 iterations: response error 0.14 ->
     0.022, volumetric 1.22 -> 0.063, global distance 23 -> 1.3)."""
@@ -148,6 +150,34 @@ def test_control_change_option(name):
 
 
 @pytest.mark.yade
+def test_sand_cylinder_one_cell_one_experiment(tmp_path):
+    """The small size of the next test (make test, about 35 s): the homogeneous case, one YADE
+    cell, its two initial histories (13 points each), one unit-cell experiment whose 7 points
+    reach the data set of the next DD simulation, every figure of the case."""
+    import shutil as _sh
+    if _sh.which("yade") is None:
+        pytest.skip("needs the yade executable")
+    out = tmp_path / "sand"
+    _run("sand_cylinder.py", "--smoke", "--case", "homogeneous", "--max-experiments", "1", "--out", str(out),
+         timeout=900)
+    rec = _records(out)
+    assert len(rec) == 2 and rec[0]["unit_cell_jobs"] == 1 and rec[1]["unit_cell_jobs"] == 0
+    assert rec[0]["database_size"] == 26 and rec[1]["database_size"] > 26
+    data = load_datasets(out / "iterations/001/datasets.h5")["outside"]
+    sources = [p["source"] for p in data.provenance]
+    assert sources == ["initial", "initial", "oracle:yade:outside"]
+    assert np.bincount(data.batch)[2] == rec[1]["database_size"] - 26 > 0
+    assert list((out / "iterations/000/responses").glob("*.npz"))
+    for fig in ("fig8b_localisation", "fig10_clustered_paths", "fig11_mechanical_response_stress_ratio",
+                "fig12_material_response_volumetric_strain", "fig13a_path_distances", "fig13b_global_distance",
+                "calibration_outside"):
+        _figure(out / f"{fig}.png")
+    _paraview_matches_results(out / "iterations/001")
+
+
+@pytest.mark.yade
+@pytest.mark.slow   # 2 min (make test-all); make test closes the loop with one YADE cell and one
+                    # experiment: test_sand_cylinder_one_cell_one_experiment
 def test_sand_cylinder_smoke(tmp_path):
     """The §4.2 loop closed with YADE unit cells, CI size: two cells, their initial histories,
     one expansion by unit-cell jobs, every promised output. The expansion lowers the global
