@@ -69,6 +69,11 @@ class YadeUnitCellOracle:
                              f"p0={self.cell['p0_Pa']:g}Pa,key={self.key}]")
         self._cell_info: dict[str, Any] | None = None
 
+    @property
+    def parameters(self) -> dict[str, Any]:
+        """Everything its responses depend on (recorded by the sampling loop, checked on resume)."""
+        return {"cell": self.cell, "control": self.control, "stress_unit": self.stress_unit}
+
     # ------------------------------------------------------------------ the cell
     @property
     def cell_dir(self) -> Path:

@@ -122,7 +122,8 @@ def test_run_dd_passes_the_update_on(tmp_path):
     assert not (tmp_path / "bad" / "results.h5").exists()
 
 
-def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=None, sampling_metric=METRIC):
+def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=None, sampling_metric=METRIC,
+          oracle=None):
     V, ft, test, bcs, loads = _small_case()
     times = test.times()
 
@@ -151,7 +152,7 @@ def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=N
     centres = [test.exact_elastic(E, NU, t)[0] for t in (1.0, 1.6)]
     init = MaterialDataSet(*_elastic(np.concatenate([c + rng.normal(scale=0.015, size=(25, 6)) for c in centres])))
     mask = control_mask("zz")
-    regions = {"m": RegionSampling(LinearElasticOracle(E, NU), sampling_metric,
+    regions = {"m": RegionSampling(oracle or LinearElasticOracle(E, NU), sampling_metric,
                                    lambda it, step: np.ones(6, bool) if times[step] <= 1 else mask)}
     opts = SamplingOptions(max_iterations=iterations,
                            clustering=Clustering(radius_factor=radius_factor, min_samples_fraction=0.05))
@@ -265,7 +266,7 @@ def test_resume_with_changed_options_is_refused_and_a_damaged_summary_rebuilt(tm
         _loop(w, crash_at=0, run_options={"control": "zz"}).run()
     recorded = json.loads((w / "run_options.json").read_text())["options"]
     assert recorded["sampling"]["clustering"]["radius_factor"] == 0.3 and recorded["caller"] == {"control": "zz"}
-    assert recorded["regions"]["m"]["oracle"] == "linear_elastic"
+    assert recorded["regions"]["m"]["oracle"]["name"] == "linear_elastic"
     # nothing was computed yet: other options may still replace the record
     with pytest.raises(KeyboardInterrupt):
         _loop(w, crash_at=0, run_options={"control": "zz"}, radius_factor=0.2).run()
@@ -288,6 +289,43 @@ def test_resume_with_changed_options_is_refused_and_a_damaged_summary_rebuilt(tm
     assert json.loads((w / "summary.json").read_text())["extra_field"] == [1, 2]
 
 
+def test_resume_with_another_oracle_of_the_same_name_is_refused(tmp_path):
+    """Before: the loop recorded an oracle by its name only, and a run folder of one model,
+    resumed with another of the same name, mixed the two models' data (issue 36, item 7).
+    Now its class, model and parameters are recorded, and checked like the other options."""
+    w = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        _loop(w, crash_at=0).run()
+    recorded = json.loads((w / "run_options.json").read_text())["options"]["regions"]["m"]["oracle"]
+    assert recorded == {"class": "ddfenics.oracle.LinearElasticOracle", "name": "linear_elastic",
+                        "parameters": {"E": 100.0, "nu": 0.3, "gdim": 3}}
+    rec = {"iteration": 0, "database_size": 50, "global_distance": 1.0, "stop": "finished (test)"}
+    (w / "iterations" / "000" / "record.json").write_text(json.dumps(rec))
+    with pytest.raises(RunFolderError) as exc:
+        _loop(w, oracle=LinearElasticOracle(120.0, NU)).run()
+    assert "regions.m.oracle.parameters.E: recorded 100.0, now 120.0" in str(exc.value)
+    assert _loop(w).run() == [rec]          # the same oracle resumes
+
+
+def test_a_model_where_an_oracle_belongs_is_refused_at_once():
+    """Before: a material model passed as the oracle failed at run(), "no attribute 'name'"."""
+    from ddfenics.materials import DruckerPrager
+    with pytest.raises(TypeError, match=r"needs an oracle .*a DruckerPrager has no name.* wrap it"):
+        RegionSampling(DruckerPrager(), METRIC)
+
+
+def test_oracle_record_of_a_yade_cell_and_a_model_oracle():
+    from ddfenics.materials import DruckerPrager, DruckerPragerOracle
+    from ddfenics.sampling.orchestrator import oracle_record
+    from micro_yade import YadeUnitCellOracle
+    a, b = (oracle_record(DruckerPragerOracle(DruckerPrager(friction_angle=phi))) for phi in (30.0, 35.0))
+    assert a["model"] == "ddfenics.materials.drucker_prager.DruckerPrager" and a["name"] == b["name"]
+    assert a["parameters"]["friction_angle"] == 30.0 and b["parameters"]["friction_angle"] == 35.0
+    cells = [oracle_record(YadeUnitCellOracle({"n_particles": n}, workdir="unused")) for n in (200, 300)]
+    assert cells[0]["parameters"]["cell"]["n_particles"] == 200 and cells[0] != cells[1]
+    json.dumps(cells)
+
+
 def test_control_mask_names_one_or_several_strain_controlled_components():
     np.testing.assert_array_equal(control_mask("zz"), [True, True, False, True, True, True])
     np.testing.assert_array_equal(control_mask("zz,xx"), [False, True, False, True, True, True])
@@ -302,7 +340,7 @@ def test_control_rule_changes_the_control_from_an_iteration_on():
     changes apply in iteration order whatever order they are given in; bad names, iterations
     and items are refused with the item named."""
     rule = ControlRule("zz", ((4, "xx"), (2, "all")))
-    assert not RegionSampling(None, Metric.isotropic(1.0, 0.3), rule).mask(2, 0).any()   # the form it takes
+    assert not RegionSampling(LinearElasticOracle(), Metric.isotropic(1.0, 0.3), rule).mask(2, 0).any()   # the form it takes
     for it, expected in ((0, control_mask("zz")), (1, control_mask("zz")), (2, np.zeros(6, bool)),
                          (3, np.zeros(6, bool)), (4, control_mask("xx")), (9, control_mask("xx"))):
         np.testing.assert_array_equal(rule(it, 5), expected)

@@ -53,6 +53,29 @@ Simulation = Callable[[dict[str, MaterialDataSet], int, Path], Path]
 Evaluation = Callable[[int, DDResults, dict[str, MaterialDataSet]], dict[str, Any]]
 
 
+def oracle_record(oracle: Oracle) -> dict[str, Any]:
+    """What the loop records of an oracle, and checks on resume: its class, its name, the class
+    of its material model (if it has one, ``oracle.model``) and its ``parameters`` (JSON
+    values; an oracle without them is recorded without, and a resume cannot tell its
+    parameters apart: give it a ``parameters`` attribute)."""
+    record: dict[str, Any] = {"class": f"{type(oracle).__module__}.{type(oracle).__qualname__}", "name": oracle.name}
+    model = getattr(oracle, "model", None)
+    if model is not None:
+        record["model"] = f"{type(model).__module__}.{type(model).__qualname__}"
+    parameters = getattr(oracle, "parameters", None)
+    record["parameters"] = None if parameters is None else json.loads(json.dumps(parameters, default=_plain))
+    return record
+
+
+def _plain(value: Any) -> Any:
+    """JSON form of the values oracles hold in their parameters (arrays, numpy scalars, paths)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return str(value)
+
+
 @dataclass
 class RegionSampling:
     """How the data set of one region grows.
@@ -75,6 +98,13 @@ class RegionSampling:
     metric: Metric
     control: np.ndarray | Callable[[int, int], np.ndarray] = field(default_factory=lambda: np.zeros(6, dtype=bool))
     max_experiments: int | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.oracle, Oracle):
+            missing = [a for a in ("name", "run", "run_many") if not hasattr(self.oracle, a)]
+            raise TypeError(f"RegionSampling(oracle=...) needs an oracle (ddfenics.oracle.Oracle: name, run, "
+                            f"run_many); a {type(self.oracle).__name__} has no {', '.join(missing)}. A material "
+                            "model is not an oracle: wrap it in one (e.g. ddfenics.materials.DruckerPragerOracle(model))")
 
     def mask(self, iteration: int, step: int) -> np.ndarray:
         m = self.control(iteration, step) if callable(self.control) else self.control
@@ -170,7 +200,7 @@ class AdaptiveSampling:
         for name, rs in sorted(self.sampling.items()):
             control = "callable (see the caller's options)" if callable(rs.control) else \
                 np.asarray(rs.control, dtype=bool).tolist()
-            regions[name] = {"oracle": rs.oracle.name, "metric": rs.metric.C.tolist(), "control": control,
+            regions[name] = {"oracle": oracle_record(rs.oracle), "metric": rs.metric.C.tolist(), "control": control,
                              "max_experiments": rs.max_experiments}
         return {"sampling": {"mode": opt.mode, "max_iterations": opt.max_iterations,
                              "global_distance_tol": opt.global_distance_tol, "threshold": opt.threshold,
