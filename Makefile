@@ -13,9 +13,12 @@ setup:
 demo: setup
 	$(PY) workflows/elastic_cylinder.py --quick --out $(OUT)
 
-# `make test`: under 4 minutes on a quiet 2-core machine; the 15 slowest tests are printed.
+# `make test`: the suite without the slow tests, in TEST_WORKERS processes (pytest-xdist; one
+# test file per process at a time, so module fixtures such as prepared YADE cells are made
+# once); the 15 slowest tests are printed. `make test TEST_WORKERS=0` runs it in one process.
+TEST_WORKERS ?= 2
 test: setup
-	$(PY) -m pytest -m "not slow" --durations=15 $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not slow" -n $(TEST_WORKERS) --dist loadfile --durations=15 $(PYTEST_ARGS)
 
 test-all: setup
 	$(PY) -m pytest --durations=15 $(PYTEST_ARGS)

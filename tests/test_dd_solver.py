@@ -147,7 +147,7 @@ def test_dd_converges_to_the_fe_solution_as_the_data_set_is_refined(record_prope
     rate_s = -np.polyfit(np.log10(N), np.log10(err[:, 1]), 1)[0]
     record_property("displacement_errors", err[:, 0].tolist())
     record_property("stress_errors", err[:, 1].tolist())
-    record_property("observed_rates_per_decade", [rate_u, rate_s])
+    record_property("observed_rates_per_decade", [float(rate_u), float(rate_s)])
     print(f"\nDD vs FE: N={N} u-error={err[:, 0]} sig-error={err[:, 1]} "
           f"rates (log10 slope) u={rate_u:.3f} sig={rate_s:.3f}")
     assert np.all(err[1:, 0] < err[:-1, 0] / 1.2)

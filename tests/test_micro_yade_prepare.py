@@ -70,6 +70,8 @@ def test_a_target_looser_than_the_compacted_cell_is_infeasible(tmp_path):
     assert not o.cell_file.exists()
 
 
+@pytest.mark.slow   # 18 s, a second clump preparation (make test-all); make test checks a seed's
+                    # reproducibility on the sphere cell: test_micro_yade_cell.py::test_same_seed_same_cell_same_response
 def test_clump_cell_is_reproducible_with_its_seed(clumps, tmp_path):
     twin = YadeUnitCellOracle(CLUMPS, workdir=tmp_path, retries=0)
     f, g = twin.prepare(), clumps.cell_info

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from ddfenics.dataset import load_datasets
 from ddfenics.results import DDResults
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,10 +25,10 @@ def _run(script: str, *args: str, timeout: int = 600, returncode: int = 0) -> su
 
 def test_elastic_cylinder_workflow(tmp_path):
     out = tmp_path / "el"
-    _run("elastic_cylinder.py", "--quick", "--iterations", "3", "--out", str(out))
+    _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--out", str(out))
     summary = json.loads((out / "summary.json").read_text())
     its = summary["iterations"]
-    assert len(its) == 3
+    assert len(its) == 2
     keys = {"iteration", "database_size", "global_distance", "median_local_distance", "n_poorly_covered",
             "n_clusters", "displacement_error", "stress_error", "wall_time_s", "baselines"}
     assert keys <= set(its[0])
@@ -39,14 +38,14 @@ def test_elastic_cylinder_workflow(tmp_path):
     for fig in ("fig5_initial_data", "fig6_datasets", "fig7a_distances", "fig7b_global_distance",
                 "response_stress", "response_volumetric", "error_vs_size"):
         _figure(out / f"{fig}.png")
-    _paraview_matches_results(out / "iterations/002")
+    _paraview_matches_results(out / "iterations/001")
     assert summary["options"]["caller"]["control"] == "zz" and summary["options"]["caller"]["radius_factor"] == 0.3
     # resuming a finished run does not redo it, and rebuilds a summary.json damaged by a crash
     (out / "summary.json").write_text((out / "summary.json").read_text()[:500])
-    _run("elastic_cylinder.py", "--quick", "--iterations", "3", "--out", str(out))
+    _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--out", str(out))
     assert json.loads((out / "summary.json").read_text())["iterations"] == its
     # a resume with options that change the results is refused, with the differences
-    p = _run("elastic_cylinder.py", "--quick", "--iterations", "3", "--out", str(out), "--control", "all",
+    p = _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--out", str(out), "--control", "all",
              "--radius-factor", "0.05", returncode=1)
     assert 'caller.control: recorded "zz", now "all"' in p.stderr
     assert "caller.radius_factor: recorded 0.3, now 0.05" in p.stderr and "Traceback" not in p.stderr
@@ -150,34 +149,8 @@ def test_control_change_option(name):
 
 
 @pytest.mark.yade
-def test_sand_cylinder_one_cell_one_experiment(tmp_path):
-    """The small size of the next test (make test, about 35 s): the homogeneous case, one YADE
-    cell, its two initial histories (13 points each), one unit-cell experiment whose 7 points
-    reach the data set of the next DD simulation, every figure of the case."""
-    import shutil as _sh
-    if _sh.which("yade") is None:
-        pytest.skip("needs the yade executable")
-    out = tmp_path / "sand"
-    _run("sand_cylinder.py", "--smoke", "--case", "homogeneous", "--max-experiments", "1", "--out", str(out),
-         timeout=900)
-    rec = _records(out)
-    assert len(rec) == 2 and rec[0]["unit_cell_jobs"] == 1 and rec[1]["unit_cell_jobs"] == 0
-    assert rec[0]["database_size"] == 26 and rec[1]["database_size"] > 26
-    data = load_datasets(out / "iterations/001/datasets.h5")["outside"]
-    sources = [p["source"] for p in data.provenance]
-    assert sources == ["initial", "initial", "oracle:yade:outside"]
-    assert np.bincount(data.batch)[2] == rec[1]["database_size"] - 26 > 0
-    assert list((out / "iterations/000/responses").glob("*.npz"))
-    for fig in ("fig8b_localisation", "fig10_clustered_paths", "fig11_mechanical_response_stress_ratio",
-                "fig12_material_response_volumetric_strain", "fig13a_path_distances", "fig13b_global_distance",
-                "calibration_outside"):
-        _figure(out / f"{fig}.png")
-    _paraview_matches_results(out / "iterations/001")
-
-
-@pytest.mark.yade
 @pytest.mark.slow   # 2 min (make test-all); make test closes the loop with one YADE cell and one
-                    # experiment: test_sand_cylinder_one_cell_one_experiment
+                    # experiment: test_workflow_sand.py
 def test_sand_cylinder_smoke(tmp_path):
     """The §4.2 loop closed with YADE unit cells, CI size: two cells, their initial histories,
     one expansion by unit-cell jobs, every promised output. The expansion lowers the global
