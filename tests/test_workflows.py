@@ -25,7 +25,7 @@ def _run(script: str, *args: str, timeout: int = 600, returncode: int = 0) -> su
 
 def test_elastic_cylinder_workflow(tmp_path):
     out = tmp_path / "el"
-    _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--out", str(out))
+    _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--max-baseline-size", "2000", "--out", str(out))
     summary = json.loads((out / "summary.json").read_text())
     its = summary["iterations"]
     assert len(its) == 2
@@ -34,7 +34,9 @@ def test_elastic_cylinder_workflow(tmp_path):
     assert keys <= set(its[0])
     assert {"random", "grid"} == set(its[0]["baselines"])
     assert its[-1]["database_size"] > its[0]["database_size"]
-    assert summary["data_efficiency"]["target_displacement_error"] == its[-1]["displacement_error"]
+    eff = summary["data_efficiency"]
+    assert eff["target_displacement_error"] == its[-1]["displacement_error"]
+    assert max(r["database_size"] for r in eff["random"]) <= 2000 and eff["random"]   # --max-baseline-size
     for fig in ("fig5_initial_data", "fig6_datasets", "fig7a_distances", "fig7b_global_distance",
                 "response_stress", "response_volumetric", "error_vs_size"):
         _figure(out / f"{fig}.png")

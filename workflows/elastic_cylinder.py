@@ -115,6 +115,9 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--iterations", type=int, help="override the number of DD simulations")
     ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
     ap.add_argument("--no-baselines", action="store_true", help="skip the random/grid comparison")
+    ap.add_argument("--max-baseline-size", type=int, default=40000,
+                    help="largest baseline data set of the data-efficiency comparison after the loop "
+                         "(it does not change the loop: not an option a resume checks)")
     ap.add_argument("--radius-factor", type=float, default=0.3,
                     help="DBSCAN radius / mean distance of the poorly covered set (paper §4.2.4: 0.1)")
     ap.add_argument("--min-samples-fraction", type=float, default=0.05,
@@ -214,11 +217,12 @@ def main() -> None:
 
     # call the library: the adaptive loop, then the data efficiency of the baselines
     loop = AdaptiveSampling(args.out, case.simulate, sampling, {REGION: initial_data(case.test, case.metric.C)},
-                            options, case.evaluation(not args.no_baselines), log, run_options=options_of(args))
+                            options, case.evaluation(not args.no_baselines), log,
+                            run_options=options_of(args, ignore=("out", "fresh", "max_baseline_size")))
     t0 = time.perf_counter()
     records = loop.run()
     efficiency = None if args.no_baselines else data_efficiency(
-        records[-1], lambda n, s: case.random_run(n, 1000 + s), case.grid_run, log)
+        records[-1], lambda n, s: case.random_run(n, 1000 + s), case.grid_run, log, max_size=args.max_baseline_size)
 
     # record and plot
     if comm.rank == 0:
