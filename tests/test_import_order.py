@@ -55,6 +55,11 @@ def test_import_order(order: tuple[str, ...], tmp_path: Path) -> None:
     check_order(order, tmp_path)
 
 
+def test_the_wheels_own_bootstrap_first(tmp_path: Path) -> None:
+    """``import dolfinx_solver`` (the wheel's documented first import) brings ddfenics in through the hook."""
+    check_order(("dolfinx_solver", "dolfinx.fem.petsc", "h5py", "meshio"), tmp_path)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("order", PAIRS, ids=lambda o: f"{o[0]}-{o[1]}-rest")
 def test_import_order_pairs(order: tuple[str, ...], tmp_path: Path) -> None:
