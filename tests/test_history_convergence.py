@@ -60,14 +60,6 @@ def _error(case, n_per_region: int, update: str, max_iterations: int = 100) -> f
     return _run(case, n_per_region, update, max_iterations)[0]
 
 
-def test_history_dd_error_falls_from_few_to_more_paths(case):
-    """The small size of the next test (``make test``): from 2 to 20 paths the largest stress
-    error against FE falls."""
-    errors = [_error(case, n * (STEPS + 1), "accelerated") for n in (2, 20)]
-    assert errors[0] > errors[1], errors
-
-
-@pytest.mark.slow   # 30 s: up to the paths of every point (make test-all)
 def test_history_dd_error_falls_as_the_data_grow(case):
     """Interpolated admissible states (k = 8) with the accelerated update: the largest stress
     error against FE over the steps falls strictly from 2 to 20 paths to the paths of every

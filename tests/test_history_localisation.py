@@ -35,7 +35,6 @@ P0, H, STEPS, EPS_A = 100.0, 2.3, 5, 0.15
 SIG0 = isotropic_stress(P0)
 
 
-@pytest.mark.slow   # 24 s: a 5-step band cylinder to localisation (make test-all)
 def test_history_dd_localises_with_the_fe_solution():
     materials = workflow_module("inelastic_cylinder").MATERIALS["localise"]
     models = [materials["outside"], materials["inside"]]
