@@ -13,11 +13,15 @@ setup:
 demo: setup
 	$(PY) workflows/elastic_cylinder.py --quick --out $(OUT)
 
+# `make test`: the suite without the slow tests, in TEST_WORKERS processes (pytest-xdist; one
+# test file per process at a time, so module fixtures such as prepared YADE cells are made
+# once); the 15 slowest tests are printed. `make test TEST_WORKERS=0` runs it in one process.
+TEST_WORKERS ?= 2
 test: setup
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not slow" -n $(TEST_WORKERS) --dist loadfile --durations=15 $(PYTEST_ARGS)
 
 test-all: setup
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest --durations=15 $(PYTEST_ARGS)
 
 # The tutorials' markdown from their literate scripts, and the API reference (pdoc) in out/docs/api.
 docs: setup

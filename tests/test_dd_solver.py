@@ -147,7 +147,7 @@ def test_dd_converges_to_the_fe_solution_as_the_data_set_is_refined(record_prope
     rate_s = -np.polyfit(np.log10(N), np.log10(err[:, 1]), 1)[0]
     record_property("displacement_errors", err[:, 0].tolist())
     record_property("stress_errors", err[:, 1].tolist())
-    record_property("observed_rates_per_decade", [rate_u, rate_s])
+    record_property("observed_rates_per_decade", [float(rate_u), float(rate_s)])
     print(f"\nDD vs FE: N={N} u-error={err[:, 0]} sig-error={err[:, 1]} "
           f"rates (log10 slope) u={rate_u:.3f} sig={rate_s:.3f}")
     assert np.all(err[1:, 0] < err[:-1, 0] / 1.2)
@@ -212,6 +212,33 @@ def test_iteration_limit_warns():
     with pytest.warns(ConvergenceWarning, match="not converged"):
         info = DDSolver(pb, max_iterations=2).solve_step(1.0)
     assert not info.converged and info.iterations == 2
+
+
+def test_times_must_be_finite_and_may_decrease_or_be_negative():
+    """Before: t = NaN with constant loads gave a "converged" step recorded at t = nan. Now a
+    time that is not a finite number is refused, naming it, before any step is solved; times
+    that decrease or are negative are load steps like any other (docs: DDSolver.run), here
+    each reproduced exactly from the exact triaxial states among the data."""
+    msh, ft = tagged_box((2, 2, 3), (1.0, 1.0, H))
+    bcs, loads = triaxial_bcs(H, lambda t: 0.15 * t, P0)
+    order = [0.6, 1.0, 0.2, -0.2, 0.6]
+    pb = DDProblem(vector_space(msh), [Region(_exact_triaxial_data(sorted(set(order)), n_noise=50), METRIC)],
+                   bcs, loads, facet_tags=ft)
+    solver = DDSolver(pb, seed=1)
+    for times, msg in (([0.5, np.nan], r"^times\[1\] must be finite, got nan"),
+                       ([np.inf], r"^times\[0\] must be finite, got inf"),
+                       ([0.5, "a"], r"^times\[1\] must be a number, got 'a'")):
+        with pytest.raises(ValueError, match=msg):
+            solver.run(times)
+    with pytest.raises(ValueError, match=r"^t must be finite, got nan"):
+        solver.solve_step(float("nan"))
+    assert solver.steps == []
+    history = solver.run(order)
+    assert [info.t for info in history] == order
+    for info in history:
+        eps_x, sig_x = triaxial_exact(E, NU, P0, -0.15 * info.t)
+        assert info.converged and info.global_distance < 1e-9 * np.linalg.norm(sig_x)
+    assert np.abs(solver.sig - triaxial_exact(E, NU, P0, -0.15 * 0.6)[1]).max() < 1e-9 * P0
 
 
 def test_user_errors_are_clear():

@@ -25,27 +25,29 @@ def _run(script: str, *args: str, timeout: int = 600, returncode: int = 0) -> su
 
 def test_elastic_cylinder_workflow(tmp_path):
     out = tmp_path / "el"
-    _run("elastic_cylinder.py", "--quick", "--iterations", "3", "--out", str(out))
+    _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--max-baseline-size", "2000", "--out", str(out))
     summary = json.loads((out / "summary.json").read_text())
     its = summary["iterations"]
-    assert len(its) == 3
+    assert len(its) == 2
     keys = {"iteration", "database_size", "global_distance", "median_local_distance", "n_poorly_covered",
             "n_clusters", "displacement_error", "stress_error", "wall_time_s", "baselines"}
     assert keys <= set(its[0])
     assert {"random", "grid"} == set(its[0]["baselines"])
     assert its[-1]["database_size"] > its[0]["database_size"]
-    assert summary["data_efficiency"]["target_displacement_error"] == its[-1]["displacement_error"]
+    eff = summary["data_efficiency"]
+    assert eff["target_displacement_error"] == its[-1]["displacement_error"]
+    assert max(r["database_size"] for r in eff["random"]) <= 2000 and eff["random"]   # --max-baseline-size
     for fig in ("fig5_initial_data", "fig6_datasets", "fig7a_distances", "fig7b_global_distance",
                 "response_stress", "response_volumetric", "error_vs_size"):
         _figure(out / f"{fig}.png")
-    _paraview_matches_results(out / "iterations/002")
+    _paraview_matches_results(out / "iterations/001")
     assert summary["options"]["caller"]["control"] == "zz" and summary["options"]["caller"]["radius_factor"] == 0.3
     # resuming a finished run does not redo it, and rebuilds a summary.json damaged by a crash
     (out / "summary.json").write_text((out / "summary.json").read_text()[:500])
-    _run("elastic_cylinder.py", "--quick", "--iterations", "3", "--out", str(out))
+    _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--out", str(out))
     assert json.loads((out / "summary.json").read_text())["iterations"] == its
     # a resume with options that change the results is refused, with the differences
-    p = _run("elastic_cylinder.py", "--quick", "--iterations", "3", "--out", str(out), "--control", "all",
+    p = _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--out", str(out), "--control", "all",
              "--radius-factor", "0.05", returncode=1)
     assert 'caller.control: recorded "zz", now "all"' in p.stderr
     assert "caller.radius_factor: recorded 0.3, now 0.05" in p.stderr and "Traceback" not in p.stderr
@@ -104,6 +106,7 @@ def test_inelastic_cylinder_homogeneous_validation_1(tmp_path):
                               figs["fig12_material_response_stress_ratio"])
 
 
+@pytest.mark.slow   # 19 s (make test-all); the homogeneous validation runs the same workflow in make test
 def test_inelastic_cylinder_band_validation_2(tmp_path):
     """Two regions, direct FE reference (observed over 3 iterations: response error 0.14 ->
     0.022, volumetric 1.22 -> 0.063, global distance 23 -> 1.3)."""
@@ -148,6 +151,8 @@ def test_control_change_option(name):
 
 
 @pytest.mark.yade
+@pytest.mark.slow   # 2 min (make test-all); make test closes the loop with one YADE cell and one
+                    # experiment: test_workflow_sand.py
 def test_sand_cylinder_smoke(tmp_path):
     """The §4.2 loop closed with YADE unit cells, CI size: two cells, their initial histories,
     one expansion by unit-cell jobs, every promised output. The expansion lowers the global

@@ -44,6 +44,7 @@ from ..collective import on_root
 from ..dataset import MaterialDataSet, load_datasets, save_datasets
 from ..metric import Metric
 from ..oracle import Oracle
+from ..progress import Tracker
 from ..results import DDResults
 from ..runfolder import check_options
 from .analysis import FILENAME as ANALYSIS_FILE, Analysis, RegionAnalysis
@@ -59,6 +60,29 @@ if TYPE_CHECKING:
 Simulation = Callable[[dict[str, MaterialDataSet], int, Path], Path]
 #: evaluate(iteration, results, datasets) -> extra fields of the iteration record
 Evaluation = Callable[[int, DDResults, dict[str, MaterialDataSet]], dict[str, Any]]
+
+
+def oracle_record(oracle: Oracle) -> dict[str, Any]:
+    """What the loop records of an oracle, and checks on resume: its class, its name, the class
+    of its material model (if it has one, ``oracle.model``) and its ``parameters`` (JSON
+    values; an oracle without them is recorded without, and a resume cannot tell its
+    parameters apart: give it a ``parameters`` attribute)."""
+    record: dict[str, Any] = {"class": f"{type(oracle).__module__}.{type(oracle).__qualname__}", "name": oracle.name}
+    model = getattr(oracle, "model", None)
+    if model is not None:
+        record["model"] = f"{type(model).__module__}.{type(model).__qualname__}"
+    parameters = getattr(oracle, "parameters", None)
+    record["parameters"] = None if parameters is None else json.loads(json.dumps(parameters, default=_plain))
+    return record
+
+
+def _plain(value: Any) -> Any:
+    """JSON form of the values oracles hold in their parameters (arrays, numpy scalars, paths)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return str(value)
 
 
 @dataclass
@@ -83,6 +107,13 @@ class RegionSampling:
     metric: Metric
     control: np.ndarray | Callable[[int, int], np.ndarray] = field(default_factory=lambda: np.zeros(6, dtype=bool))
     max_experiments: int | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.oracle, Oracle):
+            missing = [a for a in ("name", "run", "run_many") if not hasattr(self.oracle, a)]
+            raise TypeError(f"RegionSampling(oracle=...) needs an oracle (ddfenics.oracle.Oracle: name, run, "
+                            f"run_many); a {type(self.oracle).__name__} has no {', '.join(missing)}. A material "
+                            "model is not an oracle: wrap it in one (e.g. ddfenics.materials.DruckerPragerOracle(model))")
 
     def mask(self, iteration: int, step: int) -> np.ndarray:
         m = self.control(iteration, step) if callable(self.control) else self.control
@@ -140,7 +171,8 @@ class AdaptiveSampling:
     initial : the initial data sets (used only when the run starts afresh).
     options : :class:`SamplingOptions`.
     evaluate : optional extra per-iteration metrics (errors against a reference, ...).
-    log : progress printer (default ``print``).
+    log : progress printer (default ``print``; at a terminal, lines above a live bar of the
+        iterations: :mod:`ddfenics.progress`).
     run_options : the caller's options the results depend on (JSON values), recorded with the
         loop's own at the first run and checked on resume; e.g.
         :func:`ddfenics.runfolder.options_of` of a workflow's command line.
@@ -167,6 +199,7 @@ class AdaptiveSampling:
         self.run_options = dict(run_options or {})
         self.comm = comm
         self._recorded_options: dict[str, Any] | None = None
+        self._say = log          # the lines of an iteration: through the progress tracker while the loop runs
 
     # ------------------------------------------------------------------ paths
     def iteration_dir(self, k: int) -> Path:
@@ -181,7 +214,7 @@ class AdaptiveSampling:
         for name, rs in sorted(self.sampling.items()):
             control = "callable (see the caller's options)" if callable(rs.control) else \
                 np.asarray(rs.control, dtype=bool).tolist()
-            regions[name] = {"oracle": rs.oracle.name, "metric": rs.metric.C.tolist(), "control": control,
+            regions[name] = {"oracle": oracle_record(rs.oracle), "metric": rs.metric.C.tolist(), "control": control,
                              "max_experiments": rs.max_experiments}
         return {"sampling": {"mode": opt.mode, "max_iterations": opt.max_iterations,
                              "global_distance_tol": opt.global_distance_tol, "threshold": opt.threshold,
@@ -211,14 +244,18 @@ class AdaptiveSampling:
         k = len(records)
         if k > 0:
             self.log(f"sampling: resuming after iteration {k - 1}")
-        while True:
-            rec = self._iteration(k)
-            records.append(rec)
-            self.write_summary(records)
-            if rec.get("stop"):
-                self.log(f"sampling: stop after iteration {k}: {rec['stop']}")
-                return records
-            k += 1
+        with Tracker("sampling iterations", self.options.max_iterations, self.log) as bar:
+            bar.advance(k)
+            self._say = bar.line
+            while True:
+                rec = self._iteration(k)
+                records.append(rec)
+                self.write_summary(records)
+                bar.advance()
+                if rec.get("stop"):
+                    bar.line(f"sampling: stop after iteration {k}: {rec['stop']}")
+                    return records
+                k += 1
 
     def _start(self, records: list[dict[str, Any]]) -> dict[str, Any]:
         """Check (or record) the options, rebuild the summary of a resumed run, save the
@@ -239,7 +276,7 @@ class AdaptiveSampling:
         d = self.iteration_dir(k)
         datasets = load_datasets(d / "datasets.h5")
         size = sum(len(ds) for ds in datasets.values())
-        self.log(f"sampling: iteration {k}: DD simulation with {size} data points "
+        self._say(f"sampling: iteration {k}: DD simulation with {size} data points "
                  f"({', '.join(f'{n}: {len(ds)}' for n, ds in datasets.items())})")
         results = DDResults(self.simulate(datasets, k, d))
         if not results.complete:
@@ -281,7 +318,7 @@ class AdaptiveSampling:
         Analysis(cov.distance, cov.cell, cov.step, cov.region, cov.poorly_covered, analysis).save(d / ANALYSIS_FILE)
         rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, failed_experiments=failed,
                    stop=stop, wall_time_s=time.perf_counter() - t0)
-        self.log(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
+        self._say(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
                  f"{cov.n_poorly_covered} poorly covered, {n_clusters} cluster(s), {n_added} point(s) added, "
                  f"{rec['wall_time_s']:.1f} s")
         if stop is None:
@@ -341,18 +378,18 @@ class AdaptiveSampling:
                              else mechanical_path(e[rep], s[rep], path_masks, meta))
             outcomes = []
             if paths:
-                self.log(f"sampling: iteration {k}: {len(paths)} experiment(s) in region {name!r} "
+                self._say(f"sampling: iteration {k}: {len(paths)} experiment(s) in region {name!r} "
                          f"({clusters.n_clusters} cluster(s), {clusters.n_noise} noise sample(s)) with {rs.oracle.name}")
                 t_exp = time.perf_counter()
                 outcomes = rs.oracle.run_many(paths)
-                self.log(f"sampling: iteration {k}: region {name!r}: experiments done in "
+                self._say(f"sampling: iteration {k}: region {name!r}: experiments done in "
                          f"{time.perf_counter() - t_exp:.1f} s")
             responses = []
             for i, (path, resp) in enumerate(zip(paths, outcomes)):
                 path.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}_path.json")
                 if isinstance(resp, BaseException):
                     failed.append({"region": name, "experiment": i, "error": f"{type(resp).__name__}: {resp}"})
-                    self.log(f"sampling: iteration {k}: experiment {name}/{i} failed and is skipped: {resp}")
+                    self._say(f"sampling: iteration {k}: experiment {name}/{i} failed and is skipped: {resp}")
                     continue
                 resp.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}.npz")
                 responses.append(resp)
