@@ -66,7 +66,7 @@ def history_data(paths: Sequence[tuple[npt.ArrayLike, npt.ArrayLike]], stiffness
         raise ValueError("paths is empty: give at least one (strain, stress) path")
     if not np.isfinite(initial_dissipation) or (initial_free_energy is not None and not np.isfinite(initial_free_energy)):
         raise ValueError("the initial free energy and dissipation must be finite")
-    out = MaterialDataSet(np.zeros((0, ncomp)), np.zeros((0, ncomp)), np.zeros(0), np.zeros(0))
+    columns: list[list[np.ndarray]] = [[], [], [], [], [], []]   # strain, stress, A, D, path id, step
     for p, pair in enumerate(paths):
         if len(pair) != 2:
             raise ValueError(f"path {p}: give a (strain, stress) pair")
@@ -85,5 +85,9 @@ def history_data(paths: Sequence[tuple[npt.ArrayLike, npt.ArrayLike]], stiffness
         dW = 0.5 * ((sig[1:] + sig[:-1]) * np.diff(eps, axis=0)).sum(axis=1)
         W = np.concatenate([[0.0], np.cumsum(dW)])
         D = float(initial_dissipation) + W - (A - A0)
-        out = out.appended(eps, sig, A, D, np.full(len(eps), p), np.arange(len(eps)), source=source, path=p)
-    return out
+        for column, values in zip(columns, (eps, sig, A, D, np.full(len(eps), p), np.arange(len(eps)))):
+            column.append(values)
+    eps, sig, A, D, path_id, step = (np.concatenate(c) for c in columns)
+    return MaterialDataSet(eps, sig, A, D, path_id, step, np.zeros(len(eps), dtype=np.int64),
+                           [{"batch": 0, "n_points": len(eps), "source": source, "paths": len(columns[0]),
+                             "produced_by": "ddfenics.lab_data.history_data"}])

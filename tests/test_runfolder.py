@@ -68,6 +68,7 @@ def test_workflow_refuses_fresh_on_a_foreign_folder(tmp_path):
 
 #: every script that writes an output folder, with its option naming the folder
 SCRIPTS = {"workflows/quickstart.py": "--out", "workflows/tutorial_plate.py": "--out",
+           "workflows/tutorial_cyclic.py": "--out",
            "workflows/calibrate_unit_cell.py": "--out", "workflows/elastic_cylinder.py": "--out",
            "workflows/inelastic_cylinder.py": "--out", "workflows/sand_cylinder.py": "--out",
            "bench/cell_scatter.py": "--plot", "scripts/build_docs.py": "--out"}

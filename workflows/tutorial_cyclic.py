@@ -42,8 +42,12 @@ from mpi4py import MPI
 
 from ddfenics.materials.ideal_data import global_strain_paths
 from ddfenics.materials.j2 import J2Plasticity
+from ddfenics.run import prepare_output
+from ddfenics.runfolder import exit_on_refusal
 from meshes import create_box
 from meshes.tags import BOTTOM, TOP
+
+dd.abort_on_error()   # under mpiexec, an exception on one rank ends every rank, with its message
 
 ap = argparse.ArgumentParser(description="ddfenics tutorial: a history problem of your own, cyclic loading")
 ap.add_argument("--out", type=Path, default=Path("out/tutorial_cyclic"))
@@ -52,9 +56,8 @@ args = ap.parse_args()
 comm = MPI.COMM_WORLD
 rank0 = comm.rank == 0
 out = args.out
-if rank0:
-    out.mkdir(parents=True, exist_ok=True)
-comm.barrier()
+with exit_on_refusal():      # a new or empty folder, or one ddfenics wrote: never a folder of other files
+    prepare_output(out, fresh=False, comm=comm)
 
 # %% [markdown]
 # ## The problem: a block with a weaker inclusion, sheared
