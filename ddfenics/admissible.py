@@ -547,37 +547,45 @@ class AdmissibleProjection(DataProjection):
 
     def _shared_starts(self, states: MaterialStates, mechanical) -> list[tuple[np.ndarray, int]]:
         """(rows, successor) for the points whose state is one data point that several paths
-        share: all of them, per region and state, start from the successor nearest to their
-        mean mechanical state (over all ranks; of successors tied within ``tie_tolerance``, the
-        lowest data index). Collective:
+        share: all of them, per region, state and step, start from the successor nearest to
+        their mean mechanical state (over all ranks; of successors tied within
+        ``tie_tolerance``, the lowest data index). The successors are those of the visits that
+        continue a point's history: on every path of the state, its earliest visit at or after
+        the committed step (a path that comes back to the state later, after a closed loop,
+        continues from the later visit only once it is there, :meth:`_continued`). Collective:
         ``mechanical()`` is called on every rank if any rank holds such a point."""
         if not states.single or mechanical is None:
             return []
         comm = self.comm
-        found = []   # (region, group, successors, local rows)
+        found = []   # (region, successors, local rows)
         for r, sel in enumerate(self._members):
-            g = self._group[r]
-            gc = g[states.neighbours[sel, 0]]
-            shared = self._entries[r].shared[states.neighbours[sel, 0]]
-            groups = np.unique(gc[shared])
+            ds, g = self.regions[r].dataset, self._group[r]
+            committed = states.neighbours[sel, 0]
+            shared = self._entries[r].shared[committed]
+            keys = np.unique(np.column_stack([g[committed], ds.step[committed]])[shared], axis=0).reshape(-1, 2)
             if comm is not None and comm.size > 1:
-                groups = np.unique(np.concatenate([groups, *comm.allgather(groups)]))
-            for grp in groups:
-                succ = np.unique(self._next[r][np.flatnonzero(g == grp)])
+                keys = np.unique(np.concatenate([keys, *comm.allgather(keys)]), axis=0).reshape(-1, 2)
+            for grp, step in keys:
+                members = np.flatnonzero(g == grp)
+                members = members[ds.step[members] >= step]
+                # per path, the earliest such visit (members are in data order: sort by path, step)
+                members = members[np.lexsort((ds.step[members], ds.path_id[members]))]
+                members = members[np.unique(ds.path_id[members], return_index=True)[1]]
+                succ = np.unique(self._next[r][members])
                 succ = succ[self.distinct(r, succ, np.full(succ.size, grp))]
                 if succ.size >= 2:
-                    found.append((r, int(grp), succ, sel[shared & (gc == grp)]))
+                    found.append((r, succ, sel[shared & (g[committed] == grp) & (ds.step[committed] == step)]))
         if not found:
             return []
         z_mech = mechanical()
         sums = np.zeros((len(found), 2 * self.ncomp + 1))
-        for f, (r, _, _, rows) in enumerate(found):
+        for f, (r, _, rows) in enumerate(found):
             sums[f, :-1] = self.regions[r].metric.whiten(z_mech[0][rows], z_mech[1][rows]).sum(axis=0)
             sums[f, -1] = rows.size
         if comm is not None and comm.size > 1:
             sums = comm.allreduce(sums)
         out = []
-        for (r, _, succ, rows), row in zip(found, sums):
+        for (r, succ, rows), row in zip(found, sums):
             if rows.size:
                 d = np.sqrt(((self._z[r][succ] - row[:-1] / row[-1]) ** 2).sum(axis=1))
                 # ties (within tie_tolerance, e.g. mirror-symmetric successors about a symmetric

@@ -20,6 +20,7 @@ from mpi4py import MPI
 import ddfenics as dd
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import global_strain_paths, strain_path_data
+from ddfenics.admissible import AdmissibleProjection
 from ddfenics.materials.j2 import J2Plasticity
 import ddfenics.solver as solver_module
 from ddfenics.solver import ConvergenceWarning
@@ -74,11 +75,13 @@ def _problem(V, ft, ct, sets, **kw) -> dd.DDProblem:
                         facet_tags=ft, cell_tags=ct, history=dd.Admissibility(), initial_state=[0, 0], **kw)
 
 
-def _run(block, fraction: float, problem_kw=None, solver_kw=None, *, near_copies: int = 0, n_steps: int | None = None):
+def _run(block, fraction: float, problem_kw=None, solver_kw=None, *, near_copies: int = 0, n_steps: int | None = None,
+         noise: float = 1e-8):
     """(stress errors per step, StepInfo per step, dissipation of the material states per
     step (M,) with the initial states first, caught warnings). ``near_copies``: that many
-    copies of the data whose stresses differ by 1e-8 relative (as paths that run side by side
-    give), each a path of its own; ``n_steps``: the first steps only."""
+    copies of the data whose stresses differ by ``noise`` relative (as paths that run side by
+    side give; 0: twins, as mirror-symmetric points give), each a path of its own;
+    ``n_steps``: the first steps only."""
     V, ft, ct, paths, stresses, region = block   # paths and regions of all ranks' points
     sets = []
     rng = np.random.default_rng(3)
@@ -87,7 +90,7 @@ def _run(block, fraction: float, problem_kw=None, solver_kw=None, *, near_copies
         n_paths = max(1, int(round(fraction * len(own))))
         ds = base = strain_path_data(MODELS[r], own, np.zeros(6), n_paths * (len(TIMES) + 1), seed=r)
         for c in range(near_copies):
-            sig = base.stress * (1.0 + 1e-8 * rng.standard_normal(base.stress.shape))
+            sig = base.stress * (1.0 + noise * rng.standard_normal(base.stress.shape))
             ds = ds.appended(base.strain, sig, base.free_energy, base.dissipation,
                              base.path_id + (c + 1) * (base.path_id.max() + 1), base.step)
         sets.append(ds)
@@ -115,6 +118,41 @@ def test_a_state_after_a_closed_loop_continues_its_own_history(block):
     assert np.all(errors < 1e-3), errors
     assert errors[PAST_PEAK].max() < 1e-6, errors
     assert all(i.converged for i in infos) and not caught
+
+
+def test_twin_paths_through_a_closed_loop(block):
+    """Every path twice (two points with the same history, as symmetric points have): each
+    state is shared by two paths, and the peak state by two visits of each. The prediction
+    at a shared state takes the successors of the visits that continue the points' history,
+    so the unloading starts on the unloading branch: FE to 1e-10 at every step (before the
+    fix: the successors of the later visits, past the peak, were candidates too, and the
+    paper mesh's block, whose symmetric points are such twins, was 5e-3 off during the
+    unloading)."""
+    errors, infos, _, _ = _run(block, 1.0, near_copies=1, noise=0.0)
+    assert np.all(errors < 1e-10), errors
+    assert all(i.converged for i in infos)
+
+
+def test_a_shared_state_predicts_the_successor_of_the_continuing_visit():
+    """Two twin paths (the same states, two path ids) load to a peak, unload, reload to the
+    same peak and go on. A point committed at the first visit of the peak is at a state of
+    two paths, visited twice by each: the prediction takes the successors of the visits that
+    continue its history (the unloading), even when the mechanical state lies nearer the
+    successor of the later visit (past the peak); before the fix that one was a candidate."""
+    model = MODELS[0]
+    s = np.concatenate([np.linspace(0, 1, 5), [0.6, 0.2, 0.6, 1.0, 1.2, 1.4]]) * 3e-3
+    path = np.outer(s, [0, 0, 0, 0, 1, 0])                       # simple shear, Mandel xz
+    one = strain_path_data(model, path[None], np.zeros(6), len(s) + 1)
+    twins = one.appended(one.strain, one.stress, one.free_energy, one.dissipation, one.path_id, one.step)
+    proj = AdmissibleProjection([dd.Region(twins, METRIC)], np.zeros(2, dtype=int), np.zeros(2, dtype=int),
+                                dd.Admissibility())
+    peak = np.flatnonzero((twins.path_id == twins.path_id[0]) & (twins.step == 5))[0]
+    past = np.flatnonzero((twins.path_id == twins.path_id[0]) & (twins.step == 10))[0]
+    assert np.allclose(twins.stress[peak], twins.stress[past - 1])       # the peak is visited twice
+    committed = proj.from_index(np.full(2, peak))
+    beyond = (np.tile(twins.strain[past], (2, 1)), np.tile(twins.stress[past], (2, 1)))
+    predicted = proj.predict(committed, lambda: beyond)
+    assert np.all(twins.step[predicted.index] == 6), twins.step[predicted.index]
 
 
 @pytest.mark.parametrize("configuration", ["nearest", "interpolated"])
