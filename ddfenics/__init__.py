@@ -35,7 +35,7 @@ _LAZY = {
     "tag_facets": "tagging", "tag_cells": "tagging", "tagged_area": "fem_utils", "TriaxialTest": "triaxial",
     "Region": "projection", "LocalConvex": "convex", "Admissibility": "admissible",
     "history_interpolation": "convex", "ConstitutiveFE": "materials.fe", "strain_path_data": "materials.ideal_data",
-    "history_data": "lab_data",
+    "history_data": "lab_data", "ModelOracle": "materials.oracle", "MaterialModel": "materials.driver",
     "DDProblem": "problem", "DDSolver": "solver", "StepInfo": "solver", "ConvergenceWarning": "solver",
     "LinearElasticFE": "reference", "relative_l2_displacement_error": "reference",
     "relative_l2_point_error": "reference", "relative_l2_element_error": "reference",

@@ -460,3 +460,32 @@ def test_constitutive_fe_uniaxial_strain_load_unload():
     W, stored = fe.energy_balance
     assert W == pytest.approx(stored, rel=1e-8) and fe.dissipation.min() > 0
     fe.destroy()
+
+
+def test_model_oracle_runs_any_model_and_records_it():
+    """ddfenics.ModelOracle: a J2 material point driven along a strain-controlled cyclic path
+    gives the model's own responses (those of strain_path_data along the same path, to
+    round-off), with the model's parameters recorded; the sampling loop takes it as an oracle
+    (RegionSampling), and a non-model is refused naming what is missing."""
+    import ddfenics as dd
+    from ddfenics.loading_path import LoadingPath
+    from ddfenics.materials.ideal_data import strain_path_data
+    from ddfenics.sampling.orchestrator import RegionSampling, oracle_record
+
+    model = J2Plasticity(yield_stress=200.0, isotropic_hardening=5e3, kinematic_hardening=5e3)
+    s = np.concatenate([np.linspace(0, 1, 6), np.linspace(1, -1, 11)[1:], np.linspace(-1, 0.5, 6)[1:]]) * 4e-3
+    direction = np.array([0.3, -0.1, -0.2, 0.0, 0.9, 0.1])
+    strains = np.outer(s, direction / np.linalg.norm(direction))
+    oracle = dd.ModelOracle(model)
+    response = oracle.run(LoadingPath(np.diff(strains, axis=0), np.zeros(6, dtype=bool)))
+    ref = strain_path_data(model, strains[None, 1:], np.zeros(6), len(s))
+    assert np.allclose(response.strain, ref.strain, atol=1e-15)
+    assert np.allclose(response.stress, ref.stress, rtol=0, atol=1e-9 * np.abs(ref.stress).max())
+    assert np.allclose(response.dissipation, ref.dissipation, rtol=0, atol=1e-9 * ref.dissipation.max())
+    assert ref.dissipation.max() > 0 and oracle.name == "j2_plasticity"
+    assert response.metadata["parameters"]["yield_stress"] == 200.0
+    record = oracle_record(oracle)
+    assert record["model"].endswith("J2Plasticity") and record["parameters"]["kinematic_hardening"] == 5e3
+    RegionSampling(oracle, dd.Metric(model.elastic_stiffness(6)))          # an oracle for the loop
+    with pytest.raises(TypeError, match="has no initial_state, update"):
+        dd.ModelOracle(object())

@@ -6,15 +6,16 @@
 * :mod:`.j2`: :class:`J2Plasticity`, von Mises plasticity with linear isotropic and kinematic
   hardening, radial return, consistent tangent, exact free energy and dissipation;
 * :mod:`.driver`: mixed strain/stress control along a :class:`~ddfenics.loading_path.LoadingPath`;
-* :mod:`.oracle`: :class:`DruckerPragerOracle`, an :class:`~ddfenics.oracle.Oracle`.
+* :mod:`.oracle`: :class:`ModelOracle` (any model of the driver's protocol,
+  :class:`MaterialModel`) and :class:`DruckerPragerOracle`, :class:`~ddfenics.oracle.Oracle` objects.
 """
 
 from __future__ import annotations
 
-from .driver import DriverConvergenceError, drive, isotropic_stress
+from .driver import DriverConvergenceError, MaterialModel, drive, isotropic_stress
 from .drucker_prager import DruckerPrager, DruckerPragerState
 from .j2 import J2Plasticity, J2PlasticityState
-from .oracle import DruckerPragerOracle
+from .oracle import DruckerPragerOracle, ModelOracle
 
 __all__ = ["DriverConvergenceError", "DruckerPrager", "DruckerPragerOracle", "DruckerPragerState",
-           "J2Plasticity", "J2PlasticityState", "drive", "isotropic_stress"]
+           "J2Plasticity", "J2PlasticityState", "MaterialModel", "ModelOracle", "drive", "isotropic_stress"]

@@ -1,4 +1,4 @@
-"""The Drucker-Prager constitutive oracle: the :class:`~ddfenics.oracle.Oracle` protocol.
+"""Constitutive oracles: any material-point model as an :class:`~ddfenics.oracle.Oracle`.
 
 A lower-scale "experiment" with exact thermodynamics (paper §2.2, eq. 15-17) for validating the
 history-dependent data-driven machinery without DEM: every loading path is run from the same
@@ -9,6 +9,7 @@ state of the §4.2 triaxial test), as a unit cell would be, by
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,16 +18,20 @@ import numpy.typing as npt
 from ..loading_path import LoadingPath
 from ..oracle import run_each
 from ..response import ResponsePath
-from .driver import drive
+from .driver import MaterialModel, drive
 from .drucker_prager import DruckerPrager
 
 
-class DruckerPragerOracle:
-    """Drive a :class:`DruckerPrager` material point along loading paths.
+class ModelOracle:
+    """Drive any material-point model along loading paths: an :class:`~ddfenics.oracle.Oracle`
+    for a model of the driver's protocol (:class:`~ddfenics.materials.driver.MaterialModel`,
+    e.g. :class:`~ddfenics.materials.j2.J2Plasticity` or a model of one's own).
 
     Parameters
     ----------
-    model : the material (default parameters: sand-like, kPa).
+    model : the material; its ``parameters`` (a dict of JSON values), if it has them, are
+        recorded with every response and by the sampling loop (a resume with another model
+        is refused).
     initial_stress : full 3D Mandel stress of the reference state (e.g.
         ``isotropic_stress(100.0)``); ``None``: stress free. It must be elastic.
     substeps : sub-increments per path increment; further options of
@@ -34,15 +39,19 @@ class DruckerPragerOracle:
     strain_origin : "reference" (default): strains are measured from the reference state, as a
         unit cell measures them from its consolidated state (row 0 of every response is zero
         strain at ``initial_stress``); "stress_free": from the unstressed material.
+    name : the oracle's name (default: the model's class name in snake case).
     """
 
-    def __init__(self, model: DruckerPrager | None = None,
-                 initial_stress: npt.ArrayLike | None = None, substeps: int = 1,
-                 strain_origin: str = "reference", **drive_options: float) -> None:
+    def __init__(self, model: MaterialModel, initial_stress: npt.ArrayLike | None = None, substeps: int = 1,
+                 strain_origin: str = "reference", *, name: str | None = None, **drive_options: float) -> None:
+        missing = [a for a in ("initial_state", "update") if not callable(getattr(model, a, None))]
+        if missing:
+            raise TypeError(f"model must follow ddfenics.materials.driver.MaterialModel; a "
+                            f"{type(model).__name__} has no {', '.join(missing)}")
         if strain_origin not in ("reference", "stress_free"):
             raise ValueError(f"strain_origin must be 'reference' or 'stress_free', got {strain_origin!r}")
         self.strain_origin = strain_origin
-        self.model = DruckerPrager() if model is None else model
+        self.model = model
         self.initial_stress = None if initial_stress is None else np.array(initial_stress, float)
         if self.initial_stress is not None:
             if self.initial_stress.shape != (6,):
@@ -53,8 +62,8 @@ class DruckerPragerOracle:
             raise ValueError(f"substeps must be a positive integer, got {substeps}")
         self.substeps = int(substeps)
         self.drive_options = drive_options
-        self.name = "drucker_prager"
-        self.parameters = {**self.model.parameters, "substeps": self.substeps,
+        self.name = _snake(type(model).__name__) if name is None else str(name)
+        self.parameters = {**dict(getattr(model, "parameters", {}) or {}), "substeps": self.substeps,
                            "initial_stress": None if self.initial_stress is None
                            else self.initial_stress.tolist(), "strain_origin": strain_origin, **drive_options}
 
@@ -67,3 +76,18 @@ class DruckerPragerOracle:
 
     def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath | Exception]:
         return run_each(self, paths)
+
+
+class DruckerPragerOracle(ModelOracle):
+    """A :class:`ModelOracle` of a :class:`DruckerPrager` material point (default parameters:
+    sand-like, kPa), named "drucker_prager"; the other parameters as :class:`ModelOracle`'s."""
+
+    def __init__(self, model: DruckerPrager | None = None, initial_stress: npt.ArrayLike | None = None,
+                 substeps: int = 1, strain_origin: str = "reference", **drive_options: float) -> None:
+        super().__init__(DruckerPrager() if model is None else model, initial_stress, substeps, strain_origin,
+                         name="drucker_prager", **drive_options)
+
+
+def _snake(name: str) -> str:
+    """``J2Plasticity`` -> ``j2_plasticity``."""
+    return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", name).lower()
