@@ -6,6 +6,12 @@ The §4.2 triaxial test: a cylinder (D = 1 cm, H = 2.3 cm) consolidated isotropi
 a non-associated Drucker-Prager material with exact thermodynamics
 (:mod:`ddfenics.materials`), so the answer is known.
 
+Another lower-scale model: ``main(argv, materials)`` takes one model per region (any model of
+the driver's protocol, :class:`ddfenics.materials.driver.MaterialModel`, e.g.
+:class:`ddfenics.materials.j2.J2Plasticity`), which becomes the region's oracle
+(:class:`ddfenics.materials.oracle.ModelOracle`) and the FE reference's material (``main``'s
+docstring; tests/test_workflows.py runs it with J2).
+
 Cases (--case):
 
 * ``band`` (default, Validation 2): the mesh has a band of elements at 48° (paper Fig. 8b);
@@ -103,7 +109,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -116,7 +122,7 @@ from ddfenics.admissible import Admissibility
 from ddfenics.convex import history_interpolation
 from ddfenics.dataset import MaterialDataSet
 from ddfenics.loading_path import LoadingPath
-from ddfenics.materials import DruckerPrager, DruckerPragerOracle
+from ddfenics.materials import DruckerPrager, MaterialModel, ModelOracle
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
@@ -165,7 +171,7 @@ def plane_strain_path(n: int, total: float) -> LoadingPath:
     return LoadingPath(inc, control_mask(["zz", "yy"]))
 
 
-def initial_data(oracle: DruckerPragerOracle, n: int, *, plane_strain: bool = False) -> MaterialDataSet:
+def initial_data(oracle: ModelOracle, n: int, *, plane_strain: bool = False) -> MaterialDataSet:
     """Loading histories from the consolidated state, ``n`` increments each: drained triaxial
     compression to 5 % only (a third of the test) and simple shear (eps_xz) to 15 % (tensor
     component), so the data do not contain the answer beyond eps_a = 5 %; with
@@ -179,7 +185,7 @@ def initial_data(oracle: DruckerPragerOracle, n: int, *, plane_strain: bool = Fa
     return dataset_from_responses([oracle.run(p) for p in paths], labels)
 
 
-def parse_args() -> argparse.Namespace:
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     size = ap.add_mutually_exclusive_group()
     size.add_argument("--quick", action="store_true", help="coarse mesh, 10 steps, 6 iterations (default)")
@@ -212,7 +218,7 @@ def parse_args() -> argparse.Namespace:
                     help="band cases: after the loop, random-path data sets of growing size until they reach "
                          "the adaptive run's final stress error (data efficiency, error_vs_size.png)")
     ap.add_argument("--max-baseline-size", type=int, default=40000, help="largest random-path data set")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     for region, components in CONTROL[args.case].items():   # the case's control where none was given
         if getattr(args, f"control_{region}") is None:
             setattr(args, f"control_{region}", components)
@@ -235,7 +241,7 @@ class Reference:
 
 
 def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm, log) -> Reference:
-    """Direct FE with the Drucker-Prager model (band, localise); the softening band may need
+    """Direct FE with the regions' models (band, localise); the softening band may need
     halved load steps. With ``localise`` also the band/outside deviatoric strain ratio."""
     names = case.region_names
     fe = ConstitutiveFE.from_problem(pb0, [materials[nm] for nm in names], initial_stress=SIG0, max_halvings=8)
@@ -247,7 +253,8 @@ def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm,
         fields.append((fe.u.x.array.copy(), fe.stress.copy()))
         strains.append(fe.strain - eps0)
         stresses.append(fe.stress.copy())
-    log(f"reference: direct FE with the Drucker-Prager model, {case.n_steps} steps in "
+    kinds = ", ".join(sorted({type(materials[nm]).__name__ for nm in names}))
+    log(f"reference: direct FE with the model(s) {kinds}, {case.n_steps} steps in "
         f"{time.perf_counter() - t_fe:.1f} s, {sum(halvings)} halving(s)")
     pts = pb0.points
     curves = macroscopic_response(np.array(strains), np.array(stresses), pts.weights, pts.coordinates[:, 2], H,
@@ -287,7 +294,7 @@ def strain_range(strains: list[np.ndarray], comm) -> tuple[np.ndarray, np.ndarra
     return lo, hi
 
 
-def oracle_reference(case: TriaxialCase, oracle: DruckerPragerOracle) -> Reference:
+def oracle_reference(case: TriaxialCase, oracle: ModelOracle) -> Reference:
     """The homogeneous case: the oracle's own drained triaxial response."""
     r = oracle.run(monotonic_path("zz", case.n_steps, -EPS_A))
     return Reference({"stress_ratio": r.stress[1:, 2] / r.stress[1:, 0], "volumetric_strain": r.strain[1:, :3].sum(axis=1)})
@@ -354,15 +361,30 @@ def report(args, case: TriaxialCase, loop: AdaptiveSampling, records: list[dict]
         f"{records[0]['global_distance']:.3e} -> {last['global_distance']:.3e}")
 
 
-def main() -> None:
+def main(argv: Sequence[str] | None = None, materials: Mapping[str, MaterialModel] | None = None) -> None:
+    """The workflow; ``argv`` its command-line options (default: the script's), ``materials``
+    the lower-scale model of each region ("outside", and "inside" for the band cases; default
+    the case's Drucker-Prager models): any model of the driver's protocol
+    (:class:`ddfenics.materials.driver.MaterialModel`, e.g. ``J2Plasticity``) is the oracle
+    of its region (:class:`ddfenics.materials.oracle.ModelOracle`) and the FE reference's
+    material; the metric is the outside model's elastic stiffness. ::
+
+        import ddfenics  # first
+        from ddfenics.materials import J2Plasticity
+        from workflows.inelastic_cylinder import main
+        main(["--quick", "--out", "out/j2"], {"outside": J2Plasticity(...), "inside": J2Plasticity(...)})
+    """
     # configure (§4.2.1): the cylinder, its materials, the initial data and the reference
-    args = parse_args()
+    args = parse_args(argv)
     cfg = SIZES["full" if args.full else "quick"]
     comm = MPI.COMM_WORLD
-    log = prepare_output(args.out, args.fresh, comm)
     band = args.case in ("band", "localise")
-    materials = MATERIALS[args.case]
     names = ["outside", "inside"] if band else ["outside"]
+    materials = dict(MATERIALS[args.case] if materials is None else materials)
+    missing = [nm for nm in names if nm not in materials]
+    if missing:
+        raise SystemExit(f"error: the {args.case} case needs a model for the region(s) {missing}, got {sorted(materials)}")
+    log = prepare_output(args.out, args.fresh, comm)
     mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
                                                   band=BandSpec() if band else None)
     interpolation = history_interpolation(args.interpolation)
@@ -372,7 +394,7 @@ def main() -> None:
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(materials["outside"].elastic_stiffness(6)),
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
                         shift=shift, interpolation=interpolation, moved_fraction=args.moved_fraction)
-    oracles = {n: DruckerPragerOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
+    oracles = {n: ModelOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
     initial = {nm: initial_data(oracles[nm], cfg["data_increments"], plane_strain=args.case == "localise")
                for nm in names}
     pb0 = case.problem(initial)
