@@ -192,6 +192,7 @@ def test_the_error_falls_as_the_data_grow(block):
 
 
 @pytest.mark.mpi
+@pytest.mark.slow   # 8 s (make test-all); tests/test_mpi.py and test_variants.py run MPI agreement in make test
 def test_two_ranks_give_the_serial_answer(tmp_path):
     """Issue 37: the defaults under mpiexec -n 2, 30 % of the paths (the data drawn from all
     ranks' paths in the global order; the shared-state prediction from global means, ties to

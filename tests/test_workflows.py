@@ -218,24 +218,20 @@ def test_inelastic_cylinder_with_a_model_of_ones_own(tmp_path):
     """Issue 36, item 7: the band workflow's Python entry point with J2 plasticity (not
     Drucker-Prager) as each region's oracle (ModelOracle) and FE reference: the loop runs,
     records the J2 oracles, and improves the response (measured over 2 iterations: response
-    error 0.35 -> 0.0031); the same run resumed with Drucker-Prager models is refused."""
+    error 0.35 -> 0.0031). (A resume with another model is refused: tests/test_sampling.py.)"""
     script = (
         "import sys, ddfenics\n"
         "sys.path.insert(0, 'tests')\n"
         "from support import workflow_module\n"
-        "from ddfenics.materials import DruckerPrager, J2Plasticity\n"
+        "from ddfenics.materials import J2Plasticity\n"
         "wf = workflow_module('inelastic_cylinder')\n"
         "j2 = {'outside': J2Plasticity(E=6e4, yield_stress=150.0, isotropic_hardening=2e3, kinematic_hardening=2e3),\n"
         "      'inside': J2Plasticity(E=6e4, yield_stress=100.0, isotropic_hardening=2e3, kinematic_hardening=2e3)}\n"
-        "dp = {'outside': DruckerPrager(), 'inside': DruckerPrager(friction_angle=30.0)}\n"
-        "wf.run_cli(lambda: wf.main(sys.argv[2:], j2 if sys.argv[1] == 'j2' else dp))\n")
+        "wf.run_cli(lambda: wf.main(sys.argv[2:], j2))\n")
     out = tmp_path / "j2"
-    for models, code in (("j2", 0), ("dp", 1)):
-        p = subprocess.run([sys.executable, "-c", script, models, "--quick", "--iterations", "2", "--out", str(out)],
-                           cwd=ROOT, capture_output=True, text=True, timeout=600)
-        assert p.returncode == code, p.stdout[-2000:] + p.stderr[-3000:]
-        if models == "dp":
-            assert "oracle" in p.stderr and "Traceback" not in p.stderr, p.stderr[-2000:]
+    p = subprocess.run([sys.executable, "-c", script, "j2", "--quick", "--iterations", "2", "--out", str(out)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
     rec = _records(out)
     assert rec[-1]["response_error"] < rec[0]["response_error"] / 10
     options = json.loads((out / "run_options.json").read_text())
