@@ -123,13 +123,10 @@ import numpy as np
 import numpy.typing as npt
 
 from ..metric import isotropic_stiffness
-
-#: Mandel identity.
-IDENTITY = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
-#: Deviatoric projector in Mandel notation.
-P_DEV = np.eye(6) - np.outer(IDENTITY, IDENTITY) / 3.0
-#: In-plane components of a 3D Mandel vector (plane strain: xx, yy, xy).
-PLANE = np.array([0, 1, 5])
+from .mandel_points import (IDENTITY, P_DEV, PLANE, check_elastic, elastic_strain, full_strain, initial_stresses,
+                            update_output)
+from .mandel_points import deviator as _dev
+from .mandel_points import inner as _dot
 
 ELASTIC, CONE, APEX = 0, 1, 2
 
@@ -155,14 +152,6 @@ class DruckerPragerState:
     @property
     def n_points(self) -> int:
         return self.strain.shape[0]
-
-
-def _dev(a: np.ndarray) -> np.ndarray:
-    return a - (a[..., :3].sum(axis=-1, keepdims=True) / 3.0) * IDENTITY
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("...i,...i->...", a, b)
 
 
 class DruckerPrager:
@@ -303,25 +292,11 @@ class DruckerPrager:
         ``[-p0, -p0, -p0, 0, 0, 0]``: the points start at the elastic strain C⁻¹σ that gives it,
         with A = ½ σ:C⁻¹:σ. It must lie in the elastic domain.
         """
-        if int(n_points) != n_points or n_points < 1:
-            raise ValueError(f"n_points must be a positive integer, got {n_points}")
-        sig = np.zeros((n_points, 6))
-        if stress is not None:
-            s = np.asarray(stress, dtype=float)
-            if s.shape not in ((6,), (n_points, 6)) or not np.all(np.isfinite(s)):
-                raise ValueError(f"initial stress must be a finite 3D Mandel vector (6,) or "
-                                 f"({n_points}, 6), got shape {s.shape}")
-            sig[:] = s
+        sig = initial_stresses(n_points, stress)
         epsp = np.zeros((n_points, 6))
         f = self.yield_function(sig, epsp)
-        scale = np.abs(sig).max(axis=-1) + self.k
-        bad = f > self.yield_tol * scale
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise ValueError(f"initial stress of point {i} lies outside the elastic domain "
-                             f"(f = {f[i]:.6g} > 0): {sig[i].tolist()}")
-        tr = sig[:, :3].sum(axis=1)
-        eps = _dev(sig) / (2.0 * self.G) + (tr / (9.0 * self.K))[:, None] * IDENTITY
+        check_elastic(f, np.abs(sig).max(axis=-1) + self.k, self.yield_tol, sig)
+        eps = elastic_strain(sig, self.K, self.G)
         return DruckerPragerState(eps, sig, epsp, np.zeros(n_points), self.free_energy(eps, epsp),
                                   np.zeros(n_points), np.zeros(n_points, dtype=np.int8))
 
@@ -338,18 +313,7 @@ class DruckerPrager:
         step has converged. The apex tangent is singular (zero when H = 0 and the cohesion
         does not soften).
         """
-        eps_in = np.asarray(strain, dtype=float)
-        if eps_in.ndim != 2 or eps_in.shape[1] not in (3, 6) or eps_in.shape[0] != state.n_points:
-            raise ValueError(f"strain must have shape ({state.n_points}, 6) or "
-                             f"({state.n_points}, 3), got {eps_in.shape}")
-        if not np.all(np.isfinite(eps_in)):
-            raise ValueError("strain contains NaN or inf")
-        plane = eps_in.shape[1] == 3
-        if plane:
-            eps = state.strain.copy()
-            eps[:, PLANE] = eps_in
-        else:
-            eps = eps_in.copy()
+        eps, plane = full_strain(strain, state)
         K, G, M, Mpsi, H, Hk = self.K, self.G, self.M, self.M_psi, self.H, self.H_k
         alpha_a = state.shear_plastic_strain
 
@@ -406,6 +370,4 @@ class DruckerPrager:
         dD = self._mid_point_dissipation(state.stress, sig, state.plastic_strain, epsp)
         new = DruckerPragerState(eps, sig, epsp, alpha, self.free_energy(eps, epsp),
                                  state.dissipation + dD, regime)
-        if plane:
-            return sig[:, PLANE], tangent[:, PLANE][:, :, PLANE], new
-        return sig, tangent, new
+        return update_output(sig, tangent, new, plane)

@@ -104,7 +104,10 @@ import numpy as np
 import numpy.typing as npt
 
 from ..metric import isotropic_stiffness
-from .drucker_prager import IDENTITY, P_DEV, PLANE, _dev, _dot
+from .mandel_points import (IDENTITY, P_DEV, PLANE, check_elastic, elastic_strain, full_strain, initial_stresses,
+                            update_output)
+from .mandel_points import deviator as _dev
+from .mandel_points import inner as _dot
 
 #: Regimes of the last update.
 ELASTIC, PLASTIC = 0, 1
@@ -237,26 +240,12 @@ class J2Plasticity:
         C⁻¹σ that gives it, with A = ½ σ:C⁻¹:σ. It must lie in the elastic domain,
         ``sqrt(3/2)|dev σ| <= σ_y``.
         """
-        if int(n_points) != n_points or n_points < 1:
-            raise ValueError(f"n_points must be a positive integer, got {n_points}")
-        sig = np.zeros((n_points, 6))
-        if stress is not None:
-            s = np.asarray(stress, dtype=float)
-            if s.shape not in ((6,), (n_points, 6)) or not np.all(np.isfinite(s)):
-                raise ValueError(f"initial stress must be a finite 3D Mandel vector (6,) or "
-                                 f"({n_points}, 6), got shape {s.shape}")
-            sig[:] = s
+        sig = initial_stresses(n_points, stress)
         epsp = np.zeros((n_points, 6))
         alpha = np.zeros(n_points)
         f = self.yield_function(sig, epsp, alpha)
-        scale = np.abs(sig).max(axis=-1) + self.yield_stress
-        bad = f > self.yield_tol * scale
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise ValueError(f"initial stress of point {i} lies outside the elastic domain "
-                             f"(f = {f[i]:.6g} > 0): {sig[i].tolist()}")
-        tr = sig[:, :3].sum(axis=1)
-        eps = _dev(sig) / (2.0 * self.G) + (tr / (9.0 * self.K))[:, None] * IDENTITY
+        check_elastic(f, np.abs(sig).max(axis=-1) + self.yield_stress, self.yield_tol, sig)
+        eps = elastic_strain(sig, self.K, self.G)
         return J2PlasticityState(eps, sig, epsp, alpha, self.free_energy(eps, epsp, alpha),
                                  np.zeros(n_points), np.zeros(n_points, dtype=np.int8))
 
@@ -272,18 +261,7 @@ class J2Plasticity:
         only at convergence (as :meth:`DruckerPrager.update
         <ddfenics.materials.drucker_prager.DruckerPrager.update>`).
         """
-        eps_in = np.asarray(strain, dtype=float)
-        if eps_in.ndim != 2 or eps_in.shape[1] not in (3, 6) or eps_in.shape[0] != state.n_points:
-            raise ValueError(f"strain must have shape ({state.n_points}, 6) or "
-                             f"({state.n_points}, 3), got {eps_in.shape}")
-        if not np.all(np.isfinite(eps_in)):
-            raise ValueError("strain contains NaN or inf")
-        plane = eps_in.shape[1] == 3
-        if plane:
-            eps = state.strain.copy()
-            eps[:, PLANE] = eps_in
-        else:
-            eps = eps_in.copy()
+        eps, plane = full_strain(strain, state)
         K, G, H = self.K, self.G, self.H
         alpha_a = state.accumulated_plastic_strain
 
@@ -316,6 +294,4 @@ class J2Plasticity:
         dD = self._mid_point_dissipation(state.stress, sig, state.plastic_strain, epsp, alpha_a, alpha)
         new = J2PlasticityState(eps, sig, epsp, alpha, self.free_energy(eps, epsp, alpha),
                                 state.dissipation + dD, regime)
-        if plane:
-            return sig[:, PLANE], tangent[:, PLANE][:, :, PLANE], new
-        return sig, tangent, new
+        return update_output(sig, tangent, new, plane)
