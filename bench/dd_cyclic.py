@@ -4,7 +4,8 @@ The cyclic benchmark of the project (paper §2.2: history variables exist to tel
 unloading and reloading apart). Every case is a boundary value problem with a weaker region,
 a constitutive model per region and a displacement programme; its reference is the Newton FE
 solution with the same models (:class:`ddfenics.materials.fe.ConstitutiveFE`). The data are
-ideal: the models' responses along the Gauss points' own FE strain paths
+ideal: the models' responses along the Gauss points' own FE strain paths, through every converged
+Newton sub-step (a step the FE solution halves is two increments of the paths)
 (:func:`ddfenics.materials.ideal_data.strain_path_data`), thinned to a fraction of the paths
 (``--fractions 0.1,0.3,1``) or completed with perturbed copies (``4``: the paths of every
 point and three perturbed copies of each). As the data grow to hold every point's own path,
@@ -203,9 +204,11 @@ def run_case(setup: Setup, kind: str, fractions: Sequence[float], configurations
         t0 = time.perf_counter()
         fe = ConstitutiveFE.from_problem(pb0, setup.models, initial_stress=setup.initial_stress, max_halvings=6)
         eps0 = fe.strain.copy()
-        out = {"eps": [], "sig": [], "D": [], "force": [], "newton": 0}
+        out = {"eps": [], "sig": [], "D": [], "force": [], "newton": 0, "path": []}
         for t in times:
-            out["newton"] += fe.solve(t).iterations
+            info = fe.solve(t)
+            out["newton"] += info.iterations
+            out["path"] += [e - eps0 for e in info.strains]   # every converged sub-step
             out["eps"].append(fe.strain - eps0)
             out["sig"].append(fe.stress.copy())
             out["D"].append(fe.dissipation.copy())
@@ -220,7 +223,9 @@ def run_case(setup: Setup, kind: str, fractions: Sequence[float], configurations
         return [{"geometry": setup.name, "programme": kind, "error": f"FE reference failed: {exc}"}]
     D_fe = np.array([pts.integral(D) for D in ref["D"]])
     elastic = np.diff(np.concatenate([[0.0], D_fe])) <= ELASTIC_STEP * np.maximum(D_fe, 1e-300)
-    paths, region = global_strain_paths(pts, ref["eps"])   # all ranks' points, in the global order
+    # the points' strain paths through every converged FE sub-step (a halved step is two
+    # increments of the paths, as the model integrated it), all ranks' points, global order
+    paths, region = global_strain_paths(pts, ref["path"])
     n_points = [int((region == r).sum()) for r in range(len(setup.models))]
     print(f"\n{setup.name} / {kind}: {pts.n_global} points, Newton FE {t_fe:.2f} s ({ref['newton']} iterations); "
           f"FE elastic at steps {[k + 1 for k in np.flatnonzero(elastic)]}", flush=True)
@@ -228,7 +233,7 @@ def run_case(setup: Setup, kind: str, fractions: Sequence[float], configurations
     for frac in fractions:
         sets = [strain_path_data(setup.models[r], paths[region == r], setup.initial_stress
                                  if setup.initial_stress is not None else np.zeros(6),
-                                 max(1, int(round(frac * n_points[r]))) * (N_STEPS + 1), seed=r)
+                                 max(1, int(round(frac * n_points[r]))) * (paths.shape[1] + 1), seed=r)
                 for r in range(len(setup.models))]
         for conf in configurations:
             pkw, skw = configured(conf)

@@ -18,9 +18,10 @@ from dolfinx import fem
 from mpi4py import MPI
 
 import ddfenics as dd
-from ddfenics.materials.fe import ConstitutiveFE
+from ddfenics.materials.fe import ConstitutiveFE, NewtonConvergenceError
 from ddfenics.materials.ideal_data import global_strain_paths, strain_path_data
 from ddfenics.admissible import AdmissibleProjection
+from ddfenics.materials import isotropic_stress
 from ddfenics.materials.j2 import J2Plasticity
 import ddfenics.solver as solver_module
 from ddfenics.solver import ConvergenceWarning
@@ -220,3 +221,72 @@ def test_two_ranks_give_the_serial_answer(tmp_path):
     assert np.allclose(a.global_distance, b.global_distance, rtol=1e-10, atol=0)
     assert np.allclose(a.reactions, b.reactions, rtol=1e-9, atol=1e-9)
     assert np.array_equal(a.field("index"), b.field("index"))
+
+
+def _band_reversal():
+    """The band cylinder of bench/dd_cyclic.py (coarse mesh) compressed to 2 % axial strain in
+    6 steps and reversed towards extension: step 8 reverses the loading in one plastic step,
+    step 9 enters extension, where the sand reaches the cone's apex."""
+    from ddfenics.materials import DruckerPrager
+    from ddfenics.triaxial import rigid_body_pins
+    from meshes import BandSpec, create_cylinder
+    from meshes.tags import BAND, LATERAL, OUTSIDE
+
+    msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=0.3, h_z=0.28, band=BandSpec())
+    prog = np.concatenate([np.linspace(0.0, 0.02, 7)[1:], np.linspace(0.02, -0.002, 9)[1:5]])
+    times = np.arange(1.0, len(prog) + 1)
+
+    def strain(t):
+        return float(np.interp(t, np.concatenate([[0.0], times]), np.concatenate([[0.0], prog])))
+
+    def models(refine=True):
+        return [DruckerPrager(friction_angle=35.0, refine=refine), DruckerPrager(friction_angle=30.0, refine=refine)]
+
+    V = fem.functionspace(msh, ("Lagrange", 1, (3,)))
+    metric = dd.Metric(models()[0].elastic_stiffness(6))
+
+    def problem(sets):
+        regions = [dd.Region(ds, metric, tag=t, name=n) for ds, t, n in zip(sets, (OUTSIDE, BAND), ("outside", "inside"))]
+        return dd.DDProblem(V, regions, [dd.Dirichlet(BOTTOM, 0.0, component=2),
+                                         dd.Dirichlet(TOP, lambda t: -2.3 * strain(t), component=2), *rigid_body_pins()],
+                            [dd.Pressure(LATERAL, 100.0)], facet_tags=ft, cell_tags=ct, history=dd.Admissibility(),
+                            initial_state=[0, 0])
+    return times, models, problem
+
+
+def test_a_load_reversal_is_exact_with_every_path_and_never_lowers_d():
+    """Step 8 reverses in one plastic step, whose mid-point dissipation (eq. 16) falls unless
+    the model refines it; step 9 stalls full Newton updates (residual 0.92 after 40
+    iterations) unless they are backtracked. With both, the FE solution needs no halving, D
+    never falls, and DD on the responses along every point's own path is exact at every step."""
+    times, models, problem = _band_reversal()
+    dummy = dd.MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))
+    pb0 = problem([dummy, dummy])
+    sig0 = isotropic_stress(100.0)
+    with pytest.raises(NewtonConvergenceError, match="t = 8 -> 9"):
+        stalled = ConstitutiveFE.from_problem(pb0, models(), initial_stress=sig0, line_search=0, max_iterations=40)
+        for t in times:
+            stalled.solve(t)
+    single = ConstitutiveFE.from_problem(pb0, models(refine=False), initial_stress=sig0)
+    fe = ConstitutiveFE.from_problem(pb0, models(), initial_stress=sig0)
+    strains, stresses, D, D_single = [], [], [fe.dissipation], [single.dissipation]
+    for t in times:
+        assert fe.solve(t).halvings == 0
+        single.solve(t)
+        strains.append(fe.strain - fe.initial_strain)
+        stresses.append(fe.stress)
+        D.append(fe.dissipation)
+        D_single.append(single.dissipation)
+    assert (np.diff(D_single, axis=0) < -1e-12 * np.max(D_single)).sum() > 50    # without refinement
+    assert np.all(np.diff(D, axis=0) >= 0)
+    paths, region = global_strain_paths(pb0.points, strains)
+    sets = [strain_path_data(models()[r], paths[region == r], sig0, int((region == r).sum()) * (len(times) + 1))
+            for r in (0, 1)]
+    pb = problem(sets)
+    solver = dd.DDSolver(pb)
+    D_dd = [pb.projection.energies(pb.projection.from_index(np.zeros(pb.points.M, dtype=np.int64)))[1]]
+    for t, ref in zip(times, stresses):
+        assert solver.solve_step(t).converged
+        assert dd.relative_l2_point_error(pb, solver.sig, ref) <= 1e-9
+        D_dd.append(pb.projection.energies(solver.state)[1])
+    assert np.all(np.diff(D_dd, axis=0) >= -1e-12 * np.max(D_dd))

@@ -82,7 +82,7 @@ def test_elastic_range_equals_linear_elasticity():
 
 
 def test_return_mapping_consistency_on_cone_and_apex():
-    model = DruckerPrager(cohesion=5.0, hardening=800.0)
+    model = DruckerPrager(cohesion=5.0, hardening=800.0, refine=False)
     st1, eps2 = random_states(model, 4000, seed=2)
     _, _, st2 = model.update(eps2, st1)
     counts = np.bincount(st2.regime, minlength=3)
@@ -108,7 +108,7 @@ def test_return_mapping_consistency_on_cone_and_apex():
 
 @pytest.mark.parametrize("ncomp", [6, 3])
 def test_consistent_tangent_matches_finite_differences(ncomp):
-    model = DruckerPrager(cohesion=5.0, hardening=800.0)
+    model = DruckerPrager(cohesion=5.0, hardening=800.0, refine=False)
     st1, eps2 = random_states(model, 600, seed=3)
     idx = slice(None) if ncomp == 6 else [0, 1, 5]
     eps2 = eps2[:, idx]            # plane strain: out-of-plane strains held at their state values
@@ -132,7 +132,7 @@ def test_consistent_tangent_matches_finite_differences(ncomp):
 
 def test_model_energy_balance_is_exact_per_update():
     """Identity (*): mid-point work - dA = dD to round-off, for arbitrary (coarse) steps."""
-    model = DruckerPrager(cohesion=5.0, hardening=800.0)
+    model = DruckerPrager(cohesion=5.0, hardening=800.0, refine=False)
     st1, eps2 = random_states(model, 4000, seed=4)
     sig2, _, st2 = model.update(eps2, st1)
     W = 0.5 * np.einsum("mi,mi->m", st1.stress + sig2, eps2 - st1.strain)
@@ -343,7 +343,7 @@ def test_invalid_softening_parameters_are_rejected(kwargs, match):
 def test_softening_leaves_the_free_energy_and_the_hardening_model_unchanged():
     """α has no free-energy conjugate: A of a softening model equals A of the same model
     without softening; without softening α is recorded and nothing else changes."""
-    soft, plain = DruckerPrager(**STEEP), DruckerPrager(cohesion=5.0, hardening=800.0)
+    soft, plain = DruckerPrager(**STEEP, refine=False), DruckerPrager(cohesion=5.0, hardening=800.0, refine=False)
     assert "residual_cohesion" not in plain.parameters and soft.parameters["softening_strain"] == 3e-3
     st1, eps2 = random_states(plain, 500, seed=5)
     sig_p, T_p, st_p = plain.update(eps2, st1)
@@ -353,7 +353,7 @@ def test_softening_leaves_the_free_energy_and_the_hardening_model_unchanged():
 
 
 def test_softening_return_mapping_on_both_branches_cone_and_apex():
-    model = DruckerPrager(**STEEP)
+    model = DruckerPrager(**STEEP, refine=False)
     st1, eps2 = random_states(model, 4000, seed=2)
     _, _, st2 = model.update(eps2, st1)
     alpha = st2.shear_plastic_strain
@@ -378,7 +378,7 @@ def test_softening_return_mapping_on_both_branches_cone_and_apex():
 @pytest.mark.parametrize("ncomp", [6, 3])
 def test_softening_tangent_matches_finite_differences(ncomp):
     """Cone and apex, softening and residual branch: the tangent of the new state's branch."""
-    model = DruckerPrager(**STEEP)
+    model = DruckerPrager(**STEEP, refine=False)
     st1, eps2 = random_states(model, 4000, seed=3)
     idx = slice(None) if ncomp == 6 else [0, 1, 5]
     eps2 = eps2[:, idx]
@@ -406,7 +406,7 @@ def test_softening_tangent_matches_finite_differences(ncomp):
 
 
 def test_softening_energy_balance_is_exact_per_update():
-    model = DruckerPrager(**STEEP)
+    model = DruckerPrager(**STEEP, refine=False)
     st1, eps2 = random_states(model, 4000, seed=4)
     sig2, _, st2 = model.update(eps2, st1)
     W = 0.5 * np.einsum("mi,mi->m", st1.stress + sig2, eps2 - st1.strain)

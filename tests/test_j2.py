@@ -264,7 +264,7 @@ def test_consistent_tangent_matches_finite_differences(ncomp, hardening):
 def test_model_energy_balance_is_exact_per_update(hardening):
     """Identity (*) for arbitrary coarse steps; the documented form of the increment,
     ΔD = ½Δα[σ_y + sqrt(3/2) ξ_a:N_b - R_a]; ΔD >= 0 for every step without H_iso."""
-    m = j2(**hardening)
+    m = j2(**hardening, refine=False)
     coarse = np.where(np.arange(3000) % 2, 3e-3, 3e-4)[:, None]       # half coarse, half small steps
     st1, eps2 = random_states(m, 3000, seed=4, step=coarse)
     sig2, _, st2 = m.update(eps2, st1)

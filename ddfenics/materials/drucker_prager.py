@@ -123,8 +123,8 @@ import numpy as np
 import numpy.typing as npt
 
 from ..metric import isotropic_stiffness
-from .mandel_points import (IDENTITY, P_DEV, PLANE, check_elastic, elastic_strain, full_strain, initial_stresses,
-                            update_output)
+from .mandel_points import (IDENTITY, MAX_REFINEMENTS, P_DEV, PLANE, check_elastic, elastic_strain, full_strain,
+                            initial_stresses, refined_step, update_output)
 from .mandel_points import deviator as _dev
 from .mandel_points import inner as _dot
 
@@ -171,6 +171,9 @@ class DruckerPrager:
         shear strain ``softening_strain`` (α_r > 0). The softening must not be steeper than
         ``h = (k₀ - k_r)/α_r < 3G + H + K M M_ψ`` (unique return mapping).
     yield_tol : relative tolerance of the elastic check (f_tr <= tol · stress scale).
+    refine : integrate a step whose dissipation would fall (a load reversal in one step) in
+        halves along its strain path (:func:`~ddfenics.materials.mandel_points.refined_step`),
+        so that D never decreases; False: every update is one backward-Euler step.
 
     Defaults (kPa): E = 60 MPa, nu = 0.3, φ = 35°, ψ = 10°, c = 0, H = 500 kPa, a sand at
     ~100 kPa confinement: drained triaxial compression from p0 = 100 kPa yields at q ≈ 269 kPa
@@ -180,7 +183,7 @@ class DruckerPrager:
     def __init__(self, E: float = 6.0e4, nu: float = 0.3, friction_angle: float = 35.0,
                  dilatancy_angle: float = 10.0, cohesion: float = 0.0, hardening: float = 5.0e2,
                  *, residual_cohesion: float | None = None, softening_strain: float | None = None,
-                 yield_tol: float = 1e-12) -> None:
+                 yield_tol: float = 1e-12, refine: bool = True) -> None:
         if (residual_cohesion is None) != (softening_strain is None):
             raise ValueError("cohesion softening needs both residual_cohesion and softening_strain, "
                              f"got residual_cohesion={residual_cohesion}, softening_strain={softening_strain}")
@@ -228,6 +231,7 @@ class DruckerPrager:
         self.H = float(hardening)
         self.H_k = 2.0 * self.H / 3.0
         self.yield_tol = float(yield_tol)
+        self.refine = bool(refine)
         self.C = isotropic_stiffness(E, nu, 3)
         limit = 3.0 * self.G + self.H + self.K * self.M * self.M_psi
         if not self.h < limit:
@@ -236,7 +240,7 @@ class DruckerPrager:
                              f"increase softening_strain above {(self.k - self.k_res) / limit:.3g}")
 
     def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v:g}" for k, v in self.parameters.items())
+        args = ", ".join([f"{k}={v:g}" for k, v in self.parameters.items()] + ([] if self.refine else ["refine=False"]))
         return f"DruckerPrager({args})"
 
     # ------------------------------------------------------------------ helpers
@@ -314,6 +318,11 @@ class DruckerPrager:
         does not soften).
         """
         eps, plane = full_strain(strain, state)
+        sig, tangent, new = refined_step(self._return_map, eps, state, MAX_REFINEMENTS if self.refine else 0)
+        return update_output(sig, tangent, new, plane)
+
+    def _return_map(self, eps: np.ndarray, state: DruckerPragerState) -> tuple[np.ndarray, np.ndarray, DruckerPragerState]:
+        """One backward-Euler step of all points to the 3D strains ``eps``."""
         K, G, M, Mpsi, H, Hk = self.K, self.G, self.M, self.M_psi, self.H, self.H_k
         alpha_a = state.shear_plastic_strain
 
@@ -370,4 +379,4 @@ class DruckerPrager:
         dD = self._mid_point_dissipation(state.stress, sig, state.plastic_strain, epsp)
         new = DruckerPragerState(eps, sig, epsp, alpha, self.free_energy(eps, epsp),
                                  state.dissipation + dD, regime)
-        return update_output(sig, tangent, new, plane)
+        return sig, tangent, new

@@ -50,7 +50,7 @@ Newton system): :class:`NotImplementedError` at the step that asks for one.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from time import perf_counter
 from typing import Any
 
@@ -85,8 +85,10 @@ class NewtonConvergenceError(RuntimeError):
 class NewtonStep:
     """Summary of one converged call of :meth:`ConstitutiveFE.solve`.
 
-    ``times`` are the end times of the converged sub-steps (``[t]`` without halving) and
-    ``residuals`` the relative residual after each Newton iteration of each of them;
+    ``times`` are the end times of the converged sub-steps (``[t]`` without halving),
+    ``strains`` the material strains (M, 6) at their ends (the points' strain paths through
+    the step, e.g. for ideal data along them) and ``residuals`` the relative residual after
+    each Newton iteration of each of them;
     ``iterations`` counts all iterations (linear solves) of the step, failed attempts
     included; ``halvings`` the failed attempts; ``timings`` the wall times (s) of the step.
     """
@@ -98,6 +100,7 @@ class NewtonStep:
     reactions: np.ndarray
     timings: dict[str, float]
     halvings: int = 0
+    strains: list[np.ndarray] = field(default_factory=list)
 
     @property
     def substeps(self) -> int:
@@ -140,6 +143,9 @@ class ConstitutiveFE:
         ``quadrature_degree`` (default :func:`ddfenics.problem.default_quadrature_degree`).
     rtol : relative residual tolerance; max_iterations : Newton iterations per attempt;
     max_halvings : how often a failing step may be halved (0: fail at once).
+    line_search : at most this many backtracking halvings of a Newton update whose residual
+        has not fallen below the last one (0: full Newton updates). Non-smooth returns (the
+        Drucker-Prager apex under extension) can make full updates stall.
     """
 
     def __init__(self, V: fem.FunctionSpace, models: MaterialModel | Sequence[MaterialModel],
@@ -148,7 +154,8 @@ class ConstitutiveFE:
                  facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
                  region_tags: Sequence[int | None] = (None,), initial_stress: Any = None,
                  points: MaterialPoints | None = None, quadrature_degree: int | None = None,
-                 rtol: float = 1e-10, max_iterations: int = 25, max_halvings: int = 0) -> None:
+                 rtol: float = 1e-10, max_iterations: int = 25, max_halvings: int = 0,
+                 line_search: int = 4) -> None:
         msh = V.mesh
         if msh.geometry.dim != 3 or V.ufl_element().reference_value_shape != (3,):
             raise ValueError("ConstitutiveFE needs a vector displacement space on a 3D mesh")
@@ -160,6 +167,8 @@ class ConstitutiveFE:
             raise ValueError(f"max_iterations must be a positive integer, got {max_iterations}")
         if int(max_halvings) != max_halvings or max_halvings < 0:
             raise ValueError(f"max_halvings must be a non-negative integer, got {max_halvings}")
+        if int(line_search) != line_search or line_search < 0:
+            raise ValueError(f"line_search must be a non-negative integer, got {line_search}")
         if points is None:
             if len(region_tags) != n_regions:
                 raise ValueError(f"{n_regions} models but {len(region_tags)} region tags")
@@ -178,6 +187,7 @@ class ConstitutiveFE:
                 raise ValueError(f"the points have {used + 1} regions but {n_regions} models were given")
         self.V, self.mesh, self.points = V, msh, points
         self.rtol, self.max_iterations, self.max_halvings = float(rtol), int(max_iterations), int(max_halvings)
+        self.line_search = int(line_search)
         self.boundary = BoundaryData(V, dirichlet, loads, facet_tags, cell_tags, points.dx)
 
         # material states of the regions present on this rank (None where a region has no point)
@@ -291,6 +301,7 @@ class ConstitutiveFE:
         if accepted is not None:
             self._commit(t1, *accepted)
             step.times.append(t1)
+            step.strains.append(self.strain)
             step.residuals.append(history)
             return
         self._restore()
@@ -354,34 +365,50 @@ class ConstitutiveFE:
             if self._ksp.getConvergedReason() < 0:
                 return history, f"linear solve failed (KSP reason {self._ksp.getConvergedReason()})", None
             self.u.x.petsc_vec.axpy(-1.0, self._du.x.petsc_vec)           # u <- u + Δu, Δu = -du
-            self.u.x.scatter_forward()
-            t4 = perf_counter()
-            eps = self.initial_strain + self.points.evaluate(self._eps_expr)
-            t5 = perf_counter()
-            if not self.mesh.comm.allreduce(bool(np.all(np.isfinite(eps))), op=MPI.LAND):   # all ranks alike
-                return history, "non-finite displacement", None
-            sig, C = self._sig_n.copy(), self._C_n.copy()
-            for r, (model, idx, st) in enumerate(zip(self.models, self._index, self.states)):
-                if st is not None:
-                    sig[idx], C[idx], trial[r] = model.update(eps[idx], st)
-            t6 = perf_counter()
-            self._assign_quadrature(sig, C)
-            self._assemble_internal()
-            self._R.waxpy(-1.0, f, self._F)
-            self._R.copy(self._Rfree)
-            fpetsc.set_bc(self._Rfree, self.boundary.bcs_homogeneous)
-            scale = max(self._F.norm(), f.norm())
-            r = self._Rfree.norm() / scale if scale > 0 else self._Rfree.norm()
-            t7 = perf_counter()
-            tm["evaluate"] += t5 - t4
-            tm["constitutive"] += t6 - t5
-            tm["assemble"] += t7 - t6
+            r, sig, C, failure = self._residual(f, trial, tm)
+            # backtracking: while the residual has not fallen, halve the last step
+            alpha = 1.0
+            for _ in range(self.line_search if history else 0):
+                if failure or not r >= history[-1]:
+                    break
+                self.u.x.petsc_vec.axpy(0.5 * alpha, self._du.x.petsc_vec)
+                alpha *= 0.5
+                r, sig, C, failure = self._residual(f, trial, tm)
+            if failure:
+                return history, failure, None
             history.append(float(r))
-            if not np.isfinite(r):
-                return history, "non-finite residual", None
             if r <= self.rtol:
                 return history, "", (trial, sig, C)
         return history, f"no convergence in {self.max_iterations} iterations", None
+
+    def _residual(self, f: PETSc.Vec, trial: list[Any], tm: dict[str, float]
+                  ) -> tuple[float, np.ndarray, np.ndarray, str]:
+        """The relative residual at the current ``u`` (material update from the committed
+        states into ``trial``), the stresses and tangents, and the reason of a failure ("" if
+        none)."""
+        t4 = perf_counter()
+        self.u.x.scatter_forward()
+        eps = self.initial_strain + self.points.evaluate(self._eps_expr)
+        t5 = perf_counter()
+        if not self.mesh.comm.allreduce(bool(np.all(np.isfinite(eps))), op=MPI.LAND):   # all ranks alike
+            return np.inf, self._sig_n, self._C_n, "non-finite displacement"
+        sig, C = self._sig_n.copy(), self._C_n.copy()
+        for r, (model, idx, st) in enumerate(zip(self.models, self._index, self.states)):
+            if st is not None:
+                sig[idx], C[idx], trial[r] = model.update(eps[idx], st)
+        t6 = perf_counter()
+        self._assign_quadrature(sig, C)
+        self._assemble_internal()
+        self._R.waxpy(-1.0, f, self._F)
+        self._R.copy(self._Rfree)
+        fpetsc.set_bc(self._Rfree, self.boundary.bcs_homogeneous)
+        scale = max(self._F.norm(), f.norm())
+        r = self._Rfree.norm() / scale if scale > 0 else self._Rfree.norm()
+        t7 = perf_counter()
+        tm["evaluate"] += t5 - t4
+        tm["constitutive"] += t6 - t5
+        tm["assemble"] += t7 - t6
+        return float(r), sig, C, "" if np.isfinite(r) else "non-finite residual"
 
     def _commit(self, t: float, trial: list[Any], sig: np.ndarray, C: np.ndarray) -> None:
         """Commit the converged (sub)step: states, external work, reactions, platens."""

@@ -104,8 +104,8 @@ import numpy as np
 import numpy.typing as npt
 
 from ..metric import isotropic_stiffness
-from .mandel_points import (IDENTITY, P_DEV, PLANE, check_elastic, elastic_strain, full_strain, initial_stresses,
-                            update_output)
+from .mandel_points import (IDENTITY, MAX_REFINEMENTS, P_DEV, PLANE, check_elastic, elastic_strain, full_strain,
+                            initial_stresses, refined_step, update_output)
 from .mandel_points import deviator as _dev
 from .mandel_points import inner as _dot
 
@@ -147,6 +147,9 @@ class J2Plasticity:
     kinematic_hardening : H_kin >= 0, ``X = (2/3) H_kin εᵖ``. ``H_iso = H_kin = 0`` is perfect
         plasticity.
     yield_tol : relative tolerance of the elastic check (f_tr <= tol · stress scale).
+    refine : integrate a step whose dissipation would fall (a load reversal in one step) in
+        halves along its strain path (:func:`~ddfenics.materials.mandel_points.refined_step`),
+        so that D never decreases; False: every update is one backward-Euler step.
 
     Defaults (MPa): a mild steel, E = 200 GPa, nu = 0.3, σ_y = 250 MPa, H_iso = H_kin = 1 GPa
     (uniaxial plastic modulus H = 2 GPa, tangent E H/(E + H) ≈ 1.98 GPa).
@@ -154,7 +157,7 @@ class J2Plasticity:
 
     def __init__(self, E: float = 2.0e5, nu: float = 0.3, yield_stress: float = 250.0,
                  isotropic_hardening: float = 1.0e3, kinematic_hardening: float = 1.0e3, *,
-                 yield_tol: float = 1e-12) -> None:
+                 yield_tol: float = 1e-12, refine: bool = True) -> None:
         values = dict(E=E, nu=nu, yield_stress=yield_stress, isotropic_hardening=isotropic_hardening,
                       kinematic_hardening=kinematic_hardening, yield_tol=yield_tol)
         for name, v in values.items():
@@ -181,10 +184,11 @@ class J2Plasticity:
         self.H_kin = float(kinematic_hardening)
         self.H = self.H_iso + self.H_kin
         self.yield_tol = float(yield_tol)
+        self.refine = bool(refine)
         self.C = isotropic_stiffness(E, nu, 3)
 
     def __repr__(self) -> str:
-        args = ", ".join(f"{k}={v:g}" for k, v in self.parameters.items())
+        args = ", ".join([f"{k}={v:g}" for k, v in self.parameters.items()] + ([] if self.refine else ["refine=False"]))
         return f"J2Plasticity({args})"
 
     # ------------------------------------------------------------------ helpers
@@ -262,6 +266,11 @@ class J2Plasticity:
         <ddfenics.materials.drucker_prager.DruckerPrager.update>`).
         """
         eps, plane = full_strain(strain, state)
+        sig, tangent, new = refined_step(self._return_map, eps, state, MAX_REFINEMENTS if self.refine else 0)
+        return update_output(sig, tangent, new, plane)
+
+    def _return_map(self, eps: np.ndarray, state: J2PlasticityState) -> tuple[np.ndarray, np.ndarray, J2PlasticityState]:
+        """One backward-Euler step of all points to the 3D strains ``eps``."""
         K, G, H = self.K, self.G, self.H
         alpha_a = state.accumulated_plastic_strain
 
@@ -294,4 +303,4 @@ class J2Plasticity:
         dD = self._mid_point_dissipation(state.stress, sig, state.plastic_strain, epsp, alpha_a, alpha)
         new = J2PlasticityState(eps, sig, epsp, alpha, self.free_energy(eps, epsp, alpha),
                                 state.dissipation + dD, regime)
-        return update_output(sig, tangent, new, plane)
+        return sig, tangent, new

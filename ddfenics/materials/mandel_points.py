@@ -9,6 +9,8 @@ components :data:`PLANE`, the out-of-plane strains staying those of the state.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import fields
 from typing import Any
 
 import numpy as np
@@ -83,4 +85,57 @@ def update_output(sig: np.ndarray, tangent: np.ndarray, new: Any, plane: bool) -
     """(stress, tangent, new state) of an update, in-plane components for plane strain."""
     if plane:
         return sig[:, PLANE], tangent[:, PLANE][:, :, PLANE], new
+    return sig, tangent, new
+
+
+#: a step's dissipation "falls" when ΔD < -DISSIPATION_ROUND_OFF · max(|A_a|, |A_b|, |W|, |D_a|)
+DISSIPATION_ROUND_OFF = 1e-12
+#: how often a step whose dissipation falls is halved, at most (2**MAX_REFINEMENTS sub-steps)
+MAX_REFINEMENTS = 10
+
+
+def dissipation_falls(old: Any, new: Any) -> np.ndarray:
+    """Rows whose step from ``old`` to ``new`` decreases D beyond round-off (the energy scale
+    of the driver's check: the free energies, the mid-point work and the committed D)."""
+    work = 0.5 * inner(old.stress + new.stress, new.strain - old.strain)
+    scale = np.max(np.abs([old.free_energy, new.free_energy, work, old.dissipation]), axis=0)
+    return new.dissipation - old.dissipation < -DISSIPATION_ROUND_OFF * scale
+
+
+def _rows(state: Any, idx: np.ndarray) -> Any:
+    return type(state)(**{f.name: getattr(state, f.name)[idx] for f in fields(state)})
+
+
+def _set_rows(state: Any, idx: np.ndarray, part: Any) -> None:
+    for f in fields(state):
+        getattr(state, f.name)[idx] = getattr(part, f.name)
+
+
+def refined_step(step: Callable[[np.ndarray, Any], tuple[np.ndarray, np.ndarray, Any]], strain: np.ndarray,
+                 state: Any, refinements: int = MAX_REFINEMENTS) -> tuple[np.ndarray, np.ndarray, Any]:
+    r"""One backward-Euler ``step(strain, state) -> (stress, tangent, new)`` (3D Mandel), with
+    the steps whose dissipation falls refined.
+
+    A single plastic step that turns the stress direction far (a load reversal in one step)
+    can give ΔD < 0 by the mid-point form of eq. (16) that the models use (the sign discussions
+    in :mod:`~ddfenics.materials.drucker_prager` and :mod:`~ddfenics.materials.j2`): the
+    second law is broken by the quadrature, not by the model. Those rows are integrated instead
+    in two halves along the straight strain path, ε_a -> ½(ε_a + ε_b) -> ε_b, recursively up
+    to ``refinements`` times (0: one step). D is then the sum of the sub-steps' non-negative
+    increments, and ``A_b - A_a + ΔD`` equals the mid-point work of the sub-steps (the row's
+    own ``½(σ_a + σ_b):Δε`` only to the quadrature error of the refined path). The update
+    stays a function of (state, strain), so a FE solution and data driven along its strain
+    paths agree exactly. The tangent of a refined row is its last sub-step's.
+    """
+    sig, tangent, new = step(strain, state)
+    if refinements == 0:
+        return sig, tangent, new
+    falls = dissipation_falls(state, new)
+    if not falls.any():
+        return sig, tangent, new
+    idx = np.flatnonzero(falls)
+    old = _rows(state, idx)
+    _, _, half = refined_step(step, 0.5 * (old.strain + strain[idx]), old, refinements - 1)
+    sig[idx], tangent[idx], part = refined_step(step, strain[idx], half, refinements - 1)
+    _set_rows(new, idx, part)
     return sig, tangent, new
