@@ -696,14 +696,20 @@ class AdmissibleProjection(DataProjection):
                 first = np.argmax(adm, axis=1)[rows]
                 pick = first.copy()
                 if self.tie_tolerance > 0 and rows.size:
-                    # ties: leave the previous assignment for an equally near admissible state
-                    best = ic[rows, first]
-                    adm2 = adm[rows] & self.distinct(r, ic[rows], best[:, None])
-                    has2 = adm2.any(axis=1)
-                    second = np.argmax(adm2, axis=1)
-                    d1, d2 = d[rows, first], d[rows, second]
-                    tie = (has2 & ~self.distinct(r, best, prev[todo[rows]]) & (d2 <= d1 * (1 + self.tie_tolerance)))
-                    pick = np.where(tie, second, first)
+                    # ties: leave the previous assignment for an equally near admissible state;
+                    # only rows with another admissible candidate within the tie tolerance can tie
+                    d1 = d[rows, first]
+                    near = adm[rows] & (d[rows] <= (d1 * (1 + self.tie_tolerance))[:, None])
+                    near[np.arange(rows.size), first] = False
+                    t = np.flatnonzero(near.any(axis=1))
+                    tie = np.zeros(rows.size, dtype=bool)
+                    if t.size:
+                        rt, best = rows[t], ic[rows[t], first[t]]
+                        adm2 = adm[rt] & self.distinct(r, ic[rt], best[:, None])
+                        second = np.argmax(adm2, axis=1)
+                        tie[t] = (adm2.any(axis=1) & ~self.distinct(r, best, prev[todo[rt]])
+                                  & (d[rt, second] <= d1[t] * (1 + self.tie_tolerance)))
+                        pick[t] = np.where(tie[t], second, first[t])
                     tie_move[sel_s[todo[rows]]] = tie
                 idx[sel_s[todo[rows]]] = ic[rows, pick]
                 dist[sel_s[todo[rows]]] = d[rows, pick]

@@ -19,6 +19,8 @@ import numpy.typing as npt
 
 #: Number of bound buckets used to emulate per-query upper bounds with scalar-bound backends.
 _BOUND_BUCKETS = 8
+#: rows per bound bucket, at least
+_BUCKET_ROWS = 512
 #: rows per block when an index is built from a :class:`Rows` table
 BLOCK_ROWS = 16384
 
@@ -79,16 +81,24 @@ class PyKDTreeIndex:
         self._leafsize = leafsize
         self._tree = KDTree(self._points, leafsize=leafsize)
         self._large: CKDTreeIndex | None = None
-        self._threads = ThreadpoolController()
+        # the OpenMP runtimes, selected once: a ThreadpoolController.limit per query inspects
+        # every loaded library (up to 70 us a query, a third of the search at small sizes)
+        self._openmp = ThreadpoolController().select(user_api="openmp").lib_controllers
 
     def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
         if k >= LARGE_K:
             if self._large is None:
                 self._large = CKDTreeIndex(self._points, self.workers, self._leafsize)
             return self._large.query(x, k=k, bound=bound)
-        with self._threads.limit(limits=self.workers, user_api="openmp"):
+        before = [lib.get_num_threads() for lib in self._openmp]
+        for lib in self._openmp:
+            lib.set_num_threads(self.workers)
+        try:
             d, i = self._tree.query(np.ascontiguousarray(x), k=k,
                                     distance_upper_bound=None if not np.isfinite(bound) else float(bound))
+        finally:
+            for lib, n in zip(self._openmp, before):
+                lib.set_num_threads(n)
         i = i.astype(np.int64, copy=False)
         i[~np.isfinite(d)] = self.n
         return d, i
@@ -276,7 +286,8 @@ def nearest(index: NeighbourIndex, x: np.ndarray, upper: np.ndarray | None = Non
     d = np.empty((m, k)) if k > 1 else np.empty(m)
     i = np.empty(d.shape, dtype=np.int64)
     order = np.argsort(upper, kind="stable")
-    for chunk in np.array_split(order, min(_BOUND_BUCKETS, max(m, 1))):
+    # a bucket per _BUCKET_ROWS rows at least: for few rows the calls cost more than the pruning saves
+    for chunk in np.array_split(order, max(1, min(_BOUND_BUCKETS, m // _BUCKET_ROWS))):
         if chunk.size == 0:
             continue
         b = float(upper[chunk[-1]]) * (1.0 + 1e-9) + 1e-300
