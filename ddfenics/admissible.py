@@ -17,9 +17,19 @@ and an energy scale s (below), the rules implemented (:class:`Admissibility`) ar
   lower D; a jump to another path with a different history breaks the balance.
 * ``mode="second_law"`` (the relaxation of Fig. 2): dD >= -tau_D s  and  W - dA >= -tau_E s.
 
-The energy scale. ``scale="transition"`` (default): s = |W| + |dA| + |dD| + s_0, the energy
-the transition moves; ``scale="state"``: s also includes |A_n| + |D_n|, the energy the current
-state holds. Which one is right depends on how a state is represented (docs/history.md). A
+The energy scale. ``scale="transition"``: s = |W| + |dA| + |dD| + s_0, the energy the
+transition moves; ``scale="state"``: s also includes |A_n| + |D_n|, the energy the current
+state holds; ``scale="dissipation"``: s = |W - dA| + |dD| + s_0, the dissipation the
+transition involves, so that the balance holds to tau_E of the dissipation itself, however
+much elastic energy the transition moves. The default (``scale=None``) is the projection's
+(:data:`DEFAULT_SCALES`): "dissipation" for the nearest admissible data point,
+"transition" for interpolated states; direct calls of the rule take "dissipation".
+Which one is right depends on how a state is represented (docs/history.md). With the
+transition scale an elastic transition (W = dA) to another path's state of higher D is
+admissible while dD <= tau_E (|W| + |dA|): a nearest-point assignment whose own path is not
+in the data unloads onto neighbouring paths of higher D (the cyclic benchmark's block, 30 %
+of the paths: D grows by 2.2 % of FE's while FE unloads elastically, 0.64 % with the
+dissipation scale). A
 nearest-point assignment represents a point's history by a data history near it, and between
 two neighbouring histories A and D differ by the representation error, which grows with the
 energy accumulated: on the band cylinder with every Gauss point's own path in the data
@@ -83,7 +93,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numba
@@ -98,7 +108,10 @@ from .search import DEFAULT_BACKEND
 from .states import MaterialStates, StateKey, same_state_radius
 
 ADMISSIBILITY_MODES = ("balance", "second_law")
-ENERGY_SCALES = ("state", "transition")
+ENERGY_SCALES = ("transition", "state", "dissipation")
+#: the energy scale an :class:`Admissibility` with ``scale=None`` takes, per projection
+#: (module docstring): the nearest admissible data point, interpolated states
+DEFAULT_SCALES = {"nearest": "dissipation", "interpolated": "transition"}
 
 
 @dataclass(frozen=True)
@@ -109,22 +122,30 @@ class Admissibility:
     follow_paths : states later on a path through the current state are admissible.
     energy_tolerance : tau_E, relative to the energy scale s.
     dissipation_tolerance : tau_D, relative to s.
-    scale : "transition" (default) or "state": what s includes (module docstring).
+    scale : "transition", "state" or "dissipation": what s includes; None (default): the
+        projection's (:data:`DEFAULT_SCALES`; module docstring).
     """
 
     mode: str = "balance"
     follow_paths: bool = True
     energy_tolerance: float = 5e-2
     dissipation_tolerance: float = 1e-9
-    scale: str = "transition"
+    scale: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ADMISSIBILITY_MODES:
             raise ValueError(f"admissibility mode must be one of {ADMISSIBILITY_MODES}, got {self.mode!r}")
-        if self.scale not in ENERGY_SCALES:
-            raise ValueError(f"admissibility scale must be one of {ENERGY_SCALES}, got {self.scale!r}")
+        if self.scale is not None and self.scale not in ENERGY_SCALES:
+            raise ValueError(f"admissibility scale must be None or one of {ENERGY_SCALES}, got {self.scale!r}")
         if not (self.energy_tolerance >= 0 and self.dissipation_tolerance >= 0):
             raise ValueError("admissibility tolerances must be non-negative")
+
+    def for_projection(self, interpolated: bool) -> "Admissibility":
+        """This rule with its energy scale resolved for a projection onto interpolated states
+        or onto data points (:data:`DEFAULT_SCALES`, where ``scale`` is None)."""
+        if self.scale is not None:
+            return self
+        return replace(self, scale=DEFAULT_SCALES["interpolated" if interpolated else "nearest"])
 
     def balance_residual(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
                          eps: np.ndarray, sig: np.ndarray, A: np.ndarray, D: np.ndarray,
@@ -191,17 +212,18 @@ class Admissibility:
             c = (np.ascontiguousarray(x, dtype=float) for x in (eps_n, sig_n, A_n, D_n, strain, stress, A, D))
             _admissible_rows(*c, np.ascontiguousarray(cand, dtype=np.int64), float(s0), self.energy_tolerance,
                              max(self.dissipation_tolerance, self.energy_tolerance) if combined else
-                             self.dissipation_tolerance, self.mode == "balance", self.scale == "state", out,
+                             self.dissipation_tolerance, self.mode == "balance",
+                             ENERGY_SCALES.index(self.scale or DEFAULT_SCALES["nearest"]), out,
                              np.empty((0, 0)) if residual is None else residual)
         return out
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau_E, tau_D, balance, state_scale,
+def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau_E, tau_D, balance, scale,
                      out, residual):  # pragma: no cover (compiled)
     """The rule of :class:`Admissibility`, transition by transition from current state ``row``
     to data row ``j``: the terms of eq. (16) (the mid-point stress power W, dA, dD and the
-    energy scale s; module docstring), then the mode's inequalities into ``out``, and, if
+    energy scale s: ``scale`` the index in ENERGY_SCALES; module docstring), then the mode's inequalities into ``out``, and, if
     ``residual`` is not empty, r / s = (dD - (W - dA)) / s into it
     (:meth:`Admissibility.balance_residual`; nan where s = 0). One loop for both, so the terms
     have one definition (a compiled helper taking the arrays costs 2x here: numba counts the
@@ -218,9 +240,12 @@ def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau
             W *= 0.5
             dA = A[j] - A_n[row]
             dD = D[j] - D_n[row]
-            s = abs(W) + abs(dA) + abs(dD) + s0
-            if state_scale:
-                s = s + abs(A_n[row]) + abs(D_n[row])
+            if scale == 2:     # "dissipation"
+                s = abs(W - dA) + abs(dD) + s0
+            else:              # "transition", "state"
+                s = abs(W) + abs(dA) + abs(dD) + s0
+                if scale == 1:
+                    s = s + abs(A_n[row]) + abs(D_n[row])
             if want_residual:
                 residual[row, c] = (dD - (W - dA)) / s
             ok = dD >= -tau_D * s
@@ -389,7 +414,7 @@ class AdmissibleProjection(DataProjection):
             raise TypeError(f"interpolation must be None or a ddfenics.LocalConvex, got {type(interpolation).__name__}")
         super().__init__(regions, point_region, backend=backend, workers=workers, tie_tolerance=tie_tolerance,
                          screening=screening)
-        self.rule = rule or Admissibility()
+        self.rule = (rule or Admissibility()).for_projection(interpolation is not None)
         self.interpolation = interpolation
         self.comm = comm
         if not 2 <= k0 <= k_max:

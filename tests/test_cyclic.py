@@ -73,7 +73,7 @@ def _problem(V, ft, ct, sets, **kw) -> dd.DDProblem:
     regions = [dd.Region(ds, METRIC, tag=tag, name=name) for ds, tag, name in zip(sets, (1, 2), ("outside", "inside"))]
     return dd.DDProblem(V, regions, [dd.Dirichlet(BOTTOM, 0.0), dd.Dirichlet(TOP, _shear, component=0),
                                      dd.Dirichlet(TOP, 0.0, component=1), dd.Dirichlet(TOP, 0.0, component=2)],
-                        facet_tags=ft, cell_tags=ct, history=dd.Admissibility(), initial_state=[0, 0], **kw)
+                        facet_tags=ft, cell_tags=ct, initial_state=[0, 0], **({"history": dd.Admissibility()} | kw))
 
 
 def _run(block, fraction: float, problem_kw=None, solver_kw=None, *, near_copies: int = 0, n_steps: int | None = None,
@@ -174,16 +174,29 @@ def test_steps_end_when_only_near_ties_move(block, monkeypatch):
     (the accelerated update falls back to them): every step ends well before the iteration limit, where the iteration capped at 200 iterations ends
     (global distance and stress error to 1e-8 over the loading steps); before the fix every
     step hit the cap, 20 to 330 points hopping between the copies while the global distance
-    stayed constant to 11 digits."""
-    plain = {"update": "plain"}
-    errors, infos, _, caught = _run(block, 0.3, None, plain, near_copies=3, n_steps=4)
+    stayed constant to 11 digits. (With the transition scale of eq. 16: with the dissipation
+    scale, the nearest-point default, these copies do not hop.)"""
+    plain, transition = {"update": "plain"}, {"history": dd.Admissibility(scale="transition")}
+    errors, infos, _, caught = _run(block, 0.3, transition, plain, near_copies=3, n_steps=4)
     assert all(i.converged for i in infos) and not [w for w in caught if w.category is ConvergenceWarning]
     assert max(i.iterations for i in infos) <= 30, [i.iterations for i in infos]
     monkeypatch.setattr(solver_module, "STALL", 10**9)
-    capped_errors, capped, _, caught = _run(block, 0.3, None, plain, near_copies=3, n_steps=4)
+    capped_errors, capped, _, caught = _run(block, 0.3, transition, plain, near_copies=3, n_steps=4)
     assert all(i.iterations == 200 and not i.converged for i in capped)   # the hopping goes on
     gd, gd_capped = (np.array([i.global_distance for i in x]) for x in (infos, capped))
     assert np.allclose(gd, gd_capped, rtol=1e-3, atol=0) and np.allclose(errors, capped_errors, rtol=1e-2, atol=0)
+
+
+def test_no_spurious_dissipation_while_fe_unloads_elastically(block):
+    """30 % of the paths: while FE unloads and reloads elastically (steps 5-8), the DD states
+    (nearest admissible points) add at most 0.5 % of the D at the peak (0.11 % measured); with
+    the transition scale of eq. (16) points unload onto neighbouring paths of higher D, which
+    the balance admits within tau_E of the elastic energy moved: 1.2 % (the block's points
+    are of equal volume, so sums over the points are the integrals' proportions)."""
+    _, _, D, _ = _run(block, 0.3)
+    _, _, D_transition, _ = _run(block, 0.3, {"history": dd.Admissibility(scale="transition")})
+    added, added_transition = ((d[8].sum() - d[4].sum()) / d[4].sum() for d in (D, D_transition))
+    assert 0 <= added <= 5e-3 and added_transition > 1e-2, (added, added_transition)
 
 
 def test_the_error_falls_as_the_data_grow(block):

@@ -99,20 +99,28 @@ def test_admissibility_rules():
     assert rule.energy_tolerance > 0
 
 
-def test_balance_residual_is_the_quantity_tau_e_bounds():
-    """r / s of eq. (16) by hand for a 1-D transition (W = 1, dA = 0.5, dD = 0.1: r = -0.4,
-    s = 1.6), zero for an elastic step, and ``admissible`` is ``|r / s| <= tau_E``."""
+@pytest.mark.parametrize("scale, ratio", [("transition", -0.25), ("state", -0.4 / 1.7), ("dissipation", -0.4 / 0.6),
+                                          (None, -0.4 / 0.6)])
+def test_balance_residual_is_the_quantity_tau_e_bounds(scale, ratio):
+    """r / s of eq. (16) by hand for a 1-D transition from A_n = 0.1 (W = 1, dA = 0.5, dD = 0.1:
+    r = -0.4; s = 1.6 moved, 1.7 with the state's energy, 0.6 dissipated; direct calls take
+    the dissipation scale), zero for an elastic step, and ``admissible`` is ``|r / s| <= tau_E``."""
     z = np.zeros(1)
-    r = Admissibility().balance_residual(z, z, 0.0, 0.0, np.ones(1), 2.0 * np.ones(1), 0.5, 0.1)
-    assert r == pytest.approx(-0.25, rel=1e-14)
-    for tau, expected in ((0.26, True), (0.24, False)):
-        assert bool(Admissibility(energy_tolerance=tau).admissible(z, z, 0.0, 0.0, np.ones(1), 2.0 * np.ones(1),
-                                                                   0.5, 0.1, 0.0)) is expected
+    rule = Admissibility(scale=scale)
+    r = rule.balance_residual(z, z, 0.1, 0.0, np.ones(1), 2.0 * np.ones(1), 0.6, 0.1)
+    assert r == pytest.approx(ratio, rel=1e-14)
+    for tau, expected in ((1.01 * abs(ratio), True), (0.99 * abs(ratio), False)):
+        assert bool(Admissibility(energy_tolerance=tau, scale=scale).admissible(
+            z, z, 0.1, 0.0, np.ones(1), 2.0 * np.ones(1), 0.6, 0.1, 0.0)) is expected
     e0, s0, de = np.zeros(6), isotropic_stress(P0), np.array([0, 0, -1e-3, 0, 0, 0])
     s1 = s0 + METRIC.C @ de
     A0 = 0.5 * s0 @ np.linalg.solve(METRIC.C, s0)
-    elastic = Admissibility().balance_residual(e0, s0, A0, 0.0, de, s1, A0 + 0.5 * (s0 + s1) @ de, 0.0)
+    A1 = A0 + 0.5 * (s0 + s1) @ de
+    elastic = Admissibility(scale="transition").balance_residual(e0, s0, A0, 0.0, de, s1, A1, 0.0)
     assert abs(elastic) < 1e-12
+    # r is round-off: admissible on every scale once s_0 (1e-12 of the energies) exceeds it
+    assert bool(Admissibility(energy_tolerance=1e-3, scale=scale).admissible(e0, s0, A0, 0.0, de, s1, A1, 0.0,
+                                                                             1e-12 * A0))
 
 
 def _triaxial_problem(ds: MaterialDataSet, ea: np.ndarray, history: bool, **options) -> DDProblem:

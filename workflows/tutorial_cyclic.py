@@ -185,10 +185,13 @@ runs = {"all paths": solve(full), "30 % of the paths": solve(data(0.3))}
 #
 # With every point's path in the data, DD reproduces FE at every step (to round-off),
 # through the elastic unloading and reloading and past the old peak. With 30 % of the
-# paths the force stays within half a percent of FE's on the coarse mesh of `--quick`
-# (`force_error` in summary.json), while the stresses at single Gauss points of the
-# inclusion are up to 18 % off during the unloading: the data hold the neighbours' paths,
-# not the point's own.
+# paths the force stays within about 1 % of FE's on the coarse mesh of `--quick` (1.2 %,
+# `force_error` in summary.json), while the stresses at single Gauss points of the
+# inclusion are up to 30 % off during the unloading: the data hold the neighbours' paths,
+# not the point's own. (The balance of eq. (16) is checked to 5 % of the dissipation a
+# transition involves, so that a point does not unload onto a neighbour's path of higher D;
+# checked to 5 % of the energy moved, `dd.Admissibility(scale="transition")`, the force is
+# within 0.7 %, but points may dissipate while FE unloads elastically: docs/history.md.)
 
 # %%
 summary = {"fe_force": fe_force, "shear": programme.tolist(), "lab_dissipation_over_model": hardening_share,

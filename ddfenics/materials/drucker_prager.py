@@ -86,7 +86,12 @@ first-yield step from an isotropic state whenever ``(M - M_ψ) p_b + k_b >= M_ψ
 (defaults: M = 1.42, M_ψ = 0.37). It
 can become negative only for a single plastic step that turns the deviatoric direction by
 more than ~90° or changes p by a large factor (a coarse load reversal): such steps must be
-refined. :func:`ddfenics.materials.driver.drive` checks every increment and reports one.
+refined. :meth:`DruckerPrager.update` does so itself (``refine=True``, the default): a step
+whose D would fall is integrated in halves along its strain path
+(:func:`~ddfenics.materials.mandel_points.refined_step`), so that D never decreases (the band
+cylinder reversed in one step: 252 of 768 points without it). :func:`ddfenics.materials.driver.drive`
+checks every increment of a response, whose D is the mid-point form between its rows, and
+reports one.
 
 Return mapping (trial ``σ_tr = C:(ε_new - εᵖ_old)``, ``f_tr``; ``a = 3G + H``, ``b = K M M_ψ``)
 -----------------------------------------------------------------------------------------

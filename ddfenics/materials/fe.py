@@ -23,8 +23,11 @@ at every iteration; the first iteration of a step uses the tangent and stress of
 converged state and imposes the new Dirichlet values (lifting), later ones have homogeneous
 Dirichlet increments. Convergence: ``|R_free| <= rtol · max(|F_int|, |f|)`` (Euclidean norms;
 ``F_int = Σ_e w_e B_eᵀ σ_e`` over all dofs, so the scale includes the reactions), checked after
-every solve (at least one per step). A failing step is halved up to ``max_halvings`` times,
-then :class:`NewtonConvergenceError` names it. The material history is committed only at
+every solve (at least one per step). An update that does not lower the residual below the
+last one is halved up to ``line_search`` times (backtracking: where a non-smooth return, the
+Drucker-Prager apex under extension, makes full updates stall; the band cylinder reversed into
+extension stalled at a residual of 0.92 and converges in 9 iterations with it). A failing step
+is halved up to ``max_halvings`` times, then :class:`NewtonConvergenceError` names it. The material history is committed only at
 converged (sub)steps.
 
 Outputs per step: material strain, stress, free energy A and dissipation D at the points

@@ -71,8 +71,10 @@ Sign of the discrete increment. A radial-return step from a to b has
   without isotropic hardening (R = 0) ΔD >= 0 for EVERY step, however coarse.
 * With isotropic hardening a single coarse plastic step can make ΔD negative: from the yield
   surface, one that turns ξ by more than ``θ_c = 2 arctan sqrt(σ_y/R_a)`` (a full reversal
-  in one step gives ``ΔD = -R_a Δα``). Such steps must be refined:
-  :func:`ddfenics.materials.driver.drive` checks every increment and reports one.
+  in one step gives ``ΔD = -R_a Δα``). Such steps must be refined: :meth:`J2Plasticity.update`
+  does so itself (``refine=True``, the default;
+  :func:`~ddfenics.materials.mandel_points.refined_step`), and
+  :func:`ddfenics.materials.driver.drive` checks every increment of a response and reports one.
 
 Return mapping (trial ``σ_tr = C:(ε_new - εᵖ_old)``, ``ξ_tr = dev σ_tr - X_old``,
 ``q_tr = sqrt(3/2)|ξ_tr|``, ``f_tr = q_tr - σ_y - R_old``)
