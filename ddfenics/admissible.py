@@ -377,6 +377,22 @@ def _path_entries(ds, group: np.ndarray, window: np.ndarray) -> _PathEntries:
     return _PathEntries(key[first], step[first], end[first], n_paths, shared)
 
 
+class _GroupMembers(NamedTuple):
+    """The data points of every state group (:func:`row_groups`), for the prediction at
+    shared states: ``order[start[g]:start[g + 1]]`` are the members of the g-th group in data
+    order; ``choice`` per data point, whether the paths through its state move on to two
+    distinct states or more (else a point there has no successor to choose)."""
+
+    groups: np.ndarray      #: the sorted distinct groups
+    order: np.ndarray
+    start: np.ndarray
+    choice: np.ndarray
+
+    def of(self, group: int) -> np.ndarray:
+        g = int(np.searchsorted(self.groups, group))
+        return self.order[self.start[g]:self.start[g + 1]]
+
+
 class AdmissibleProjection(DataProjection):
     """The projection onto the admissible data set D_{e,k+1} of eq. (17).
 
@@ -427,6 +443,7 @@ class AdmissibleProjection(DataProjection):
         #: per region and data point: the last step of its path reachable without a reversal
         self._window = [_window_ends(r.dataset, r.metric.C) for r in self.regions]
         self._entries = [_path_entries(r.dataset, g, w) for r, g, w in zip(self.regions, self._group, self._window)]
+        self._group_members = [self._members_of_groups(r) for r in range(len(self.regions))]
         #: per region: the revisits of a state by its path (:func:`_revisits`)
         self._visits = [_revisits(r.dataset, self._keys(i), same_state_radius(self._keys(i), VISIT_TOLERANCE))
                         for i, r in enumerate(self.regions)]
@@ -444,6 +461,26 @@ class AdmissibleProjection(DataProjection):
         self._lists: dict[tuple[int, int], CandidateLists] = {}
 
     # ------------------------------------------------------------------ states and paths
+    def _members_of_groups(self, r: int) -> _GroupMembers:
+        """The :class:`_GroupMembers` of region ``r``: a group has a choice if the successors
+        of its members that move away from its state (:meth:`distinct`, as
+        :meth:`_shared_starts` filters them) hold two distinct states or more (the successors
+        a prediction considers are a subset of them). Where they are one state (twin paths of
+        mirror-symmetric points, a peak its own path revisits) each point moves on along its
+        own path, to that same state."""
+        group, nxt = self._group[r], self._next[r]
+        groups, inverse = np.unique(group, return_inverse=True)
+        order = np.argsort(inverse, kind="stable")
+        start = np.searchsorted(inverse[order], np.arange(groups.size + 1))
+        moving = np.flatnonzero(self.distinct(r, nxt, group))
+        # per group, its first moving successor; a choice where another one is a distinct state
+        first = np.full(groups.size, -1, dtype=np.int64)
+        first[inverse[moving[::-1]]] = nxt[moving[::-1]]
+        other = self.distinct(r, nxt[moving], first[inverse[moving]])
+        choice = np.zeros(groups.size, dtype=bool)
+        choice[inverse[moving[other]]] = True
+        return _GroupMembers(groups, order, start, choice[inverse])
+
     def _key_of(self, region: Region) -> StateKey:
         """Two data points are the same material state if (eps, sig, A, D) agree."""
         return StateKey.of(region.dataset, region.metric)
@@ -586,12 +623,14 @@ class AdmissibleProjection(DataProjection):
         for r, sel in enumerate(self._members):
             ds, g = self.regions[r].dataset, self._group[r]
             committed = states.neighbours[sel, 0]
-            shared = self._entries[r].shared[committed]
+            # a state whose paths all move on to one state (twin paths, a peak revisited by its
+            # own path after a closed loop) leaves no successor to choose
+            shared = self._entries[r].shared[committed] & self._group_members[r].choice[committed]
             keys = np.unique(np.column_stack([g[committed], ds.step[committed]])[shared], axis=0).reshape(-1, 2)
             if comm is not None and comm.size > 1:
                 keys = np.unique(np.concatenate([keys, *comm.allgather(keys)]), axis=0).reshape(-1, 2)
             for grp, step in keys:
-                members = np.flatnonzero(g == grp)
+                members = self._group_members[r].of(grp)
                 members = members[ds.step[members] >= step]
                 # per path, the earliest such visit (members are in data order: sort by path, step)
                 members = members[np.lexsort((ds.step[members], ds.path_id[members]))]
