@@ -332,22 +332,54 @@ VISIT_TOLERANCE = 1e-6
 def _revisits(ds, key, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """Pairs (a, b), both ways and sorted by a, of data points of the same path whose state
     keys lie within ``radius`` and whose dissipation agrees (to 1e-12 of the largest): the
-    visits of one state by one path. Found by one k-d tree over the keys with the path id as
-    an extra coordinate that keeps the paths apart."""
+    visits of one state by one path. Candidates are the runs of one path whose dissipation
+    agrees (sorted by path and D; where D changes by more than the tolerance between
+    neighbours no pair can straddle it), compared pairwise; runs longer than
+    :data:`REVISIT_RUN` (long elastic stretches) go to one k-d tree over the keys with the path
+    id as an extra coordinate that keeps the paths apart."""
     n = len(ds)
+    none = np.zeros(0, np.int64), np.zeros(0, np.int64)
     if n < 2 or radius <= 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    k = np.column_stack([key[0:n], ds.path_id * (4.0 * radius)])
-    pairs = cKDTree(k).query_pairs(radius, output_type="ndarray")
-    if pairs.size:
-        a, b = pairs[:, 0], pairs[:, 1]
-        keep = (ds.path_id[a] == ds.path_id[b]) & (np.abs(ds.dissipation[a] - ds.dissipation[b])
-                                                   <= 1e-12 * max(np.abs(ds.dissipation).max(), 1e-300))
-        pairs = pairs[keep]
-    a = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int64)
-    b = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int64)
-    order = np.argsort(a, kind="stable")
+        return none
+    tol = 1e-12 * max(np.abs(ds.dissipation).max(), 1e-300)
+    order = np.lexsort((ds.dissipation, ds.path_id))
+    pid, D = ds.path_id[order], ds.dissipation[order]
+    new_run = np.concatenate([[True], (pid[1:] != pid[:-1]) | (np.diff(D) > tol)])
+    run = np.cumsum(new_run) - 1
+    size = np.bincount(run)
+    long_rows = order[size[run] > REVISIT_RUN]
+    pairs = [_pairs_by_tree(ds, key, radius, long_rows)] if long_rows.size else []
+    starts = np.flatnonzero(new_run)
+    for length in range(2, min(int(size.max(initial=0)), REVISIT_RUN) + 1):
+        first = starts[size == length]
+        if first.size == 0:
+            continue
+        i, j = np.triu_indices(length, 1)
+        a, b = order[first[:, None] + i], order[first[:, None] + j]
+        pairs.append(np.column_stack([a.ravel(), b.ravel()]))
+    if not pairs:
+        return none
+    pairs = np.concatenate(pairs)
+    a, b = pairs[:, 0], pairs[:, 1]
+    keep = (np.abs(ds.dissipation[a] - ds.dissipation[b]) <= tol) & (ds.path_id[a] == ds.path_id[b])
+    a, b = a[keep], b[keep]
+    keep = ((key[a] - key[b]) ** 2).sum(axis=1) <= radius**2
+    a, b = a[keep], b[keep]
+    a, b = np.concatenate([a, b]).astype(np.int64), np.concatenate([b, a]).astype(np.int64)
+    order = np.lexsort((b, a))
     return a[order], b[order]
+
+
+#: runs of one path and one dissipation longer than this are searched for revisits by a tree
+REVISIT_RUN = 32
+
+
+def _pairs_by_tree(ds, key, radius: float, rows: np.ndarray) -> np.ndarray:
+    """Candidate pairs (m, 2) among data points ``rows``: keys within ``radius``, one k-d tree
+    over the keys with the path id as an extra coordinate that keeps the paths apart."""
+    k = np.column_stack([key[rows], ds.path_id[rows] * (4.0 * radius)])
+    pairs = cKDTree(k).query_pairs(radius, output_type="ndarray")
+    return rows[pairs] if pairs.size else np.zeros((0, 2), np.int64)
 
 
 class _PathEntries(NamedTuple):

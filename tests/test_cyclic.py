@@ -303,3 +303,35 @@ def test_a_load_reversal_is_exact_with_every_path_and_never_lowers_d():
         assert dd.relative_l2_point_error(pb, solver.sig, ref) <= 1e-9
         D_dd.append(pb.projection.energies(solver.state)[1])
     assert np.all(np.diff(D_dd, axis=0) >= -1e-12 * np.max(D_dd))
+
+
+def test_revisits_are_the_pairs_of_one_path_at_one_state():
+    """admissible._revisits against all pairs by brute force: paths with closed elastic loops
+    (revisits), stretches of constant D longer than REVISIT_RUN (the tree branch) and paths
+    that cross one another's states (never pairs)."""
+    from ddfenics.admissible import REVISIT_RUN, _revisits
+    from ddfenics.states import StateKey
+
+    rng = np.random.default_rng(5)
+    rows = []
+    for p in range(40):
+        n_steps = 2 * REVISIT_RUN if p % 10 == 0 else 12
+        eps = np.cumsum(rng.normal(0, 1e-3, (n_steps, 6)), axis=0)
+        D = np.repeat(np.cumsum(rng.random(n_steps // 4)), 4)[:n_steps] * (p % 10 != 0)
+        if p % 3 == 0:   # a closed loop: step 5 back at step 2's state, same D
+            eps[5], D[3:6] = eps[2], D[2]
+        if p % 7 == 1:   # another path's state (a crossing, not a revisit)
+            eps[4], D[4] = rows[-1][0][4], rows[-1][2][4]
+        rows.append((eps, eps * 2e5, D, np.full(n_steps, p), np.arange(n_steps)))
+    eps, sig, D, pid, step = (np.concatenate([r[i] for r in rows]) for i in range(5))
+    ds = dd.MaterialDataSet(eps, sig, 0.5 * (eps * sig).sum(axis=1), D, pid, step)
+    key = StateKey.of(ds, METRIC).of_dataset(ds, slice(None))
+    radius = 1e-6 * np.sqrt((key**2).sum(axis=1).mean())
+    a, b = _revisits(ds, key, radius)
+    i, j = np.triu_indices(len(ds), 1)
+    near = ((key[i] - key[j]) ** 2).sum(axis=1) <= radius**2
+    same = (pid[i] == pid[j]) & (np.abs(D[i] - D[j]) <= 1e-12 * np.abs(D).max())
+    want = {(x, y) for x, y in zip(i[near & same], j[near & same])}
+    want |= {(y, x) for x, y in want}
+    assert len(want) >= 2 * 14 and set(zip(a.tolist(), b.tolist())) == want
+    assert np.all(np.diff(a) >= 0)
