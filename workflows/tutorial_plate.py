@@ -315,8 +315,8 @@ variants = [run("one step (plain)"), run("ramp, 4 steps", times=(0.25, 0.5, 0.75
 # | `initial="elastic"` | 1 | 0.054 | 0.009 | 0.050 |
 # | `restarts=4` | 8 (the start kept) | 0.095 | 0.018 | 0.107 |
 # | `update="accelerated"` | 6 | 0.060 | 0.012 | 0.064 |
-# | local convex, k = 6 | 20 | 0.0085 | 0.0009 | 0.009 |
-# | local convex + accelerated | 9 | 0.0059 | 0.0007 | 0.006 |
+# | local convex, k = 6 | 26 | 0.0085 | 0.0009 | 0.009 |
+# | local convex + accelerated | 13 | 0.0059 | 0.0007 | 0.006 |
 #
 # What it shows:
 #
