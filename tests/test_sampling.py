@@ -170,12 +170,19 @@ def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
     # observed on this problem over 6 iterations: distance /400, u-error /5.1, sig-error /2.5
     assert gd[-1] < gd[0] / 50
     assert eu[-1] < eu[0] / 3 and es[-1] < es[0] / 1.8
+    # the consistency check (the oracle along the DD strain paths of 8 elements and the
+    # representatives) falls with them, and its sample holds the representatives
+    ec = [r["consistency_error"] for r in rec]
+    print(f"consistency error {ec}")
+    assert all(np.isfinite(ec)) and ec[-1] < ec[0] / 2
+    assert rec[0]["consistency_experiments"] >= 8 and not rec[0]["consistency_failed"]
     assert rec[-1]["database_size"] > rec[0]["database_size"]
     # representatives come from poorly covered samples and are cluster members nearest the mean
     a = Analysis.load(loop.iteration_dir(0) / "analysis.npz")
     reps, samples = a.by_region["m"].representatives, a.by_region["m"].samples
     assert len(reps) == rec[0]["n_experiments"] > 0
     assert np.all(a.poorly_covered[reps]) and np.all(np.isin(reps, samples))
+    assert set(a.cell[reps].tolist()) <= set(rec[0]["consistency_cells"]["m"])
     # the experiments' responses were appended with provenance of iteration 0
     ds1 = load_datasets(loop.iteration_dir(1) / "datasets.h5")["m"]
     assert ds1.provenance[-1]["iteration"] == 0 and ds1.provenance[-1]["source"] == "oracle:linear_elastic"

@@ -47,6 +47,7 @@ from ddfenics.results import DDResults
 from ddfenics.run import prepare_output, run_dd
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
+from ddfenics.sampling.consistency import add_consistency_option, consistency_check
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.solver import DDSolver
@@ -115,6 +116,7 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--iterations", type=int, help="override the number of DD simulations")
     ap.add_argument("--fresh", action="store_true", help="delete --out first instead of resuming")
     ap.add_argument("--no-baselines", action="store_true", help="skip the random/grid comparison")
+    add_consistency_option(ap, 4)
     ap.add_argument("--max-baseline-size", type=int, default=40000,
                     help="largest baseline data set of the data-efficiency comparison after the loop "
                          "(it does not change the loop: not an option a resume checks)")
@@ -218,7 +220,8 @@ def main() -> None:
     # call the library: the adaptive loop, then the data efficiency of the baselines
     loop = AdaptiveSampling(args.out, case.simulate, sampling, {REGION: initial_data(case.test, case.metric.C)},
                             options, case.evaluation(not args.no_baselines), log,
-                            run_options=options_of(args, ignore=("out", "fresh", "max_baseline_size")), comm=comm)
+                            run_options=options_of(args, ignore=("out", "fresh", "max_baseline_size", "consistency_sample")),
+                            comm=comm, consistency=consistency_check(args))
     t0 = time.perf_counter()
     records = loop.run()
     efficiency = None if args.no_baselines else data_efficiency(

@@ -131,6 +131,7 @@ from ddfenics.reference import ErrorHistory
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
+from ddfenics.sampling.consistency import add_consistency_option, consistency_check
 from ddfenics.sampling.experiments import add_control_options, control_mask, control_rules
 from ddfenics.sampling.efficiency import Efficiency, points_needed
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
@@ -218,6 +219,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                     help="band cases: after the loop, random-path data sets of growing size until they reach "
                          "the adaptive run's final stress error (data efficiency, error_vs_size.png)")
     ap.add_argument("--max-baseline-size", type=int, default=40000, help="largest random-path data set")
+    add_consistency_option(ap, 4)
     args = ap.parse_args(argv)
     for region, components in CONTROL[args.case].items():   # the case's control where none was given
         if getattr(args, f"control_{region}") is None:
@@ -408,7 +410,8 @@ def main(argv: Sequence[str] | None = None, materials: Mapping[str, MaterialMode
     options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering)
     loop = AdaptiveSampling(args.out, case.simulation(log, "inelastic_cylinder", ref.writers, ref.finish), sampling,
                             initial, options, case.evaluation(ref.curves, ref.extra), log,
-                            run_options=options_of(args, added=ADDED_OPTIONS), comm=comm)
+                            run_options=options_of(args, ("out", "fresh", "consistency_sample"), added=ADDED_OPTIONS),
+                            comm=comm, consistency=consistency_check(args))
     t0 = time.perf_counter()
     records = loop.run()
     efficiency = None

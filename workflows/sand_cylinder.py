@@ -65,6 +65,7 @@ from ddfenics.notation import axial_strain, volumetric_strain
 from ddfenics.run import prepare_output
 from ddfenics.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
+from ddfenics.sampling.consistency import add_consistency_option, consistency_check
 from ddfenics.sampling.experiments import add_control_options, control_rules
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.cases.triaxial import (ADDED_OPTIONS, TriaxialCase, add_solver_options, dataset_from_responses,
@@ -134,6 +135,7 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--mesh", choices=sorted(MESHES), help="the cylinder mesh (default: the size's; coarse "
                                                           "except --full)")
     add_control_options(ap, outside="zz", inside="xz")
+    add_consistency_option(ap, 0)
     ap.add_argument("--shared-from", type=int, help="iteration (numbered from 0) from which all points use all "
                                                     "data sets (default: the last two iterations, at least from 1; "
                                                     "never with --smoke)")
@@ -249,8 +251,9 @@ def main() -> None:
                               clustering=Clustering(noise="sample", max_noise_samples=max_exp))
     loop = AdaptiveSampling(args.out, case.simulation(log, "sand_cylinder"), sampling, initial, options,
                             case.evaluation(reference, (lambda k, res: case.localisation(res)) if band else None), log,
-                            run_options=options_of(args, ignore=("out", "fresh", "workers", "dask", "yade_workdir"),
-                                                added=ADDED_OPTIONS), comm=comm)
+                            run_options=options_of(args, ignore=("out", "fresh", "workers", "dask", "yade_workdir",
+                                                                 "consistency_sample"), added=ADDED_OPTIONS),
+                            comm=comm, consistency=consistency_check(args))
     records = loop.run()
 
     # record and plot

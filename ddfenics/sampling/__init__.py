@@ -7,4 +7,6 @@
 - :mod:`.expansion`: responses appended to the data sets, with provenance, without duplicates.
 - :mod:`.orchestrator`: the loop DD simulation -> analysis -> experiments -> expansion, on disk
   and resumable.
+- :mod:`.consistency`: the check of any DD solution against the oracle along its own strain
+  paths (``consistency_error`` of every iteration).
 """

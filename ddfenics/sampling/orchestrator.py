@@ -49,6 +49,7 @@ from ..results import DDResults
 from ..runfolder import check_options
 from .analysis import FILENAME as ANALYSIS_FILE, Analysis, RegionAnalysis
 from .clustering import Clustering
+from .consistency import ConsistencyCheck
 from .coverage import Coverage, check_volume_weight, parse_threshold
 from .experiments import mechanical_path, state_path
 from .expansion import expand
@@ -180,12 +181,19 @@ class AdaptiveSampling:
         ``simulate`` and ``evaluate`` on all of them); rank 0 alone writes every file, runs the
         experiments and decides the expansion, and the other ranks receive its record and
         read its files (:func:`ddfenics.collective.on_root`). None: one process.
+    consistency : the consistency check of every iteration's DD solution
+        (:mod:`.consistency`: each region's oracle under full strain control along the DD strain
+        paths of the cluster representatives and of a fixed random sample of elements;
+        ``consistency_error`` and its companions in the record); None: no check. It costs
+        ``consistency.sample_size`` experiments per region and iteration plus one per
+        representative, and changes nothing the loop decides (not a recorded option).
     """
 
     def __init__(self, workdir: str | os.PathLike, simulate: Simulation, sampling: Mapping[str, RegionSampling],
                  initial: Mapping[str, MaterialDataSet], options: SamplingOptions | None = None,
                  evaluate: Evaluation | None = None, log: Callable[[str], None] = print, *,
-                 run_options: Mapping[str, Any] | None = None, comm: Comm | None = None) -> None:
+                 run_options: Mapping[str, Any] | None = None, comm: Comm | None = None,
+                 consistency: ConsistencyCheck | None = ConsistencyCheck()) -> None:
         self.workdir = Path(workdir)
         self.simulate = simulate
         self.sampling = dict(sampling)
@@ -198,6 +206,9 @@ class AdaptiveSampling:
         self.log = log
         self.run_options = dict(run_options or {})
         self.comm = comm
+        if consistency is not None and not isinstance(consistency, ConsistencyCheck):
+            raise TypeError(f"consistency must be a ConsistencyCheck or None, got {type(consistency).__name__}")
+        self.consistency = consistency
         self._recorded_options: dict[str, Any] | None = None
         self._say = log          # the lines of an iteration: through the progress tracker while the loop runs
 
@@ -316,11 +327,17 @@ class AdaptiveSampling:
         elif stop is None:
             stop = f"iteration budget ({opt.max_iterations} DD simulations) reached"
         Analysis(cov.distance, cov.cell, cov.step, cov.region, cov.poorly_covered, analysis).save(d / ANALYSIS_FILE)
+        check = ""
+        if self.consistency is not None:
+            reps = {name: cov.cell[a.representatives] for name, a in analysis.items()}
+            result = self.consistency.run(results, {n: rs.oracle for n, rs in self.sampling.items()}, reps)
+            rec.update(result.record())
+            check = f", consistency error {result.error:.3e} ({result.n_experiments} experiment(s))"
         rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, failed_experiments=failed,
                    stop=stop, wall_time_s=time.perf_counter() - t0)
         self._say(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
-                 f"{cov.n_poorly_covered} poorly covered, {n_clusters} cluster(s), {n_added} point(s) added, "
-                 f"{rec['wall_time_s']:.1f} s")
+                 f"{cov.n_poorly_covered} poorly covered, {n_clusters} cluster(s), {n_added} point(s) added"
+                 f"{check}, {rec['wall_time_s']:.1f} s")
         if stop is None:
             nd = self.iteration_dir(k + 1)
             nd.mkdir(parents=True, exist_ok=True)
