@@ -24,23 +24,28 @@ else:
 
 __version__ = "0.1.0"
 
-#: Public names of ``import ddfenics as dd``, by module; each module loads on first use.
+#: Public names of ``import ddfenics as dd``, by module (layer by layer: docs/architecture.md); each
+#: module loads on first use.
 _LAZY = {
-    "MaterialDataSet": "dataset", "load_dataset": "dataset", "load_datasets": "dataset",
-    "save_datasets": "dataset", "append_batch": "dataset", "list_datasets": "dataset",
-    "LoadingPath": "loading_path", "ResponsePath": "response", "FormatError": "errors",
-    "Metric": "metric", "isotropic_stiffness": "metric", "metric_from_data": "metric",
-    "transversely_isotropic_stiffness": "metric",
-    "Dirichlet": "bcs", "Platen": "bcs", "Traction": "bcs", "Pressure": "bcs", "BodyForce": "bcs", "ramp": "bcs",
-    "tag_facets": "tagging", "tag_cells": "tagging", "tagged_area": "fem_utils", "TriaxialTest": "triaxial",
-    "Region": "projection", "LocalConvex": "convex", "Admissibility": "admissible",
-    "history_interpolation": "convex", "ConstitutiveFE": "materials.fe", "strain_path_data": "materials.ideal_data",
-    "history_data": "lab_data", "ModelOracle": "materials.oracle", "MaterialModel": "materials.driver",
-    "DDProblem": "problem", "DDSolver": "solver", "StepInfo": "solver", "ConvergenceWarning": "solver",
-    "LinearElasticFE": "reference", "relative_l2_displacement_error": "reference",
-    "relative_l2_point_error": "reference", "relative_l2_element_error": "reference",
+    "MaterialDataSet": "data.dataset", "load_dataset": "data.dataset", "load_datasets": "data.dataset",
+    "save_datasets": "data.dataset", "append_batch": "data.dataset", "list_datasets": "data.dataset",
+    "LoadingPath": "data.loading_path", "ResponsePath": "data.response", "history_data": "data.lab_data",
+    "FormatError": "errors",
+    "Metric": "method.metric", "isotropic_stiffness": "method.metric", "metric_from_data": "method.metric",
+    "transversely_isotropic_stiffness": "method.metric",
+    "Region": "method.projection", "LocalConvex": "method.convex", "history_interpolation": "method.convex",
+    "Admissibility": "method.admissible",
+    "Dirichlet": "fem.bcs", "Platen": "fem.bcs", "Traction": "fem.bcs", "Pressure": "fem.bcs",
+    "BodyForce": "fem.bcs", "ramp": "fem.bcs",
+    "tag_facets": "fem.tagging", "tag_cells": "fem.tagging", "tagged_area": "fem.fem_utils",
+    "DDProblem": "solve.problem", "DDSolver": "solve.solver", "StepInfo": "solve.solver",
+    "ConvergenceWarning": "solve.solver",
+    "LinearElasticFE": "solve.reference", "relative_l2_displacement_error": "solve.reference",
+    "relative_l2_point_error": "solve.reference", "relative_l2_element_error": "solve.reference",
+    "ResultsWriter": "output.results_writer", "ParaViewWriter": "output.results_writer", "DDResults": "output.results",
+    "ConstitutiveFE": "materials.fe", "strain_path_data": "materials.ideal_data", "ModelOracle": "materials.oracle",
+    "MaterialModel": "materials.driver", "TriaxialTest": "cases.triaxial_test",
     "abort_on_error": "abort", "aborting": "abort",
-    "ResultsWriter": "results_writer", "ParaViewWriter": "results_writer", "DDResults": "results",
 }
 
 __all__ = sorted(_LAZY)

@@ -8,7 +8,7 @@ the message of a ``SystemExit``) to stderr, headed by its rank, and the launcher
 rank within seconds with a non-zero exit status.
 
 * :func:`aborting` is a context manager: ``with aborting(): main()``. The workflows' common
-  runner :func:`ddfenics.runfolder.run_cli` uses it.
+  runner :func:`ddfenics.output.runfolder.run_cli` uses it.
 * :func:`abort_on_error` installs it as ``sys.excepthook``, for a script of your own: call it
   once after ``import ddfenics``; an exception that reaches the top level of any rank then
   aborts the job. (A ``sys.exit`` does not reach the hook: exit through an exception, or

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .results import DDResults
-from .runfolder import differences
+from .output.results import DDResults
+from .output.runfolder import differences
 
 #: relative tolerance of the comparison (round-off of reductions in another order)
 RTOL = 1e-10

@@ -1,9 +1,9 @@
 """The compiled per-point loops (numba) of the history-dependent search, and their warm-up.
 
 Three modules hold loops compiled by numba at their first call: the simplex solves of the
-interpolated states (:func:`ddfenics.convex.simplex_combination`), the recall of the candidate
-lists (:class:`ddfenics.candidates.CandidateLists`) and the admissibility and
-path-following tests of the constrained search (:mod:`ddfenics.admissible`). The first call
+interpolated states (:func:`ddfenics.method.convex.simplex_combination`), the recall of the candidate
+lists (:class:`ddfenics.method.candidates.CandidateLists`) and the admissibility and
+path-following tests of the constrained search (:mod:`ddfenics.method.admissible`). The first call
 after an install compiles them (about 16 s on a 2-core machine); the machine code is then
 cached in ``ddfenics/__pycache__`` and loads in about 1 s. :func:`compile_kernels` makes that
 happen up front, e.g. before a timed run, or on one MPI rank before the others start.
@@ -19,9 +19,9 @@ import numpy as np
 def compile_kernels() -> float:
     """Compile (or load from the cache) every compiled loop of ddfenics on tiny inputs;
     returns the seconds it took."""
-    from . import admissible
-    from .candidates import CandidateLists
-    from .convex import simplex_combination
+    from .method import admissible
+    from .method.candidates import CandidateLists
+    from .method.convex import simplex_combination
 
     t0 = time.perf_counter()
     points = np.random.default_rng(0).normal(size=(6, 12))

@@ -22,34 +22,34 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .. import fem_utils  # noqa: F401,I001  (dolfinx_solver first)
+from ..fem import fem_utils  # noqa: F401,I001  (dolfinx_solver first)
 import numpy as np
 from dolfinx import fem, mesh as dmesh
 from meshes.tags import BAND, OUTSIDE
 
-from .. import plotting
-from ..admissible import Admissibility
-from ..bcs import Dirichlet, Pressure
-from ..convex import LocalConvex
-from ..dataset import MaterialDataSet
-from ..loading_path import LoadingPath
-from ..metric import Metric
-from ..notation import deviatoric_strain
-from ..problem import DDProblem
-from ..projection import Region
-from ..response import ResponsePath
-from ..results import DDResults
-from ..run import run_dd
+from ..data.dataset import MaterialDataSet
+from ..data.loading_path import LoadingPath
+from ..data.notation import deviatoric_strain
+from ..data.response import ResponsePath
+from ..fem.bcs import Dirichlet, Pressure
+from ..method.admissible import Admissibility
+from ..method.convex import LocalConvex
+from ..method.metric import Metric
+from ..method.projection import Region
+from ..output import plotting
+from ..output.results import DDResults
 from ..sampling.analysis import FILENAME as ANALYSIS_FILE, Analysis
 from ..sampling.experiments import control_mask
 from ..sampling.orchestrator import AdaptiveSampling
-from ..solver import checked_moved_fraction
-from ..triaxial import BOTTOM, LATERAL, TOP, curve_error, localisation_ratio, macroscopic_response, rigid_body_pins
+from ..solve.problem import DDProblem
+from ..solve.run import run_dd
+from ..solve.solver import checked_moved_fraction
+from .triaxial_test import BOTTOM, LATERAL, TOP, curve_error, localisation_ratio, macroscopic_response, rigid_body_pins
 
 #: region name -> cell tag of the band mesh (:mod:`meshes.tags`)
 REGION_TAGS = {"outside": OUTSIDE, "inside": BAND}
 #: options of the triaxial workflows added after run folders were first written, with the value
-#: that gives what the older runs did (:func:`ddfenics.runfolder.options_of`)
+#: that gives what the older runs did (:func:`ddfenics.output.runfolder.options_of`)
 ADDED_OPTIONS = {"moved_fraction": 0.0}
 
 
@@ -117,14 +117,14 @@ class TriaxialCase:
     p0, eps_a, height, n_steps : cell pressure, final axial strain, height, load steps.
     admissibility : the admissible set (§2.2).
     shared : iteration -> whether all points may use all data sets (§4.2.6).
-    update : the DD update, "plain" (eq. 9-14) or "accelerated" (:class:`ddfenics.solver.DDSolver`).
+    update : the DD update, "plain" (eq. 9-14) or "accelerated" (:class:`ddfenics.solve.solver.DDSolver`).
     shift : the accelerated update's shift factor (``DDSolver(shift=...)``; None: the solver's
-        default for history data, 2; softening data want less, :mod:`ddfenics.accelerated`
+        default for history data, 2; softening data want less, :mod:`ddfenics.method.accelerated`
         point 6).
-    interpolation : None (nearest admissible data points) or a :class:`~ddfenics.convex.LocalConvex`
-        (interpolated admissible states, :mod:`ddfenics.admissible`).
+    interpolation : None (nearest admissible data points) or a :class:`~ddfenics.method.convex.LocalConvex`
+        (interpolated admissible states, :mod:`ddfenics.method.admissible`).
     search_screening : skip the searches whose answer is proven unchanged (exact;
-        :class:`~ddfenics.problem.DDProblem`).
+        :class:`~ddfenics.solve.problem.DDProblem`).
     moved_fraction : a DD step ends when the points that still move hold at most this volume
         fraction (``DDSolver(moved_fraction=...)``; approximate, 0: exact).
     """
@@ -210,7 +210,7 @@ class TriaxialCase:
 
     def localisation(self, results: DDResults) -> dict[str, Any]:
         """The band/outside ratio of the DD solution's deviatoric strain (Fig. 8b's measure,
-        :func:`ddfenics.triaxial.localisation_ratio`): ``localisation_ratio_dd`` at the last
+        :func:`ddfenics.cases.triaxial_test.localisation_ratio`): ``localisation_ratio_dd`` at the last
         step and ``localisation_ratio_dd_per_step``. Needs the "inside" region."""
         if "inside" not in self.region_names:
             raise ValueError(f"the localisation ratio needs a band (an 'inside' region), got {self.region_names}")

@@ -5,9 +5,9 @@
   tangent, free energy and dissipation;
 * :mod:`.j2`: :class:`J2Plasticity`, von Mises plasticity with linear isotropic and kinematic
   hardening, radial return, consistent tangent, exact free energy and dissipation;
-* :mod:`.driver`: mixed strain/stress control along a :class:`~ddfenics.loading_path.LoadingPath`;
+* :mod:`.driver`: mixed strain/stress control along a :class:`~ddfenics.data.loading_path.LoadingPath`;
 * :mod:`.oracle`: :class:`ModelOracle` (any model of the driver's protocol,
-  :class:`MaterialModel`) and :class:`DruckerPragerOracle`, :class:`~ddfenics.oracle.Oracle` objects.
+  :class:`MaterialModel`) and :class:`DruckerPragerOracle`, :class:`~ddfenics.materials.experiment.Oracle` objects.
 """
 
 from __future__ import annotations

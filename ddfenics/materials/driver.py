@@ -1,11 +1,11 @@
 """Drive a material-point model along a mixed-control loading path (paper §4.2.5).
 
 In every increment each component is strain- or stress-controlled
-(:class:`~ddfenics.loading_path.LoadingPath`). Strain-controlled components take their target;
+(:class:`~ddfenics.data.loading_path.LoadingPath`). Strain-controlled components take their target;
 the strains of the stress-controlled ones are found by Newton's method on the stress residual
 with the consistent tangent, the model being integrated by backward Euler from the last
 converged state. Targets are cumulative within a control segment (docs/formats.md), exactly as
-in :meth:`ddfenics.oracle.LinearElasticOracle.run`, so that errors do not accumulate.
+in :meth:`ddfenics.materials.experiment.LinearElasticOracle.run`, so that errors do not accumulate.
 
 Each increment may be split into ``substeps`` equal sub-increments (of the controlled
 quantities), and a sub-increment whose Newton iteration fails is bisected up to
@@ -26,7 +26,7 @@ Energetics of the response (one row per increment end, row 0 = start state):
 A row whose dissipation increment is negative beyond round-off (a coarse plastic increment, see
 the sign discussion in :mod:`ddfenics.materials.drucker_prager`) raises ``ValueError`` naming
 the increment: such data would violate the second law and be rejected by
-:meth:`ddfenics.response.ResponsePath.validate` anyway.
+:meth:`ddfenics.data.response.ResponsePath.validate` anyway.
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from ..loading_path import LoadingPath
-from ..response import ResponsePath
+from ..data.loading_path import LoadingPath
+from ..data.response import ResponsePath
 
 
 class DriverConvergenceError(RuntimeError):
@@ -105,7 +105,7 @@ def drive(model: MaterialModel, path: LoadingPath, initial_stress: npt.ArrayLike
         failing sub-increment before giving up.
     dissipation_tol : a row with ``ΔD < -dissipation_tol * max(|A|, |W|, |D|)`` raises.
 
-    Returns the :class:`~ddfenics.response.ResponsePath` (n+1 rows).
+    Returns the :class:`~ddfenics.data.response.ResponsePath` (n+1 rows).
     """
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps must be a positive integer, got {substeps}")

@@ -127,7 +127,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from ..metric import isotropic_stiffness
+from ..method.metric import isotropic_stiffness
 from .mandel_points import (IDENTITY, MAX_REFINEMENTS, P_DEV, PLANE, check_elastic, elastic_strain, full_strain,
                             initial_stresses, refined_step, update_output)
 from .mandel_points import deviator as _dev

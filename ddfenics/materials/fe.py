@@ -7,7 +7,7 @@ of the data: the answer a history-dependent DD solution must approach (issue 4, 
 
 Discretisation. Displacement u in a vector Lagrange space (P1 on hexahedra or tetrahedra),
 material points e with volume weights w_e at the Gauss points of the DD problem
-(:class:`~ddfenics.material_points.MaterialPoints`, same quadrature), Mandel strain
+(:class:`~ddfenics.fem.material_points.MaterialPoints`, same quadrature), Mandel strain
 ``ε_e = ε⁰_e + B_e u`` where ``ε⁰`` is the strain of the initial material state (zero, or
 ``C⁻¹σ⁰`` under an initial stress σ⁰: the body starts at σ⁰ with u = 0). Each region r has
 its own model; at load step k+1 (time t) the model maps ``ε_e`` and the state committed at
@@ -32,7 +32,7 @@ converged (sub)steps.
 
 Outputs per step: material strain, stress, free energy A and dissipation D at the points
 ((M, 6) / (M,)), the displacement, the reaction of every Dirichlet condition (the residual
-summed over its dofs, :meth:`ddfenics.boundary.BoundaryData.reactions`), Newton iterations,
+summed over its dofs, :meth:`ddfenics.fem.boundary.BoundaryData.reactions`), Newton iterations,
 residual history and timings; and the external work, cumulated by the trapezoidal rule
 
     W_{k+1} = W_k + ½ (P_k + P_{k+1}) · (u_{k+1} - u_k),   P = f at free dofs, F_int on Γ_D
@@ -43,9 +43,9 @@ mid-point energy identity (the Drucker-Prager model, identity (*) of
 :mod:`ddfenics.materials.drucker_prager`) the balance ``W = Σ_e w_e (A_e + D_e) - Σ_e w_e A_e(0)``
 holds to the Newton tolerance.
 
-Boundary conditions and loads come from :mod:`ddfenics.bcs` through
-:class:`~ddfenics.boundary.BoundaryData`: Dirichlet, Pressure, Traction, BodyForce; a rigid
-:class:`~ddfenics.bcs.Platen` in displacement mode is a plain Dirichlet condition. A
+Boundary conditions and loads come from :mod:`ddfenics.fem.bcs` through
+:class:`~ddfenics.fem.boundary.BoundaryData`: Dirichlet, Pressure, Traction, BodyForce; a rigid
+:class:`~ddfenics.fem.bcs.Platen` in displacement mode is a plain Dirichlet condition. A
 force-controlled platen is not supported (it would add the platen force as an equation of the
 Newton system): :class:`NotImplementedError` at the step that asks for one.
 """
@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 from time import perf_counter
 from typing import Any
 
-from ..material_points import MaterialPoints  # noqa: I001  (dolfinx_solver first)
+from ..fem.material_points import MaterialPoints  # noqa: I001  (dolfinx_solver first)
 import numpy as np
 import ufl
 from dolfinx import fem, mesh as dmesh
@@ -65,10 +65,10 @@ import dolfinx.fem.petsc as fpetsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from ..bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
-from ..boundary import BoundaryData
-from ..fem_utils import mandel_strain, quadrature_space
-from ..problem import DDProblem, cell_regions, default_quadrature_degree
+from ..fem.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
+from ..fem.boundary import BoundaryData
+from ..fem.fem_utils import mandel_strain, quadrature_space
+from ..solve.problem import DDProblem, cell_regions, default_quadrature_degree
 from .driver import MaterialModel
 
 TIMERS = ("evaluate", "constitutive", "assemble", "factorise", "solve")
@@ -135,7 +135,7 @@ class ConstitutiveFE:
     V : vector Lagrange displacement space of a 3D mesh.
     models : one model for all cells, or one per region (``update(eps, state) -> (sigma,
         tangent, new_state)`` and ``initial_state(n, stress)``, the driver's protocol).
-    dirichlet, loads : :mod:`ddfenics.bcs` specifications (platens in displacement mode only).
+    dirichlet, loads : :mod:`ddfenics.fem.bcs` specifications (platens in displacement mode only).
     facet_tags, cell_tags : mesh tags that integer ``where`` / region tags refer to.
     region_tags : cell tag of each region (``(None,)``: one region, all cells). Not with
         ``points``, whose regions index ``models``.
@@ -143,7 +143,7 @@ class ConstitutiveFE:
         (n_regions, 6) array or a list of (6,)/None): the stress at u = 0, which the loads and
         supports of the first step must equilibrate (e.g. ``-p0 I`` with a lateral pressure p0).
     points : material points to use (e.g. a DD problem's); default: built on ``V`` with
-        ``quadrature_degree`` (default :func:`ddfenics.problem.default_quadrature_degree`).
+        ``quadrature_degree`` (default :func:`ddfenics.solve.problem.default_quadrature_degree`).
     rtol : relative residual tolerance; max_iterations : Newton iterations per attempt;
     max_halvings : how often a failing step may be halved (0: fail at once).
     line_search : at most this many backtracking halvings of a Newton update whose residual

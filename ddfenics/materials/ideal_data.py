@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from ..dataset import MaterialDataSet
+from ..data.dataset import MaterialDataSet
 from .driver import MaterialModel
 
 #: relative amplitude of the perturbed copies that complete a data set beyond the given paths
@@ -22,7 +22,7 @@ PERTURBATION = 0.1
 def global_strain_paths(points, strains: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """The strain paths (points, steps, ncomp) and the regions of the material points of all
     ranks, in the global (partition-independent) point order, on every rank; ``points`` a
-    :class:`~ddfenics.material_points.MaterialPoints`, ``strains`` one (M, ncomp) array per
+    :class:`~ddfenics.fem.material_points.MaterialPoints`, ``strains`` one (M, ncomp) array per
     step of this rank's points (e.g. ``ConstitutiveFE.strain`` after each step). Data drawn
     from them (:func:`strain_path_data`) are the same whatever the partition; each rank's own
     points would give each rank another data set, and under MPI another answer. Collective."""

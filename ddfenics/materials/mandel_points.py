@@ -3,7 +3,7 @@ around a vectorised update (3D Mandel states, plane-strain input and output).
 
 :class:`~ddfenics.materials.drucker_prager.DruckerPrager` and
 :class:`~ddfenics.materials.j2.J2Plasticity` keep their states in 3D Mandel notation
-(:mod:`ddfenics.notation`); a plane-strain update receives and returns the in-plane
+(:mod:`ddfenics.data.notation`); a plane-strain update receives and returns the in-plane
 components :data:`PLANE`, the out-of-plane strains staying those of the state.
 """
 

@@ -1,4 +1,4 @@
-"""Constitutive oracles: any material-point model as an :class:`~ddfenics.oracle.Oracle`.
+"""Constitutive oracles: any material-point model as an :class:`~ddfenics.materials.experiment.Oracle`.
 
 A lower-scale "experiment" with exact thermodynamics (paper §2.2, eq. 15-17) for validating the
 history-dependent data-driven machinery without DEM: every loading path is run from the same
@@ -15,15 +15,15 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from ..loading_path import LoadingPath
-from ..oracle import run_each
-from ..response import ResponsePath
+from ..data.loading_path import LoadingPath
+from ..data.response import ResponsePath
 from .driver import MaterialModel, drive
 from .drucker_prager import DruckerPrager
+from .experiment import run_each
 
 
 class ModelOracle:
-    """Drive any material-point model along loading paths: an :class:`~ddfenics.oracle.Oracle`
+    """Drive any material-point model along loading paths: an :class:`~ddfenics.materials.experiment.Oracle`
     for a model of the driver's protocol (:class:`~ddfenics.materials.driver.MaterialModel`,
     e.g. :class:`~ddfenics.materials.j2.J2Plasticity` or a model of one's own).
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..results import DDResults
+from ..output.results import DDResults
 
 MODES = ("state", "path")
 VOLUME_WEIGHTS = ("relative", "absolute")

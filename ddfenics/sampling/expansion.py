@@ -2,14 +2,14 @@
 
 The states of each response become new data points with provenance (iteration, cluster,
 oracle); a response path keeps its path identity and step order, so history-dependent data
-stay organised in paths (§2.2). What a duplicate is comes from :mod:`ddfenics.states` (the
+stay organised in paths (§2.2). What a duplicate is comes from :mod:`ddfenics.method.states` (the
 one definition the search uses too):
 
 - ``which="last"`` (state experiments): an end state equal to an existing point, or to an
   earlier new one, is not added twice.
 - ``which="all"`` (paths): a path is added whole or not at all. Its start is usually the
   consolidated state, already a data point, but it must stay: the admissible search lets a
-  point at a state follow only the paths that pass through it (:mod:`ddfenics.admissible`).
+  point at a state follow only the paths that pass through it (:mod:`ddfenics.method.admissible`).
   A path every state of which is already in the data (the same experiment run again) is
   skipped.
 """
@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..dataset import MaterialDataSet
-from ..metric import Metric
-from ..response import ResponsePath
-from ..states import RELATIVE_TOLERANCE, StateKey, same_state_radius
+from ..data.dataset import MaterialDataSet
+from ..data.response import ResponsePath
+from ..method.metric import Metric
+from ..method.states import RELATIVE_TOLERANCE, StateKey, same_state_radius
 
 
 @dataclass
@@ -48,7 +48,7 @@ def expand(dataset: MaterialDataSet, responses: Sequence[ResponsePath], metric: 
     ----------
     which : "all" states of each response (paths, history-dependent data) or "last" only
         (the end state of a one-increment state experiment).
-    duplicate_tolerance : states whose keys (:class:`~ddfenics.states.StateKey` of ``dataset``)
+    duplicate_tolerance : states whose keys (:class:`~ddfenics.method.states.StateKey` of ``dataset``)
         lie within this fraction of the data set's RMS key norm are the same state.
     provenance : recorded with the batch (iteration, source, produced_by, ...).
     """

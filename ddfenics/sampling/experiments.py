@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from ..loading_path import LoadingPath
-from ..notation import COMPONENTS
+from ..data.loading_path import LoadingPath
+from ..data.notation import COMPONENTS
 
 
 def control_mask(strain_controlled: str | list[str] | None, ncomp: int = 6) -> np.ndarray:

@@ -16,7 +16,7 @@ its last iteration with a record and ends with the same result as an uninterrupt
 The options the results depend on (:meth:`AdaptiveSampling.options_record`: the loop's, the
 regions', and those the caller passes as ``run_options``, e.g. a workflow's command line) are
 recorded at the first run in ``workdir/run_options.json``; a resume with other values is
-refused with the list of differences (:func:`ddfenics.runfolder.check_options`).
+refused with the list of differences (:func:`ddfenics.output.runfolder.check_options`).
 ``summary.json`` (the records of all iterations, the options, and what the caller adds with
 :meth:`AdaptiveSampling.write_summary`) is written atomically after every iteration and
 rebuilt from the records when a run resumes, so a damaged summary never stops a resume.
@@ -39,19 +39,19 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..atomic import write_json
 from ..collective import on_root
-from ..dataset import MaterialDataSet, load_datasets, save_datasets
-from ..metric import Metric
-from ..oracle import Oracle
-from ..progress import Tracker
-from ..results import DDResults
-from ..runfolder import check_options
+from ..data.atomic import write_json
+from ..data.dataset import MaterialDataSet, load_datasets, save_datasets
+from ..materials.experiment import Oracle
+from ..method.metric import Metric
+from ..output.progress import Tracker
+from ..output.results import DDResults
+from ..output.runfolder import check_options
 from .analysis import FILENAME as ANALYSIS_FILE, Analysis, RegionAnalysis
 from .clustering import Clustering
 from .coverage import Coverage, check_volume_weight, parse_threshold
-from .experiments import mechanical_path, state_path
 from .expansion import expand
+from .experiments import mechanical_path, state_path
 
 if TYPE_CHECKING:
     from mpi4py.MPI import Comm
@@ -111,7 +111,7 @@ class RegionSampling:
     def __post_init__(self) -> None:
         if not isinstance(self.oracle, Oracle):
             missing = [a for a in ("name", "run", "run_many") if not hasattr(self.oracle, a)]
-            raise TypeError(f"RegionSampling(oracle=...) needs an oracle (ddfenics.oracle.Oracle: name, run, "
+            raise TypeError(f"RegionSampling(oracle=...) needs an oracle (ddfenics.materials.experiment.Oracle: name, run, "
                             f"run_many); a {type(self.oracle).__name__} has no {', '.join(missing)}. A material "
                             "model is not an oracle: wrap it in one (e.g. ddfenics.materials.DruckerPragerOracle(model))")
 
@@ -172,10 +172,10 @@ class AdaptiveSampling:
     options : :class:`SamplingOptions`.
     evaluate : optional extra per-iteration metrics (errors against a reference, ...).
     log : progress printer (default ``print``; at a terminal, lines above a live bar of the
-        iterations: :mod:`ddfenics.progress`).
+        iterations: :mod:`ddfenics.output.progress`).
     run_options : the caller's options the results depend on (JSON values), recorded with the
         loop's own at the first run and checked on resume; e.g.
-        :func:`ddfenics.runfolder.options_of` of a workflow's command line.
+        :func:`ddfenics.output.runfolder.options_of` of a workflow's command line.
     comm : under MPI, the communicator of the DD simulations (every rank runs the loop, and
         ``simulate`` and ``evaluate`` on all of them); rank 0 alone writes every file, runs the
         experiments and decides the expansion, and the other ranks receive its record and

@@ -1,0 +1,298 @@
+"""Nearest-neighbour search in the whitened phase space (projection P_D, paper eq. 14).
+
+The search runs in the space where the local distance of eq. (8) is Euclidean
+(:meth:`ddfenics.method.metric.Metric.whiten`). Backends are well-kept k-d trees behind one small
+interface, all exact, and one approximate FAISS index (``"faiss-ivf"``) for comparison:
+at these dimensions it is no faster than the exact trees (bench/search.py). Warm start: a
+query can carry an upper bound on its nearest distance (the distance to the point it was
+assigned before), which prunes the tree walk; queries far from the data otherwise cost
+10-50x more.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+#: Number of bound buckets used to emulate per-query upper bounds with scalar-bound backends.
+_BOUND_BUCKETS = 8
+#: rows per bound bucket, at least
+_BUCKET_ROWS = 512
+#: rows per block when an index is built from a :class:`Rows` table
+BLOCK_ROWS = 16384
+
+
+class NeighbourIndex(Protocol):
+    """An exact k-nearest-neighbour index over fixed points (N, dim)."""
+
+    name: str
+    n: int
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        """Distances and indices of the k nearest points of each row of ``x`` (shape (M,) for
+        k == 1, (M, k) otherwise). Points farther than ``bound`` may be reported missing:
+        distance inf and index ``n``."""
+        ...
+
+
+class CKDTreeIndex:
+    """scipy.spatial.cKDTree."""
+
+    name = "ckdtree"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, leafsize: int = 16) -> None:
+        from scipy.spatial import cKDTree
+
+        self.n = points.shape[0]
+        self.workers = workers
+        self._tree = cKDTree(points, leafsize=leafsize, balanced_tree=False, compact_nodes=False)
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        d, i = self._tree.query(x, k=k, distance_upper_bound=bound, workers=self.workers)
+        return d, i.astype(np.int64, copy=False)
+
+
+#: from this many neighbours on, :class:`PyKDTreeIndex` answers with a cKDTree of the same
+#: points: pykdtree keeps the k nearest in a sorted array (O(k) per insertion), cKDTree in a
+#: heap. One thread, 3 000 queries among 1e5 path-like points in 12-D: pykdtree 1.2x faster at
+#: k = 32 and 128, cKDTree 1.6x at k = 512 and 2.8x at k = 1024 (the widened admissible
+#: searches, :class:`~ddfenics.method.admissible.AdmissibleProjection`).
+LARGE_K = 256
+
+
+class PyKDTreeIndex:
+    """pykdtree (OpenMP-parallel C k-d tree); ``workers`` OpenMP threads per query
+    (-1: all cores), enforced with threadpoolctl. Queries of :data:`LARGE_K` or more
+    neighbours go to a cKDTree of the same points (built at the first such query; it keeps a
+    reference to the points, not a copy)."""
+
+    name = "pykdtree"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, leafsize: int = 16) -> None:
+        from pykdtree.kdtree import KDTree
+        from threadpoolctl import ThreadpoolController
+
+        self.n = points.shape[0]
+        self.workers = (os.cpu_count() or 1) if workers == -1 else max(1, int(workers))
+        self._points = np.ascontiguousarray(points)
+        self._leafsize = leafsize
+        self._tree = KDTree(self._points, leafsize=leafsize)
+        self._large: CKDTreeIndex | None = None
+        # the OpenMP runtimes, selected once: a ThreadpoolController.limit per query inspects
+        # every loaded library (up to 70 us a query, a third of the search at small sizes)
+        self._openmp = ThreadpoolController().select(user_api="openmp").lib_controllers
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        if k >= LARGE_K:
+            if self._large is None:
+                self._large = CKDTreeIndex(self._points, self.workers, self._leafsize)
+            return self._large.query(x, k=k, bound=bound)
+        before = [lib.get_num_threads() for lib in self._openmp]
+        for lib in self._openmp:
+            lib.set_num_threads(self.workers)
+        try:
+            d, i = self._tree.query(np.ascontiguousarray(x), k=k,
+                                    distance_upper_bound=None if not np.isfinite(bound) else float(bound))
+        finally:
+            for lib, n in zip(self._openmp, before):
+                lib.set_num_threads(n)
+        i = i.astype(np.int64, copy=False)
+        i[~np.isfinite(d)] = self.n
+        return d, i
+
+
+class SklearnKDTreeIndex:
+    """sklearn.neighbors.KDTree (no bound support; always a full query)."""
+
+    name = "sklearn"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, leafsize: int = 40) -> None:
+        from sklearn.neighbors import KDTree
+
+        self.n = points.shape[0]
+        self._tree = KDTree(points, leaf_size=leafsize)
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        d, i = self._tree.query(x, k=k)
+        return (d[:, 0], i[:, 0].astype(np.int64)) if k == 1 else (d, i.astype(np.int64))
+
+
+class FaissIVFIndex:
+    """Approximate: FAISS inverted-file index (k-means cells, ``nprobe`` cells searched).
+
+    Not exact: its recall is measured in bench/search.py. Bounds are ignored.
+    """
+
+    name = "faiss-ivf"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, nprobe: int = 8, seed: int = 0) -> None:
+        import faiss
+
+        faiss.omp_set_num_threads(max(1, workers))
+        self.n, d = points.shape
+        nlist = max(1, min(int(4 * np.sqrt(self.n)), self.n // 39))
+        quantizer = faiss.IndexFlatL2(d)
+        self._index = faiss.IndexIVFFlat(quantizer, d, nlist)
+        rng = np.random.default_rng(seed)
+        train = points[rng.choice(self.n, size=min(self.n, 50 * nlist), replace=False)]
+        self._index.train(np.ascontiguousarray(train, dtype=np.float32))
+        self._index.add(np.ascontiguousarray(points, dtype=np.float32))
+        self._index.nprobe = int(nprobe)
+        self._points = points
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        _, i = self._index.search(np.ascontiguousarray(x, dtype=np.float32), k)
+        i = i.astype(np.int64)
+        i[i < 0] = self.n
+        # distances recomputed in double precision from the candidates found
+        d = np.sqrt(((x[:, None, :] - self._points[np.minimum(i, self.n - 1)]) ** 2).sum(axis=2))
+        d[i >= self.n] = np.inf
+        return (d[:, 0], i[:, 0]) if k == 1 else (d, i)
+
+
+class BruteForceIndex:
+    """Exhaustive search in blocks (reference for tests; O(N M))."""
+
+    name = "brute"
+
+    def __init__(self, points: np.ndarray, workers: int = 1, block: int = 2048) -> None:
+        self.n = points.shape[0]
+        self._p = np.asarray(points, dtype=np.float64)
+        self._p2 = (self._p**2).sum(axis=1)
+        self._block = block
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(x, dtype=np.float64)
+        kk = min(k, self.n)
+        D = np.empty((x.shape[0], kk))
+        I = np.empty((x.shape[0], kk), dtype=np.int64)
+        for s in range(0, x.shape[0], self._block):
+            xb = x[s:s + self._block]
+            d2 = (xb**2).sum(axis=1)[:, None] - 2.0 * xb @ self._p.T + self._p2[None, :]
+            part = np.argpartition(d2, kk - 1, axis=1)[:, :kk] if kk < self.n else np.tile(np.arange(self.n), (len(xb), 1))
+            pd = np.take_along_axis(d2, part, axis=1)
+            o = np.argsort(pd, axis=1, kind="stable")
+            I[s:s + self._block] = np.take_along_axis(part, o, axis=1)
+            # exact distances of the winners (the expanded form above loses digits)
+            diff = xb[:, None, :] - self._p[I[s:s + self._block]]
+            D[s:s + self._block] = np.sqrt((diff**2).sum(axis=2))
+        return (D[:, 0], I[:, 0]) if k == 1 else (D, I)
+
+
+BACKENDS: dict[str, type] = {
+    "ckdtree": CKDTreeIndex,
+    "pykdtree": PyKDTreeIndex,
+    "sklearn": SklearnKDTreeIndex,
+    "brute": BruteForceIndex,
+    "faiss-ivf": FaissIVFIndex,
+}
+
+#: Default backend, chosen from bench/search.py (docs/benchmarks.md): pykdtree built and
+#: queried 10-35 % faster than cKDTree at N = 1e3..1e6, M = 5e3..5e4, one thread each.
+DEFAULT_BACKEND = "pykdtree"
+
+
+class Rows(Protocol):
+    """A read-only (n, dim) table whose rows are made on demand: ``rows[a:b]`` and
+    ``rows[index_array]`` return float64 arrays (:class:`ddfenics.method.projection.RowView`), so
+    that an index can be built block by block without a full copy of the points."""
+
+    shape: tuple[int, int]
+
+    def __getitem__(self, rows: slice | np.ndarray) -> np.ndarray:
+        ...
+
+
+class PrincipalAxes:
+    """Rigid rotation of a point set onto its principal axes: x -> (x - mean) V^T.
+
+    Distances are unchanged, so the search stays exact; but data lying near a low-dimensional
+    subspace (elastic-like data in the 12-D whitened phase space lie near the 6-D subspace
+    sig = C eps) become axis-aligned, which the k-d tree's axis-parallel cells prune far better
+    (about 2x fewer work per query measured on DD states, bench/search.py). The mean and the
+    covariance are accumulated block by block: no centred copy of the data.
+    """
+
+    def __init__(self, points: np.ndarray | Rows, block: int = BLOCK_ROWS) -> None:
+        n, d = points.shape
+        total = np.zeros(d)
+        for s in range(0, n, block):
+            total += points[s:s + block].sum(axis=0)
+        self.mean = total / n
+        cov = np.zeros((d, d))
+        for s in range(0, n, block):
+            c = points[s:s + block] - self.mean
+            cov += c.T @ c
+        w, v = np.linalg.eigh(cov)
+        self._rot = np.ascontiguousarray(v[:, np.argsort(w)[::-1]])
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return (np.asarray(x, dtype=np.float64) - self.mean) @ self._rot
+
+
+class RotatedIndex:
+    """A neighbour index built in, and queried through, a distance-preserving rotation.
+
+    The rotated points are written block by block into one array that the tree then holds
+    (pykdtree and cKDTree keep a reference, not a copy): the only copy of the points."""
+
+    def __init__(self, points: np.ndarray | Rows, backend: str, workers: int, block: int = BLOCK_ROWS) -> None:
+        self.rotation = PrincipalAxes(points, block)
+        n, d = points.shape
+        rotated = np.empty((n, d))
+        for s in range(0, n, block):
+            rotated[s:s + block] = self.rotation(points[s:s + block])
+        self._index = BACKENDS[backend](rotated, workers=workers)
+        self.name = self._index.name
+        self.n = self._index.n
+
+    def query(self, x: np.ndarray, k: int = 1, bound: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+        return self._index.query(np.ascontiguousarray(self.rotation(x)), k=k, bound=bound)
+
+
+def build_index(points: npt.ArrayLike | Rows, backend: str = DEFAULT_BACKEND, workers: int = 1,
+                rotate: bool = True) -> NeighbourIndex:
+    """Build an exact neighbour index of ``points`` (N, dim) with the named backend,
+    by default on the principal axes of the points (:class:`PrincipalAxes`). ``points`` may
+    be a :class:`Rows` table, read block by block (with ``rotate``)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown search backend {backend!r}; available: {sorted(BACKENDS)}")
+    table = hasattr(points, "shape") and not isinstance(points, np.ndarray)   # a Rows table
+    p = points if table else np.asarray(points, dtype=np.float64)
+    if len(p.shape) != 2 or p.shape[0] == 0:
+        raise ValueError(f"cannot build a search index over an array of shape {tuple(p.shape)}: need (N>0, dim)")
+    if rotate and p.shape[0] > p.shape[1] and backend != "brute":
+        return RotatedIndex(p, backend, workers)
+    return BACKENDS[backend](np.ascontiguousarray(p[0:p.shape[0]] if table else p), workers=workers)
+
+
+def nearest(index: NeighbourIndex, x: np.ndarray, upper: np.ndarray | None = None, k: int = 1
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Exact k nearest neighbours of each row of ``x`` ((M,) arrays for k == 1, else (M, k)).
+
+    ``upper`` (optional, (M,)): an upper bound on each row's k-th nearest distance (e.g. the
+    distance to its previous assignment, for k = 1). Rows are bucketed by bound and each bucket
+    is queried with its largest bound; neighbours beyond a row's bound may come back missing
+    (distance inf, index ``index.n``). Rows whose nearest neighbour is missing (impossible for
+    a true bound, possible for round-off) are re-queried without a bound.
+    """
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if upper is None or index.name in ("sklearn", "brute", "faiss-ivf"):
+        return index.query(x, k=k)
+    m = x.shape[0]
+    d = np.empty((m, k)) if k > 1 else np.empty(m)
+    i = np.empty(d.shape, dtype=np.int64)
+    order = np.argsort(upper, kind="stable")
+    # a bucket per _BUCKET_ROWS rows at least: for few rows the calls cost more than the pruning saves
+    for chunk in np.array_split(order, max(1, min(_BOUND_BUCKETS, m // _BUCKET_ROWS))):
+        if chunk.size == 0:
+            continue
+        b = float(upper[chunk[-1]]) * (1.0 + 1e-9) + 1e-300
+        d[chunk], i[chunk] = index.query(x[chunk], k=k, bound=b)
+    miss = (i if k == 1 else i[:, 0]) >= index.n
+    if miss.any():
+        d[miss], i[miss] = index.query(x[miss], k=k)
+    return d, i
