@@ -1,0 +1,5 @@
+"""Moved to :mod:`ddfenics.solve.solver`; this path goes in the next release."""
+
+from ._moved import reexport
+
+reexport(__name__, globals())
