@@ -21,12 +21,12 @@ import time
 
 import numpy as np
 
-from ddfenics.admissible import Admissibility, AdmissibleProjection
-from ddfenics.dataset import MaterialDataSet
+from ddfenics.method.admissible import Admissibility, AdmissibleProjection
+from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager
 from ddfenics.materials.driver import isotropic_stress
-from ddfenics.metric import Metric
-from ddfenics.projection import DataProjection, Region
+from ddfenics.method.metric import Metric
+from ddfenics.method.projection import DataProjection, Region
 
 
 def history_data(n_points: int, steps: int = 100, seed: int = 0) -> MaterialDataSet:

@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 
 from ddfenics.cases.triaxial import monotonic_path
-from ddfenics.loading_path import LoadingPath
-from ddfenics.notation import axial_strain, volumetric_strain
-from ddfenics.runfolder import claim, exit_on_refusal
-from ddfenics.triaxial import curve_error
+from ddfenics.data.loading_path import LoadingPath
+from ddfenics.data.notation import axial_strain, volumetric_strain
+from ddfenics.output.runfolder import claim, exit_on_refusal
+from ddfenics.cases.triaxial_test import curve_error
 from micro_yade import YadeUnitCellOracle
 from micro_yade.campaign import default_executor
 

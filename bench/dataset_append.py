@@ -1,4 +1,4 @@
-"""Benchmark of appends to a material data set file (ddfenics.dataset.append_batch).
+"""Benchmark of appends to a material data set file (ddfenics.data.dataset.append_batch).
 
 For data sets of N = 1e3 and 1e6 points (strain, stress, free energy, dissipation), prints the
 wall time of a 10-point append (median and best of ``--repeat``), and the bytes the process
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-from ddfenics.dataset import MaterialDataSet, append_batch, load_dataset
+from ddfenics.data.dataset import MaterialDataSet, append_batch, load_dataset
 
 SIZES = (1_000, 1_000_000)
 BATCH = 10

@@ -57,12 +57,12 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from ddfenics.convex import history_interpolation
+from ddfenics.method.convex import history_interpolation
 from ddfenics.jit import compile_kernels
 from ddfenics.materials import DruckerPrager, isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE, NewtonConvergenceError
 from ddfenics.materials.ideal_data import global_strain_paths, strain_path_data
-from ddfenics.triaxial import rigid_body_pins
+from ddfenics.cases.triaxial_test import rigid_body_pins
 from meshes import BandSpec, create_box, create_cylinder
 from meshes.tags import BAND, BOTTOM, LATERAL, OUTSIDE, TOP
 

@@ -26,13 +26,13 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from ddfenics.bcs import Dirichlet, Pressure
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.metric import Metric
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
-from ddfenics.reference import LinearElasticFE
-from ddfenics.solver import ConvergenceWarning, DDSolver
+from ddfenics.fem.bcs import Dirichlet, Pressure
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.method.metric import Metric
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
+from ddfenics.solve.reference import LinearElasticFE
+from ddfenics.solve.solver import ConvergenceWarning, DDSolver
 from meshes import create_cylinder
 
 E, NU, H = 100.0, 0.3, 2.3

@@ -11,7 +11,7 @@ outside, 30° inside; consolidated at 100 kPa; 15 % axial strain in 15 steps), s
     to N points per region, every path starting at the consolidated state.
 
 with the plain (eq. 9-14) and the accelerated update (shift factor ``--shift``, default the
-solver's: 2 for history data, ddfenics.accelerated point 5), and nearest admissible data points
+solver's: 2 for history data, ddfenics.method.accelerated point 5), and nearest admissible data points
 (``--interpolation 0``) or interpolated admissible states of k points (``--interpolation k``,
 default 8; docs/history.md). Both on the same mesh and load steps, in one process; prints the
 wall times, their ratio and the DD errors against (a), and per step (``per_step``) the DD
@@ -45,7 +45,7 @@ convergence figures.
 
 ``--screening off`` searches every point at every iteration; ``on`` (the default, as
 ``DDProblem``'s) reuses the candidate lists that prove a point's k nearest admissible data
-points unchanged (:mod:`ddfenics.candidates`; interpolated states only). Both give the same
+points unchanged (:mod:`ddfenics.method.candidates`; interpolated states only). Both give the same
 iterates; ``on,off`` runs both in turn, for their time ratio in one run.
 """
 
@@ -61,17 +61,17 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from ddfenics.dataset import MaterialDataSet
+from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import global_strain_paths, strain_path_data
-from ddfenics.metric import Metric
-from ddfenics.convex import LocalConvex, history_interpolation
+from ddfenics.method.metric import Metric
+from ddfenics.method.convex import LocalConvex, history_interpolation
 from ddfenics.jit import compile_kernels
-from ddfenics.reference import relative_l2_displacement_error, relative_l2_point_error
+from ddfenics.solve.reference import relative_l2_displacement_error, relative_l2_point_error
 from ddfenics.cases.triaxial import TriaxialCase
-from ddfenics.solver import DDSolver, checked_moved_fraction
+from ddfenics.solve.solver import DDSolver, checked_moved_fraction
 from meshes import BandSpec, create_cylinder
 
 P0, H, EPS_A, STEPS = 100.0, 2.3, 0.15, 15

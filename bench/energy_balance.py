@@ -6,7 +6,7 @@ and compares, increment by increment, two energy balances:
 * the cell's own: dD = dW - dA - dK, with the external work W the cell accounts over every
   DEM step (eq. 23) and the kinetic energy K (the response's diagnostics);
 * eq. (16) as the admissible set evaluates it between two data states
-  (:meth:`ddfenics.admissible.Admissibility.balance_residual`): the work is the mid-point rule
+  (:meth:`ddfenics.method.admissible.Admissibility.balance_residual`): the work is the mid-point rule
   over the end states only, for transitions spanning ``m`` increments of a path.
 
 Prints, per kind of response (number of increments), the percentiles of |r / s| for the
@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ddfenics.admissible import Admissibility
-from ddfenics.response import ResponsePath
+from ddfenics.method.admissible import Admissibility
+from ddfenics.data.response import ResponsePath
 
 PERCENTILES = (50, 90, 100)
 

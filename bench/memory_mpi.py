@@ -30,8 +30,8 @@ import ddfenics
 import numpy as np
 from mpi4py import MPI
 from dd_iteration import METRIC, _problem
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.solver import DDSolver
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.solve.solver import DDSolver
 from meshes import create_cylinder
 N = int(sys.argv[1])
 msh, _, ft = create_cylinder(MPI.COMM_WORLD, h_xy=0.075, h_z=0.07)

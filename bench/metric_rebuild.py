@@ -1,6 +1,6 @@
 """Cost of rebuilding a DD problem with a new metric against a rebuild with the same metric.
 
-The metric C of eq. (8) is the stiffness of K (ddfenics.constraint). Trying several metrics
+The metric C of eq. (8) is the stiffness of K (ddfenics.fem.constraint). Trying several metrics
 (``metric_from_data`` with both methods, scaled guesses) means one DDProblem per metric. If C
 were compiled into the forms as literals, every new metric would be a new form to generate,
 compile and load (FFCx + the C compiler); with C a ``fem.Constant`` a new metric reuses the
@@ -23,11 +23,11 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from ddfenics.bcs import Dirichlet, Pressure
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.metric import Metric
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
+from ddfenics.fem.bcs import Dirichlet, Pressure
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.method.metric import Metric
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
 from meshes import COARSE, create_cylinder
 
 

@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-from ddfenics.metric import Metric
-from ddfenics.search import build_index, nearest
+from ddfenics.method.metric import Metric
+from ddfenics.method.search import build_index, nearest
 
 
 def _states(n: int, metric: Metric, rng: np.random.Generator, scale: float = 0.05) -> np.ndarray:
@@ -88,9 +88,9 @@ def dd_effect(N: int = 10**5) -> list[dict]:
     from mpi4py import MPI
 
     from dd_iteration import METRIC, _problem
-    from ddfenics.dataset import MaterialDataSet
-    from ddfenics.reference import LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
-    from ddfenics.solver import DDSolver
+    from ddfenics.data.dataset import MaterialDataSet
+    from ddfenics.solve.reference import LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
+    from ddfenics.solve.solver import DDSolver
     from meshes import create_cylinder
 
     msh, _, ft = create_cylinder(MPI.COMM_WORLD, h_xy=0.075, h_z=0.07)

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.loading_path import LoadingPath
 from micro_yade import YadeUnitCellOracle, run_job
 from micro_yade.campaign import default_executor, run_jobs
 from micro_yade.jobs import HOOK, yade_command, yade_environment, yade_executable
@@ -162,7 +162,7 @@ def bench_wrapper(workdir: Path, n: int, increments: int, repeat: int) -> dict:
     # the host-side work of run_job alone (spec, paths, validation), free of the machine's
     # drift that dominates the end-to-end difference of two multi-second runs
     from micro_yade.jobs import check_response, job_paths, read_job
-    from ddfenics.response import ResponsePath
+    from ddfenics.data.response import ResponsePath
     host = []
     for _ in range(20):
         t0 = time.perf_counter()

@@ -2,7 +2,7 @@
 
 Every variant solves the same problem with the same data as the plain scheme (eq. 9-14,
 random first assignment, seed 0) and is compared with the direct linear elastic FE solution
-(:class:`ddfenics.reference.LinearElasticFE`): relative L2 errors of the displacement and of
+(:class:`ddfenics.solve.reference.LinearElasticFE`): relative L2 errors of the displacement and of
 the stress at the material points, the global distance (eq. 7), iterations and solve time.
 
 Cases:
@@ -14,7 +14,7 @@ Cases:
 * ``box-anisotropic``: the same box, data from a transversely isotropic law (E_z = 2.5 E_x)
   with 2 % stress noise, N = 3000 and 30000; the plain scheme uses the isotropic metric
   (E = 100, nu = 0.3) as a user would guess it, the metric variants estimate C from the data
-  (:func:`ddfenics.metric.metric_from_data`); FE reference with the true law.
+  (:func:`ddfenics.method.metric.metric_from_data`); FE reference with the true law.
 * ``metric-choice``: that box and data (N = 3000, seed 0) with isotropic metrics of several
   moduli, the true law and both estimates, plain and accelerated updates.
 * ``cylinder``: the README triaxial on the coarse O-grid cylinder (2048 material points),
@@ -38,16 +38,16 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from ddfenics.bcs import Dirichlet, Traction
-from ddfenics.convex import LocalConvex, LocalConvexProjection
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.fem_utils import tagged_area
-from ddfenics.metric import Metric, metric_from_data, transversely_isotropic_stiffness
-from ddfenics.problem import DDProblem
-from ddfenics.projection import DataProjection, Region
-from ddfenics.reference import ErrorHistory, LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
-from ddfenics.solver import ConvergenceWarning, DDSolver
-from ddfenics.triaxial import TriaxialTest
+from ddfenics.fem.bcs import Dirichlet, Traction
+from ddfenics.method.convex import LocalConvex, LocalConvexProjection
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.fem.fem_utils import tagged_area
+from ddfenics.method.metric import Metric, metric_from_data, transversely_isotropic_stiffness
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import DataProjection, Region
+from ddfenics.solve.reference import ErrorHistory, LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
+from ddfenics.solve.solver import ConvergenceWarning, DDSolver
+from ddfenics.cases.triaxial_test import TriaxialTest
 from meshes import COARSE, create_box, create_cylinder
 
 E, NU, H = 100.0, 0.3, 2.3

@@ -6,7 +6,7 @@ Two halves that never import each other's interpreter:
   mixed strain/stress control, energies. It never imports dolfinx or ddfenics.
 * the host side (this package's other modules, Python >= 3.12) writes job specs, launches
   ``yade`` subprocesses with their remote servers disabled, validates the results with
-  :class:`ddfenics.response.ResponsePath` and runs campaigns on a local pool, any
+  :class:`ddfenics.data.response.ResponsePath` and runs campaigns on a local pool, any
   ``concurrent.futures.Executor`` or a Dask cluster (:mod:`.cluster`), with no file system
   shared with the workers. It never imports YADE. What the workers execute
   (:mod:`.runner`, :mod:`.lock`) imports neither ddfenics nor dolfinx.

@@ -28,7 +28,7 @@ with ``ok == False``; a lost scheduler raises :class:`~micro_yade.errors.Cluster
 
 :func:`append_to_dataset` is the only place where results meet a material data set, and it
 appends only the responses of jobs that succeeded and passed validation (atomically, through
-:func:`ddfenics.dataset.append_batch`); a campaign in which every job failed leaves the
+:func:`ddfenics.data.dataset.append_batch`); a campaign in which every job failed leaves the
 file untouched.
 """
 
@@ -47,8 +47,8 @@ from typing import Any
 
 import numpy as np
 
-from ddfenics.dataset import append_batch
-from ddfenics.progress import Tracker, clock
+from ddfenics.data.dataset import append_batch
+from ddfenics.output.progress import Tracker, clock
 
 from .errors import ClusterError, JobError
 from .jobs import JobResult, check_inputs, finished_result, job_paths, next_spec, read_job, unpack
@@ -165,7 +165,7 @@ def run_jobs(job_files: Sequence[str | os.PathLike], executor: Any = None,
 
     ``log`` gets one line per finished job, with the estimated time left (the mean wall time
     per job so far); at a terminal the campaign shows a live bar with it instead
-    (:mod:`ddfenics.progress`). ``log=None``: silent.
+    (:mod:`ddfenics.output.progress`). ``log=None``: silent.
 
     Raises SpecError/FormatError for a bad job file (before anything runs) and
     :class:`~micro_yade.errors.ClusterError` if the Dask scheduler is lost.

@@ -16,7 +16,7 @@ way a job has
 * retries for transient failures (timeout, killed, crash), and for divergence or an
   unclosed energy balance with half the time step;
 * the tail of YADE's stderr in every error;
-* validation of the response with :meth:`ddfenics.response.ResponsePath.load` (finite
+* validation of the response with :meth:`ddfenics.data.response.ResponsePath.load` (finite
   values, shapes, non-decreasing dissipation within the energy tolerance) plus the checks of
   :func:`check_response` (NaN or exploding kinetic energy = divergence; energy balance).
 
@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 
 from ddfenics.errors import FormatError, NonFiniteError
-from ddfenics.loading_path import LoadingPath
-from ddfenics.response import ResponsePath
+from ddfenics.data.loading_path import LoadingPath
+from ddfenics.data.response import ResponsePath
 
 from .cell.pathio import write_json
 from .cell.spec import EXIT_CODES, FORMAT, FORMAT_VERSION, SpecError, file_sha256, normalise_job

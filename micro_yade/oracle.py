@@ -1,4 +1,4 @@
-"""The YADE unit cell as a :class:`ddfenics.oracle.Oracle` (paper §4.2.5).
+"""The YADE unit cell as a :class:`ddfenics.materials.experiment.Oracle` (paper §4.2.5).
 
 :class:`YadeUnitCellOracle` prepares (consolidates) its cell once, saves it under
 ``workdir/cells/<cell key>/`` and reuses it from then on, also across instances and
@@ -22,8 +22,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ddfenics.loading_path import LoadingPath
-from ddfenics.response import ResponsePath
+from ddfenics.data.loading_path import LoadingPath
+from ddfenics.data.response import ResponsePath
 
 from .campaign import run_jobs
 from .cell.spec import STRESS_UNITS, SpecError, cell_key, normalise_cell, normalise_control
@@ -131,7 +131,7 @@ class YadeUnitCellOracle:
 
     def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath | JobError]:
         """Responses to ``paths`` (order preserved), after all jobs finished; a failed job
-        has its :class:`JobError` in its place (the :class:`ddfenics.oracle.Oracle` protocol:
+        has its :class:`JobError` in its place (the :class:`ddfenics.materials.experiment.Oracle` protocol:
         one failure costs one experiment). :meth:`run_all` raises instead."""
         return [r.response if r.ok else r.error for r in self.results(paths)]  # type: ignore[misc]
 

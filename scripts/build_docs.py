@@ -26,7 +26,9 @@ os.environ.setdefault("PDOC_ALLOW_EXEC", "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 PACKAGES = ("ddfenics", "meshes", "micro_yade")
-EXCLUDED = ("micro_yade.cell",)
+from ddfenics._moved import MOVED  # noqa: E402  (the old paths of moved modules: shims that warn)
+
+EXCLUDED = ("micro_yade.cell", *MOVED)
 
 
 def _expose(package) -> None:
@@ -67,7 +69,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "docs" / "api")
     args = ap.parse_args()
-    from ddfenics.runfolder import claim, exit_on_refusal
+    from ddfenics.output.runfolder import claim, exit_on_refusal
     with exit_on_refusal():          # a new or empty folder, or one it wrote before (docs/reliability.md)
         claim(args.out)
     problems = build(args.out)

@@ -11,7 +11,7 @@ import ddfenics as dd  # noqa: I001  (MPI before anything else)
 from mpi4py import MPI
 
 from ddfenics.errors import RunFolderError
-from ddfenics.runfolder import run_cli
+from ddfenics.output.runfolder import run_cli
 
 MESSAGE = "rank 1 failed on purpose"
 

@@ -17,7 +17,7 @@ import ufl
 from dolfinx import fem, mesh
 from mpi4py import MPI
 
-from ddfenics.fem_utils import tagged_area
+from ddfenics.fem.fem_utils import tagged_area
 
 comm = MPI.COMM_WORLD
 out = {}

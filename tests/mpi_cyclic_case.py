@@ -8,7 +8,7 @@ import numpy as np
 
 import test_cyclic as case
 from ddfenics.materials.ideal_data import strain_path_data
-from ddfenics.results_writer import ResultsWriter
+from ddfenics.output.results_writer import ResultsWriter
 
 V, ft, ct, paths, _, region = case._block()
 sets = [strain_path_data(case.MODELS[r], paths[region == r], np.zeros(6),

@@ -11,9 +11,9 @@ import ddfenics  # noqa: F401
 
 from support import two_region_case, vector_space
 
-from ddfenics.results_writer import ResultsWriter
-from ddfenics.problem import DDProblem
-from ddfenics.solver import DDSolver
+from ddfenics.output.results_writer import ResultsWriter
+from ddfenics.solve.problem import DDProblem
+from ddfenics.solve.solver import DDSolver
 
 msh, ft, ct, regions, bcs, loads = two_region_case(20000)
 pb = DDProblem(vector_space(msh), regions, bcs, loads, facet_tags=ft, cell_tags=ct)

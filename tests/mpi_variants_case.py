@@ -12,9 +12,9 @@ import numpy as np
 
 from support import two_region_case, vector_space
 
-from ddfenics.convex import LocalConvex
-from ddfenics.problem import DDProblem
-from ddfenics.solver import DDSolver
+from ddfenics.method.convex import LocalConvex
+from ddfenics.solve.problem import DDProblem
+from ddfenics.solve.solver import DDSolver
 
 msh, ft, ct, regions, bcs, loads = two_region_case(5000)
 out = {}

@@ -3,14 +3,14 @@ workflows' definitions."""
 
 from __future__ import annotations
 
-import ddfenics.fem_utils  # noqa: F401  (dolfinx_solver before dolfinx)
+import ddfenics.fem.fem_utils  # noqa: F401  (dolfinx_solver before dolfinx)
 import numpy as np
 from dolfinx import fem, mesh
 from mpi4py import MPI
 
-from ddfenics.bcs import Dirichlet, Pressure
-from ddfenics.metric import isotropic_stiffness
-from ddfenics.triaxial import rigid_body_pins
+from ddfenics.fem.bcs import Dirichlet, Pressure
+from ddfenics.method.metric import isotropic_stiffness
+from ddfenics.cases.triaxial_test import rigid_body_pins
 from meshes.tags import BOTTOM, LATERAL, TOP
 
 
@@ -93,10 +93,10 @@ def two_region_case(n_data: int, seed: int = 0):
     with random elastic data of their own stiffness, a platen switching from force to
     displacement control, a traction and a pressure. Returns (mesh, facet_tags, cell_tags,
     regions, dirichlet, loads)."""
-    from ddfenics.bcs import Platen, Traction
-    from ddfenics.dataset import MaterialDataSet
-    from ddfenics.metric import Metric
-    from ddfenics.projection import Region
+    from ddfenics.fem.bcs import Platen, Traction
+    from ddfenics.data.dataset import MaterialDataSet
+    from ddfenics.method.metric import Metric
+    from ddfenics.method.projection import Region
 
     msh, ft = tagged_box((4, 4, 8))
     tdim = msh.topology.dim

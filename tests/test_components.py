@@ -13,12 +13,12 @@ from matplotlib import image as mpimg
 from support import BOTTOM, LATERAL, TOP, tagged_box, triaxial_bcs, triaxial_exact, vector_space
 
 from ddfenics import plotting
-from ddfenics.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
-from ddfenics.boundary import BoundaryData
-from ddfenics.constraint import ConstraintSet
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.material_points import MaterialPoints
-from ddfenics.metric import Metric
+from ddfenics.fem.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
+from ddfenics.fem.boundary import BoundaryData
+from ddfenics.fem.constraint import ConstraintSet
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.fem.material_points import MaterialPoints
+from ddfenics.method.metric import Metric
 
 A, B, C_H = 1.0, 1.0, 2.3
 E, NU, P0 = 100.0, 0.3, 10.0

@@ -20,11 +20,11 @@ from mpi4py import MPI
 import ddfenics as dd
 from ddfenics.materials.fe import ConstitutiveFE, NewtonConvergenceError
 from ddfenics.materials.ideal_data import global_strain_paths, strain_path_data
-from ddfenics.admissible import AdmissibleProjection
+from ddfenics.method.admissible import AdmissibleProjection
 from ddfenics.materials import isotropic_stress
 from ddfenics.materials.j2 import J2Plasticity
-import ddfenics.solver as solver_module
-from ddfenics.solver import ConvergenceWarning
+import ddfenics.solve.solver as solver_module
+from ddfenics.solve.solver import ConvergenceWarning
 from meshes import create_box
 from meshes.tags import BOTTOM, TOP
 
@@ -217,7 +217,7 @@ def test_two_ranks_give_the_serial_answer(tmp_path):
     import sys
     from pathlib import Path
 
-    from ddfenics.results import DDResults
+    from ddfenics.output.results import DDResults
 
     here = Path(__file__).parent
     mpiexec = Path(sys.executable).parent / "mpiexec"
@@ -241,7 +241,7 @@ def _band_reversal():
     6 steps and reversed towards extension: step 8 reverses the loading in one plastic step,
     step 9 enters extension, where the sand reaches the cone's apex."""
     from ddfenics.materials import DruckerPrager
-    from ddfenics.triaxial import rigid_body_pins
+    from ddfenics.cases.triaxial_test import rigid_body_pins
     from meshes import BandSpec, create_cylinder
     from meshes.tags import BAND, LATERAL, OUTSIDE
 
@@ -309,8 +309,8 @@ def test_revisits_are_the_pairs_of_one_path_at_one_state():
     """admissible._revisits against all pairs by brute force: paths with closed elastic loops
     (revisits), stretches of constant D longer than REVISIT_RUN (the tree branch) and paths
     that cross one another's states (never pairs)."""
-    from ddfenics.admissible import REVISIT_RUN, _revisits
-    from ddfenics.states import StateKey
+    from ddfenics.method.admissible import REVISIT_RUN, _revisits
+    from ddfenics.method.states import StateKey
 
     rng = np.random.default_rng(5)
     rows = []

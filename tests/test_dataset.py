@@ -12,11 +12,11 @@ import psutil
 import numpy as np
 import pytest
 
-from ddfenics.dataset import (MaterialDataSet, append_batch, list_datasets, load_dataset, load_datasets,
+from ddfenics.data.dataset import (MaterialDataSet, append_batch, list_datasets, load_dataset, load_datasets,
                               save_datasets)
 from ddfenics.errors import FormatError
-from ddfenics.journal import journal_path
-from ddfenics.notation import SQRT2, from_mandel, to_mandel
+from ddfenics.data.journal import journal_path
+from ddfenics.data.notation import SQRT2, from_mandel, to_mandel
 
 
 def _ds(n=20, ncomp=6, history=False, seed=0):
@@ -153,7 +153,7 @@ def test_failed_append_leaves_file_intact(tmp_path):
 
 _WRITER = """
 import sys, numpy as np
-from ddfenics.dataset import append_batch, load_dataset
+from ddfenics.data.dataset import append_batch, load_dataset
 f, n = sys.argv[1], int(sys.argv[2])
 i = len(load_dataset(f, "d").provenance) - 1          # carry on where the killed writer stopped
 while True:
@@ -224,14 +224,14 @@ def test_killed_writer_leaves_a_whole_prefix_of_its_batches(tmp_path, n, kills):
 
 _CRASH_AT_COMMIT_POINT = """
 import os, sys, numpy as np
-import ddfenics.journal as J
+import ddfenics.data.journal as J
 real_unlink = J.Path.unlink
 def crash(self, *a, **k):          # the journal is about to go: the file is already rewritten in place
     if self.name.endswith(".journal"):
         os._exit(9)
     return real_unlink(self, *a, **k)
 J.Path.unlink = crash
-from ddfenics.dataset import append_batch
+from ddfenics.data.dataset import append_batch
 append_batch(sys.argv[1], "d", np.ones((700, 6)), np.ones((700, 6)), iteration=99)
 """
 
@@ -364,7 +364,7 @@ def test_nan_message_counts_rows_and_names_them():
 
 _TAGGED_WRITER = """
 import sys, numpy as np
-from ddfenics.dataset import append_batch
+from ddfenics.data.dataset import append_batch
 f, tag = sys.argv[1], int(sys.argv[2])
 for i in range(12):
     rng = np.random.default_rng(1000 * tag + i)

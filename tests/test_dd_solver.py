@@ -8,13 +8,13 @@ from dolfinx import mesh
 
 from support import BOTTOM, LATERAL, TOP, tagged_box, tagged_rectangle, triaxial_bcs, triaxial_exact, vector_space
 
-from ddfenics.bcs import Dirichlet, Pressure, Traction
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.metric import Metric, isotropic_stiffness
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
-from ddfenics.reference import LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
-from ddfenics.solver import ConvergenceWarning, DDSolver
+from ddfenics.fem.bcs import Dirichlet, Pressure, Traction
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.method.metric import Metric, isotropic_stiffness
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
+from ddfenics.solve.reference import LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
+from ddfenics.solve.solver import ConvergenceWarning, DDSolver
 
 E, NU, P0, H = 100.0, 0.3, 10.0, 2.3
 METRIC = Metric.isotropic(E, NU)
@@ -305,7 +305,7 @@ def test_cylinder_triaxial_with_platen_is_exact():
     from mpi4py import MPI
 
     from meshes import COARSE, create_cylinder
-    from ddfenics.triaxial import TriaxialTest
+    from ddfenics.cases.triaxial_test import TriaxialTest
 
     msh, _, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z)
     area = msh.comm.allreduce(fem.assemble_scalar(fem.form(1.0 * ufl.Measure("ds", msh, subdomain_data=ft)(2))))
@@ -333,7 +333,7 @@ def test_linear_elastic_reference_with_platen_matches_the_analytic_triaxial_stat
     """The FE reference itself: isotropic stage with a force-controlled platen, then axial
     displacement from where it stopped; homogeneous exact answer at every step."""
     msh, ft = tagged_box((3, 3, 5), (1.0, 1.0, H))
-    from ddfenics.triaxial import TriaxialTest
+    from ddfenics.cases.triaxial_test import TriaxialTest
 
     test = TriaxialTest(H, 1.0, P0, n_isotropic=2, n_axial=3)
     bcs, loads = test.conditions()

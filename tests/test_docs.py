@@ -33,11 +33,11 @@ def test_api_reference_builds_without_warnings(tmp_path):
     p = subprocess.run([sys.executable, str(ROOT / "scripts" / "build_docs.py"), "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert p.returncode == 0 and not p.stderr.strip(), p.stderr[-3000:]
-    for page in ("index.html", "ddfenics.html", "ddfenics/tagging.html", "ddfenics/tables.html",
-                 "ddfenics/solver.html", "meshes/cylinder.html", "micro_yade/jobs.html"):
+    for page in ("index.html", "ddfenics.html", "ddfenics/fem/tagging.html", "ddfenics/data/tables.html",
+                 "ddfenics/solve/solver.html", "meshes/cylinder.html", "micro_yade/jobs.html"):
         assert (tmp_path / page).stat().st_size > 1000, page
     assert not (tmp_path / "micro_yade" / "cell").exists()
     top = (tmp_path / "ddfenics.html").read_text()
     for name in ("tag_facets", "LinearElasticFE", "metric_from_data", "MaterialDataSet"):
         assert f'id="{name}"' in top, name
-    assert "values_from" in (tmp_path / "ddfenics/material_points.html").read_text()
+    assert "values_from" in (tmp_path / "ddfenics/fem/material_points.html").read_text()

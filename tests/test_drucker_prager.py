@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.loading_path import LoadingPath
 from ddfenics.materials import (DriverConvergenceError, DruckerPrager, DruckerPragerOracle, drive,
                                 isotropic_stress)
 from ddfenics.materials.drucker_prager import APEX, CONE, ELASTIC, IDENTITY
-from ddfenics.notation import deviatoric_strain, deviatoric_stress, pressure, volumetric_strain
-from ddfenics.oracle import LinearElasticOracle, Oracle
-from ddfenics.response import ResponsePath
+from ddfenics.data.notation import deviatoric_strain, deviatoric_stress, pressure, volumetric_strain
+from ddfenics.materials.experiment import LinearElasticOracle, Oracle
+from ddfenics.data.response import ResponsePath
 
 P0 = 100.0
 SIG0 = isotropic_stress(P0)

@@ -1,4 +1,4 @@
-"""Element-average errors against a reference (ddfenics.reference.element_error_norms).
+"""Element-average errors against a reference (ddfenics.solve.reference.element_error_norms).
 
 The element error is the point error without what varies inside the elements: the average over
 an element's quadrature points is the L2 projection onto piecewise constants, so the squared
@@ -10,9 +10,9 @@ import pytest
 
 from support import tagged_box, vector_space
 
-from ddfenics.bcs import Dirichlet
-from ddfenics.metric import isotropic_stiffness
-from ddfenics.reference import (LinearElasticFE, element_error_norms, point_error_norms, relative_l2_element_error,
+from ddfenics.fem.bcs import Dirichlet
+from ddfenics.method.metric import isotropic_stiffness
+from ddfenics.solve.reference import (LinearElasticFE, element_error_norms, point_error_norms, relative_l2_element_error,
                                 relative_l2_point_error)
 
 

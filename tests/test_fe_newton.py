@@ -19,17 +19,17 @@ from mpi4py import MPI
 
 from support import BOTTOM, LATERAL, TOP, tagged_box, triaxial_bcs, vector_space, workflow_module
 
-from ddfenics.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.loading_path import LoadingPath
+from ddfenics.fem.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.data.loading_path import LoadingPath
 from ddfenics.materials import DruckerPrager, drive, isotropic_stress
 from ddfenics.materials.drucker_prager import CONE, ELASTIC
 from ddfenics.materials.fe import ConstitutiveFE, NewtonConvergenceError
-from ddfenics.metric import Metric
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
-from ddfenics.reference import LinearElasticFE
-from ddfenics.triaxial import TriaxialTest
+from ddfenics.method.metric import Metric
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
+from ddfenics.solve.reference import LinearElasticFE
+from ddfenics.cases.triaxial_test import TriaxialTest
 
 P0 = 100.0                                    # kPa, isotropic consolidation
 SIG0 = isotropic_stress(P0)
@@ -229,7 +229,7 @@ def test_user_errors_are_clear():
 def test_localisation_ratio_of_known_fields():
     """eps_S = sqrt(2/3)|dev eps|: simple shear gamma gives gamma/sqrt(3), an isotropic strain
     nothing; the ratio is of weighted means over the band and the outside."""
-    from ddfenics.triaxial import localisation_ratio
+    from ddfenics.cases.triaxial_test import localisation_ratio
 
     g = 0.3
     shear = np.array([0, 0, 0, 0, np.sqrt(2) * g / 2, 0])            # eps_xz = gamma/2, Mandel
@@ -255,7 +255,7 @@ def test_softening_band_localises_in_the_direct_fe_solution():
     every outside point plastic, every band point past alpha_r, min 0.31). Energy balance and
     the second law hold."""
     from meshes import COARSE, BAND, OUTSIDE, BandSpec, create_cylinder
-    from ddfenics.triaxial import localisation_ratio
+    from ddfenics.cases.triaxial_test import localisation_ratio
 
     materials = workflow_module("inelastic_cylinder").MATERIALS["localise"]
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BLOCKED = ("dolfinx", "ufl", "basix", "petsc4py", "dolfinx_solver")
 FILE_LAYER = ("ddfenics", "ddfenics.sampling", "ddfenics.sampling.analysis", "ddfenics.sampling.coverage",
               "ddfenics.sampling.orchestrator", "ddfenics.sampling.clustering", "ddfenics.sampling.expansion",
-              "ddfenics.sampling.experiments", "ddfenics.dataset", "ddfenics.tables", "ddfenics.results")
+              "ddfenics.sampling.experiments", "ddfenics.data.dataset", "ddfenics.data.tables", "ddfenics.output.results")
 
 _BLOCKER = """
 import importlib.abc, sys
@@ -40,7 +40,7 @@ def _run_blocked(code: str) -> subprocess.CompletedProcess:
 
 def test_the_blocker_blocks():
     """The check can fail: a module that needs dolfinx does not import under the blocker."""
-    p = _run_blocked("import ddfenics.results_writer")
+    p = _run_blocked("import ddfenics.output.results_writer")
     assert p.returncode != 0 and "blocked for the test: dolfinx" in p.stderr
 
 
@@ -64,7 +64,7 @@ def test_results_reader_reads_without_dolfinx(tmp_path):
         f.attrs["format"] = "something-else"
     p = _run_blocked(f"""
         from ddfenics.errors import FormatError
-        from ddfenics.results import DDResults
+        from ddfenics.output.results import DDResults
         try:
             DDResults({str(path)!r})
         except FormatError as exc:

@@ -5,22 +5,22 @@ import pytest
 
 from support import BOTTOM, LATERAL, TOP, tagged_box, vector_space
 
-from ddfenics.admissible import Admissibility, AdmissibleProjection
-from ddfenics.bcs import Dirichlet, Pressure
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.loading_path import LoadingPath
+from ddfenics.method.admissible import Admissibility, AdmissibleProjection
+from ddfenics.fem.bcs import Dirichlet, Pressure
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.data.loading_path import LoadingPath
 from ddfenics.materials import DruckerPrager, DruckerPragerOracle
 from ddfenics.materials.driver import isotropic_stress
-from ddfenics.metric import Metric
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
-from ddfenics.response import ResponsePath
-from ddfenics.results import DDResults
-from ddfenics.run import run_dd
+from ddfenics.method.metric import Metric
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
+from ddfenics.data.response import ResponsePath
+from ddfenics.output.results import DDResults
+from ddfenics.solve.run import run_dd
 from ddfenics.sampling.expansion import expand
 from ddfenics.sampling.experiments import control_mask
-from ddfenics.solver import DDSolver
-from ddfenics.triaxial import rigid_body_pins
+from ddfenics.solve.solver import DDSolver
+from ddfenics.cases.triaxial_test import rigid_body_pins
 
 P0, H = 100.0, 2.3
 MODEL = DruckerPrager()
@@ -263,7 +263,7 @@ def test_a_new_path_is_added_whole_and_followed_from_the_consolidated_state():
 
 
 def test_expansion_and_search_agree_on_the_same_state():
-    """Suspect (c): one definition of "the same material state" (ddfenics.states). A state
+    """Suspect (c): one definition of "the same material state" (ddfenics.method.states). A state
     equal to the consolidated one up to round-off in its dissipation is a duplicate for the
     expansion exactly when the search groups it with data point 0."""
     ds = _data()
@@ -280,7 +280,7 @@ def test_expansion_and_search_agree_on_the_same_state():
 
 
 def test_history_interpolation_is_the_meaning_of_interpolation_k():
-    from ddfenics.convex import HISTORY_TOLERANCE, LocalConvex, history_interpolation
+    from ddfenics.method.convex import HISTORY_TOLERANCE, LocalConvex, history_interpolation
 
     assert history_interpolation(0) is None
     assert history_interpolation(8) == LocalConvex(8, tolerance=HISTORY_TOLERANCE)
@@ -289,8 +289,8 @@ def test_history_interpolation_is_the_meaning_of_interpolation_k():
 
 
 def test_shifted_candidates_are_validated_and_for_history_data_only():
-    from ddfenics.convex import LocalConvex, LocalConvexProjection, history_interpolation
-    from ddfenics.projection import Region
+    from ddfenics.method.convex import LocalConvex, LocalConvexProjection, history_interpolation
+    from ddfenics.method.projection import Region
 
     assert history_interpolation(8, shifted_candidates=0.5).shifted_candidates == 0.5
     with pytest.raises(ValueError, match="k >= 2"):
@@ -308,7 +308,7 @@ def test_shifted_candidates_are_validated_and_for_history_data_only():
 def test_shifted_candidates_are_refused_with_the_accelerated_update():
     """The accelerated update already searches from the shifted point: shifting the hull's
     candidates again is refused with a named error; the plain update takes them."""
-    from ddfenics.convex import history_interpolation
+    from ddfenics.method.convex import history_interpolation
 
     pb = _triaxial_problem(_data(), np.arange(1, 4) * 1e-3, True,
                            local_convex=history_interpolation(4, shifted_candidates=0.5))
@@ -318,10 +318,10 @@ def test_shifted_candidates_are_refused_with_the_accelerated_update():
 
 
 def test_shift_factor_defaults_and_bounds():
-    """The accelerated update's shift factor (ddfenics.accelerated, point 5): 2 for history
+    """The accelerated update's shift factor (ddfenics.method.accelerated, point 5): 2 for history
     data, 1/2 without; a shift with the plain update, or outside (0, 2 sqrt 2) where some mode
     of the iteration diverges, is refused with a named error."""
-    from ddfenics.accelerated import HISTORY_SHIFT, SHIFT
+    from ddfenics.method.accelerated import HISTORY_SHIFT, SHIFT
 
     pb = _triaxial_problem(_data(), np.arange(1, 4) * 1e-3, True)
     assert DDSolver(pb, update="accelerated").shift == HISTORY_SHIFT == 2.0

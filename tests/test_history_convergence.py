@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from ddfenics.admissible import Admissibility
-from ddfenics.convex import history_interpolation
-from ddfenics.dataset import MaterialDataSet
+from ddfenics.method.admissible import Admissibility
+from ddfenics.method.convex import history_interpolation
+from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager, isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
-from ddfenics.metric import Metric
-from ddfenics.reference import relative_l2_point_error
+from ddfenics.method.metric import Metric
+from ddfenics.solve.reference import relative_l2_point_error
 from ddfenics.cases.triaxial import TriaxialCase
-from ddfenics.solver import DDSolver
+from ddfenics.solve.solver import DDSolver
 from meshes import BandSpec, create_cylinder
 
 P0, H, STEPS, EPS_A = 100.0, 2.3, 3, 0.03
@@ -72,7 +72,7 @@ def test_history_dd_error_falls_as_the_data_grow(case):
 
 
 def test_history_shift_converges_faster_and_closer(case):
-    """The accelerated update's shift factor for history data (ddfenics.accelerated, point 5):
+    """The accelerated update's shift factor for history data (ddfenics.method.accelerated, point 5):
     with every point's own path in the data, a = 2 (the default with history) needs at most
     0.6x the iterations of a = 1/2 and ends no farther from FE (measured 23 against 59
     iterations, largest error 0.0014 against 0.0052)."""
@@ -90,7 +90,7 @@ def test_plain_update_error_falls_as_the_data_grow_with_shifted_candidates(case)
     candidates (``shifted_candidates=HISTORY_SHIFT``, the accelerated update's search point
     for history data) it falls strictly with the data and ends below 3.5 % (measured 0.150,
     0.042, 0.0256; with a = 1/2: 0.150, 0.042, 0.0275)."""
-    from ddfenics.accelerated import HISTORY_SHIFT
+    from ddfenics.method.accelerated import HISTORY_SHIFT
 
     n_points = int((case[3] == 0).sum()), int((case[3] == 1).sum())
     sizes = [2 * (STEPS + 1), 20 * (STEPS + 1), max(n_points) * (STEPS + 1)]
@@ -125,7 +125,7 @@ def _problems_with_and_without_screening(case):
 
 def test_candidate_lists_give_the_searched_states(case):
     """Reusing the candidate lists between iterations (``search_screening``, the default;
-    ddfenics.candidates) gives the states of searching every point every time: the same
+    ddfenics.method.candidates) gives the states of searching every point every time: the same
     projection of queries that converge on the FE states of the first step, then jump to those
     of the last step, then come back; most searches of the converging queries are proven, few
     of the jumped ones."""

@@ -29,10 +29,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.loading_path import LoadingPath
 from ddfenics.materials import J2Plasticity, J2PlasticityState, drive, isotropic_stress
 from ddfenics.materials.j2 import ELASTIC, PLASTIC
-from ddfenics.notation import deviatoric_strain, volumetric_strain
+from ddfenics.data.notation import deviatoric_strain, volumetric_strain
 
 E, NU, SY = 2.0e5, 0.3, 200.0                                   # MPa
 #: H_iso = H_kin = E/8: H = E/4, E/(E + H) = 0.8 (the energy path's yield points are rows)
@@ -430,7 +430,7 @@ def test_constitutive_fe_uniaxial_strain_load_unload():
     from dolfinx import fem
     from mpi4py import MPI
 
-    from ddfenics.bcs import Dirichlet
+    from ddfenics.fem.bcs import Dirichlet
     from ddfenics.materials.fe import ConstitutiveFE
     from meshes import create_box
     from meshes.tags import BOTTOM, LATERAL, TOP
@@ -468,7 +468,7 @@ def test_model_oracle_runs_any_model_and_records_it():
     round-off), with the model's parameters recorded; the sampling loop takes it as an oracle
     (RegionSampling), and a non-model is refused naming what is missing."""
     import ddfenics as dd
-    from ddfenics.loading_path import LoadingPath
+    from ddfenics.data.loading_path import LoadingPath
     from ddfenics.materials.ideal_data import strain_path_data
     from ddfenics.sampling.orchestrator import RegionSampling, oracle_record
 

@@ -1,4 +1,4 @@
-"""History data from measured strain-stress paths (ddfenics.lab_data) against the J2 model,
+"""History data from measured strain-stress paths (ddfenics.data.lab_data) against the J2 model,
 whose free energy and dissipation are known exactly (ddfenics.materials.j2)."""
 
 import numpy as np

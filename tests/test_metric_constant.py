@@ -10,9 +10,9 @@ from mpi4py import MPI
 
 from support import tagged_rectangle, two_region_case, vector_space
 
-from ddfenics.constraint import stiffness_form
-from ddfenics.fem_utils import mandel_strain
-from ddfenics.metric import Metric, isotropic_stiffness, transversely_isotropic_stiffness
+from ddfenics.fem.constraint import stiffness_form
+from ddfenics.fem.fem_utils import mandel_strain
+from ddfenics.method.metric import Metric, isotropic_stiffness, transversely_isotropic_stiffness
 
 
 def _dense(form) -> np.ndarray:

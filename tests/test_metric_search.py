@@ -5,8 +5,8 @@ import warnings
 import numpy as np
 import pytest
 
-from ddfenics.metric import Metric, isotropic_stiffness, transversely_isotropic_stiffness
-from ddfenics.search import BACKENDS, LARGE_K, build_index, nearest
+from ddfenics.method.metric import Metric, isotropic_stiffness, transversely_isotropic_stiffness
+from ddfenics.method.search import BACKENDS, LARGE_K, build_index, nearest
 
 
 def test_isotropic_stiffness_uniaxial_stress():
@@ -129,7 +129,7 @@ def test_nearly_singular_metric_is_refused_or_warned():
     computed to about 1e-3 relative: 9.99e-12 on some machines)."""
     import re
 
-    from ddfenics.metric import MetricWarning
+    from ddfenics.method.metric import MetricWarning
     Q = np.linalg.qr(np.random.default_rng(0).normal(size=(6, 6)))[0]
     spectrum = lambda r: Q @ np.diag([100.0, 100.0, 50.0, 80.0, 60.0, 100.0 * r]) @ Q.T  # noqa: E731
     number = r"([0-9.]+(?:e[-+]?[0-9]+)?)"

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddfenics.loading_path import LoadingPath
-from ddfenics.notation import SQRT2
+from ddfenics.data.loading_path import LoadingPath
+from ddfenics.data.notation import SQRT2
 from micro_yade import JobError, YadeUnitCellOracle
 from yade_support import SPHERE_CELL, TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 

@@ -15,7 +15,7 @@ import numpy as np
 import psutil
 import pytest
 
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.loading_path import LoadingPath
 from micro_yade import YadeUnitCellOracle
 from micro_yade.cluster import cli_cluster, connect
 from micro_yade.errors import ClusterError

@@ -8,7 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.loading_path import LoadingPath
 from micro_yade import CampaignError, JobError, YadeUnitCellOracle, run_jobs
 from yade_support import SPHERE_CELL, TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 

@@ -18,8 +18,8 @@ import numpy as np
 import psutil
 import pytest
 
-from ddfenics.dataset import MaterialDataSet, load_dataset
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.dataset import MaterialDataSet, load_dataset
+from ddfenics.data.loading_path import LoadingPath
 from micro_yade import DivergenceError, YadeUnitCellOracle, append_to_dataset, run_job
 from yade_support import SPHERE_CELL, TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.loading_path import LoadingPath
 from micro_yade import JobError, YadeUnitCellOracle
 from yade_support import TRIAXIAL_MASK, YADE_MARKS, prepared_oracle
 

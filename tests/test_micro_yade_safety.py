@@ -18,7 +18,7 @@ import numpy as np
 import psutil
 import pytest
 
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.loading_path import LoadingPath
 from micro_yade import run_job, run_jobs
 from micro_yade.cell.spec import file_sha256
 from micro_yade.jobs import write_job

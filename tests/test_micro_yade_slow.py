@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.loading_path import LoadingPath
 from micro_yade import JobError, YadeUnitCellOracle
 
 pytestmark = [pytest.mark.yade, pytest.mark.slow,

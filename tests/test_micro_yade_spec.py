@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ddfenics.errors import FormatError
-from ddfenics.loading_path import LoadingPath
-from ddfenics.oracle import Oracle
-from ddfenics.response import ResponsePath
+from ddfenics.data.loading_path import LoadingPath
+from ddfenics.materials.experiment import Oracle
+from ddfenics.data.response import ResponsePath
 from micro_yade import DivergenceError, JobError, SpecError, YadeUnitCellOracle, write_job
 from micro_yade.cell import pathio
 from micro_yade.cell.control import SegmentTargets

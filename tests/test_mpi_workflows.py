@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from ddfenics.comparison import results_differences, run_differences, summary_differences
-from ddfenics.results import DDResults
-from ddfenics.runfolder import differences
+from ddfenics.output.results import DDResults
+from ddfenics.output.runfolder import differences
 
 ROOT = Path(__file__).resolve().parents[1]
 MPIEXEC = Path(sys.executable).parent / "mpiexec"

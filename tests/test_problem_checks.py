@@ -11,12 +11,12 @@ import pytest
 
 from support import BOTTOM, TOP, tagged_box, tagged_rectangle, triaxial_bcs, vector_space
 
-from ddfenics.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
-from ddfenics.dataset import MaterialDataSet
+from ddfenics.fem.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
+from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.errors import SingularProblemError
-from ddfenics.metric import Metric
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
+from ddfenics.method.metric import Metric
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
 
 HERE = Path(__file__).parent
 METRIC = Metric.isotropic(100.0, 0.3)
@@ -91,12 +91,12 @@ _MPI_CASE = """
 import sys, ddfenics, numpy as np
 from mpi4py import MPI
 from support import BOTTOM, tagged_box, vector_space
-from ddfenics.bcs import Dirichlet
-from ddfenics.dataset import MaterialDataSet
+from ddfenics.fem.bcs import Dirichlet
+from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.errors import SingularProblemError
-from ddfenics.metric import Metric
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
+from ddfenics.method.metric import Metric
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
 m = Metric.isotropic(100.0, 0.3)
 reg = Region(MaterialDataSet(np.zeros((2, 6)), np.zeros((2, 6))), m)
 msh, ft = tagged_box((2, 2, 4))

@@ -12,12 +12,12 @@ from pathlib import Path
 import pytest
 
 from ddfenics import progress
-from ddfenics.progress import Tracker, clock
+from ddfenics.output.progress import Tracker, clock
 
 #: a campaign of 3 jobs inside a loop of 2 iterations, as the sampling loop runs one
 SCRIPT = """
 import time
-from ddfenics.progress import Tracker
+from ddfenics.output.progress import Tracker
 with Tracker("sampling iterations", 2) as outer:
     for k in range(2):
         outer.line(f"iteration {k}")

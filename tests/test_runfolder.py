@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from ddfenics.atomic import write_json
+from ddfenics.data.atomic import write_json
 from ddfenics.errors import RunFolderError
-from ddfenics.runfolder import LOCK, MARKER, OPTIONS_FILE, check_options, claim, differences, options_of
+from ddfenics.output.runfolder import LOCK, MARKER, OPTIONS_FILE, check_options, claim, differences, options_of
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -116,7 +116,7 @@ _MPI_FRESH = """
 import sys, ddfenics
 from mpi4py import MPI
 from ddfenics.errors import RunFolderError
-from ddfenics.run import prepare_output
+from ddfenics.solve.run import prepare_output
 try:
     prepare_output(sys.argv[1], True)
 except RunFolderError as exc:
@@ -191,7 +191,7 @@ def test_write_json_is_atomic(tmp_path, monkeypatch):
 
 _HOLDER = """
 import sys, time
-from ddfenics.runfolder import claim
+from ddfenics.output.runfolder import claim
 claim(sys.argv[1])
 print("claimed", flush=True)
 time.sleep(60)

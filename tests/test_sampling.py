@@ -9,16 +9,16 @@ from sklearn.cluster import DBSCAN
 
 from support import tagged_box, vector_space
 
-from ddfenics.dataset import MaterialDataSet, load_datasets
+from ddfenics.data.dataset import MaterialDataSet, load_datasets
 from ddfenics.errors import RunFolderError
-from ddfenics.metric import Metric
-from ddfenics.oracle import LinearElasticOracle
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
-from ddfenics.reference import ErrorHistory, LinearElasticFE
-from ddfenics.response import ResponsePath
-from ddfenics.results import DDResults
-from ddfenics.run import run_dd
+from ddfenics.method.metric import Metric
+from ddfenics.materials.experiment import LinearElasticOracle
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
+from ddfenics.solve.reference import ErrorHistory, LinearElasticFE
+from ddfenics.data.response import ResponsePath
+from ddfenics.output.results import DDResults
+from ddfenics.solve.run import run_dd
 from ddfenics.sampling.analysis import Analysis
 from ddfenics.sampling.clustering import Clustering, path_distance_matrix
 from ddfenics.sampling.coverage import Coverage
@@ -26,7 +26,7 @@ from ddfenics.sampling.experiments import (ControlRule, control_mask, parse_cont
                                              state_path)
 from ddfenics.sampling.expansion import expand
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.triaxial import TriaxialTest
+from ddfenics.cases.triaxial_test import TriaxialTest
 
 E, NU, P0, H = 100.0, 0.3, 10.0, 2.3
 METRIC = Metric.isotropic(E, NU)
@@ -297,7 +297,7 @@ def test_resume_with_another_oracle_of_the_same_name_is_refused(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         _loop(w, crash_at=0).run()
     recorded = json.loads((w / "run_options.json").read_text())["options"]["regions"]["m"]["oracle"]
-    assert recorded == {"class": "ddfenics.oracle.LinearElasticOracle", "name": "linear_elastic",
+    assert recorded == {"class": "ddfenics.materials.experiment.LinearElasticOracle", "name": "linear_elastic",
                         "parameters": {"E": 100.0, "nu": 0.3, "gdim": 3}}
     rec = {"iteration": 0, "database_size": 50, "global_distance": 1.0, "stop": "finished (test)"}
     (w / "iterations" / "000" / "record.json").write_text(json.dumps(rec))

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from support import tagged_box, triaxial_bcs, triaxial_exact, vector_space
 
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.metric import Metric
-from ddfenics.problem import DDProblem
-from ddfenics.projection import DataProjection, Region
-from ddfenics.solver import DDSolver
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.method.metric import Metric
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import DataProjection, Region
+from ddfenics.solve.solver import DDSolver
 
 E, NU, H, P0 = 100.0, 0.3, 2.0, 10.0
 METRIC = Metric.isotropic(E, NU)
@@ -125,11 +125,11 @@ def test_projection_holds_one_copy_of_the_data():
 
 
 def test_candidate_lists_prove_the_k_nearest_admissible_points():
-    """CandidateLists (the interpolated history search, ddfenics.candidates): a list kept from
+    """CandidateLists (the interpolated history search, ddfenics.method.candidates): a list kept from
     the m nearest data points of q answers a moved query z only when the triangle inequality
     proves it, and then gives exactly the k nearest admissible points of z (brute force), in
     distance order; a query moved far is not proven."""
-    from ddfenics.candidates import CandidateLists
+    from ddfenics.method.candidates import CandidateLists
 
     rng = np.random.default_rng(3)
     n_data, n, dim, k, m = 3000, 400, 12, 8, 32
@@ -165,13 +165,13 @@ def test_candidate_lists_prove_the_k_nearest_admissible_points():
 
 
 def test_hull_candidates_and_heaviest_weights_against_their_definition():
-    """The compiled bookkeeping of the combination search (ddfenics.admissible): each state
+    """The compiled bookkeeping of the combination search (ddfenics.method.admissible): each state
     (group) enters the candidates once, in its first valid column; the start is the iterate's
     weights on its surviving columns, renormalised, or all on column 0 where none survives; the
     heaviest ``width`` candidates come in decreasing weight (ties: the earlier column), their
     weights renormalised and combined. Checked against a direct numpy statement of the rules
     on random rows with many repeated states and ties."""
-    from ddfenics.admissible import _first_admissible, _heaviest, _hull_candidates
+    from ddfenics.method.admissible import _first_admissible, _heaviest, _hull_candidates
 
     rng = np.random.default_rng(5)
     n, a, b, k, n_data = 300, 3, 3, 4, 40

@@ -39,7 +39,7 @@ def test_import_is_cheap_and_loads_mpi_first():
 def test_a_dolfinx_name_first_still_lets_h5py_load(name, tmp_path):
     """Asking first for a name that loads dolfinx (before any module that loads h5py) must not
     break h5py: the dolfinx wheel brings its own HDF5, and h5py fails with "Not a datatype"
-    when it loads after it (``ddfenics.fem_utils`` loads h5py first)."""
+    when it loads after it (``ddfenics.fem.fem_utils`` loads h5py first)."""
     code = (f"import ddfenics as dd; dd.{name}; import h5py; h5py.File({str(tmp_path / 'f.h5')!r}, 'w').close(); "
             "print('ok')")
     p = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, timeout=120)

@@ -1,4 +1,4 @@
-"""Material data tables (ddfenics.tables): CSV, NPY, NPZ; positional and named layouts;
+"""Material data tables (ddfenics.data.tables): CSV, NPY, NPZ; positional and named layouts;
 Mandel, Voigt and tensor shear; clear errors for malformed tables."""
 
 import numpy as np
@@ -6,7 +6,7 @@ import pytest
 
 from ddfenics import MaterialDataSet
 from ddfenics.errors import FormatError
-from ddfenics.tables import column_names
+from ddfenics.data.tables import column_names
 
 SQ2 = np.sqrt(2.0)
 HEAD2 = "eps_xx,eps_yy,eps_xy,sig_xx,sig_yy,sig_xy\n"

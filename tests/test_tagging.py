@@ -14,7 +14,7 @@ from mpi4py import MPI
 from support import BOTTOM, LATERAL, TOP, tagged_box, vector_space
 
 import ddfenics as dd
-from ddfenics.fem_utils import tagged_area
+from ddfenics.fem.fem_utils import tagged_area
 
 HERE = Path(__file__).parent
 MPIEXEC = Path(sys.executable).parent / "mpiexec"

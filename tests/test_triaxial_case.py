@@ -14,11 +14,11 @@ from mpi4py import MPI
 from support import triaxial_exact
 
 from ddfenics.cases.triaxial import REGION_TAGS, TriaxialCase, dataset_from_responses, monotonic_path, union
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.metric import Metric
-from ddfenics.reference import LinearElasticFE
-from ddfenics.response import ResponsePath
-from ddfenics.results import DDResults
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.method.metric import Metric
+from ddfenics.solve.reference import LinearElasticFE
+from ddfenics.data.response import ResponsePath
+from ddfenics.output.results import DDResults
 from meshes import create_box
 
 E, NU, P0, EPS_A, H, N_STEPS = 100.0, 0.3, 10.0, 0.02, 2.3, 4

@@ -18,16 +18,16 @@ from scipy.optimize import minimize
 
 from support import BOTTOM, TOP, tagged_box, vector_space
 
-from ddfenics.accelerated import shifted_state
-from ddfenics.admissible import Admissibility
-from ddfenics.bcs import Dirichlet, Traction
-from ddfenics.convex import LocalConvex, simplex_combination, simplex_least_squares
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.metric import Metric, metric_from_data, transversely_isotropic_stiffness
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
-from ddfenics.reference import LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
-from ddfenics.solver import ConvergenceWarning, DDSolver
+from ddfenics.method.accelerated import shifted_state
+from ddfenics.method.admissible import Admissibility
+from ddfenics.fem.bcs import Dirichlet, Traction
+from ddfenics.method.convex import LocalConvex, simplex_combination, simplex_least_squares
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.method.metric import Metric, metric_from_data, transversely_isotropic_stiffness
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
+from ddfenics.solve.reference import LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
+from ddfenics.solve.solver import ConvergenceWarning, DDSolver
 
 HERE = Path(__file__).parent
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
@@ -88,7 +88,7 @@ def _check_consistent_pair(pb: DDProblem, s: DDSolver, info) -> None:
 
 # ---------------------------------------------------------------------- accelerated update
 def test_accelerated_shift_stays_in_the_constraint_set_and_quarters_the_error(box):
-    """The derivation of ddfenics.accelerated, checked on exact elastic data with the metric as
+    """The derivation of ddfenics.method.accelerated, checked on exact elastic data with the metric as
     stiffness: z~ is compatible (the strain of u + eta/2) and equilibrated, and the manifold
     projections of the search points are z_s + (y - z_s)/2 (plain), z_s + (y - z_s)/4
     (accelerated, a = 1/2) and z_s - (y - z_s)/2 (a = 2) at every point, to round-off (1e-9
@@ -136,7 +136,7 @@ def test_accelerated_update_falls_back_to_plain_when_it_cycles(box, monkeypatch)
     fall-back the accelerated assignment still changes after 300 iterations (it cycles); with
     it the step converges within 80 iterations and keeps a displacement error at most 0.5x the
     plain scheme's (measured 0.12 against 0.58, 45 iterations against 24)."""
-    import ddfenics.solver
+    import ddfenics.solve.solver
 
     data = box.data(3000, 0)
     stiff = Metric.isotropic(4 * E, NU)
@@ -144,7 +144,7 @@ def test_accelerated_update_falls_back_to_plain_when_it_cycles(box, monkeypatch)
     u_plain = box.errors(pb, s)[0]
     pb, s, acc = _run(box, data, stiff, update="accelerated")
     assert acc.iterations <= 80 and box.errors(pb, s)[0] <= 0.5 * u_plain
-    monkeypatch.setattr(ddfenics.accelerated, "PATIENCE", 10**9)
+    monkeypatch.setattr(ddfenics.method.accelerated, "PATIENCE", 10**9)
     with pytest.warns(ConvergenceWarning, match="not converged"):
         DDSolver(box.problem(data, stiff), max_iterations=300, update="accelerated").solve_step(1.0)
 
@@ -157,9 +157,9 @@ def test_accelerated_update_on_the_cylinder_triaxial():
     default."""
     from mpi4py import MPI
 
-    from ddfenics.fem_utils import tagged_area
-    from ddfenics.reference import ErrorHistory
-    from ddfenics.triaxial import TriaxialTest
+    from ddfenics.fem.fem_utils import tagged_area
+    from ddfenics.solve.reference import ErrorHistory
+    from ddfenics.cases.triaxial_test import TriaxialTest
     from meshes import COARSE, create_cylinder
 
     msh, _, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z)
@@ -423,7 +423,7 @@ def test_variant_options_are_checked(box):
     assert LocalConvex(8, tolerance=1e-3).radius(lambda: 2.0, lambda: 0.5) == pytest.approx(2e-3)
     assert LocalConvex(8, tolerance=1e-3, distance_fraction=1.0).radius(lambda: 2.0, lambda: 0.5) == pytest.approx(0.5)
     assert LocalConvex(8, tolerance=1e-3, distance_fraction=1.0).radius(lambda: 2.0, lambda: 1e-4) == pytest.approx(2e-3)
-    with pytest.raises(TypeError, match="local_convex must be a ddfenics.convex.LocalConvex"):
+    with pytest.raises(TypeError, match="local_convex must be a ddfenics.method.convex.LocalConvex"):
         box.problem(data, local_convex=8)
     hist = MaterialDataSet(data.strain, data.stress, np.zeros(50), np.zeros(50))
     pb = box.problem(hist, local_convex=LocalConvex(4), history=Admissibility(), initial_state=[0])

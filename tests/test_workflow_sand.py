@@ -5,7 +5,7 @@ test-all). A file of its own, so that the parallel suite runs it beside test_wor
 import numpy as np
 import pytest
 
-from ddfenics.dataset import load_datasets
+from ddfenics.data.dataset import load_datasets
 from test_workflows import _figure, _paraview_matches_results, _records, _run
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from ddfenics.results import DDResults
+from ddfenics.output.results import DDResults
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ddfenics.loading_path import LoadingPath
-from ddfenics.notation import to_tensor, volumetric_strain
-from ddfenics.runfolder import claim, exit_on_refusal
+from ddfenics.data.loading_path import LoadingPath
+from ddfenics.data.notation import to_tensor, volumetric_strain
+from ddfenics.output.runfolder import claim, exit_on_refusal
 from micro_yade import JobError, YadeUnitCellOracle
 from micro_yade.cluster import add_arguments, close_executor, executor_from_args
 from micro_yade.errors import ClusterError

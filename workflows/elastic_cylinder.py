@@ -35,22 +35,22 @@ from dolfinx import fem
 from mpi4py import MPI
 
 from ddfenics import plotting
-from ddfenics.dataset import MaterialDataSet, load_datasets
-from ddfenics.fem_utils import tagged_area
-from ddfenics.metric import Metric
-from ddfenics.notation import axial_strain, volumetric_strain
-from ddfenics.oracle import LinearElasticOracle
-from ddfenics.problem import DDProblem
-from ddfenics.projection import Region
-from ddfenics.reference import ErrorHistory, LinearElasticFE
-from ddfenics.results import DDResults
-from ddfenics.run import prepare_output, run_dd
-from ddfenics.runfolder import options_of, run_cli
+from ddfenics.data.dataset import MaterialDataSet, load_datasets
+from ddfenics.fem.fem_utils import tagged_area
+from ddfenics.method.metric import Metric
+from ddfenics.data.notation import axial_strain, volumetric_strain
+from ddfenics.materials.experiment import LinearElasticOracle
+from ddfenics.solve.problem import DDProblem
+from ddfenics.method.projection import Region
+from ddfenics.solve.reference import ErrorHistory, LinearElasticFE
+from ddfenics.output.results import DDResults
+from ddfenics.solve.run import prepare_output, run_dd
+from ddfenics.output.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.solver import DDSolver
-from ddfenics.triaxial import TriaxialTest
+from ddfenics.solve.solver import DDSolver
+from ddfenics.cases.triaxial_test import TriaxialTest
 from meshes import COARSE, PAPER, create_cylinder
 
 E, NU, P0, H, EPS_A = 100.0, 0.3, 10.0, 2.3, 0.15

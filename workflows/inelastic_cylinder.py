@@ -49,7 +49,7 @@ data-efficient.
   direct FE solution: the whole band flows from the first step and reaches its residual
   strength, the outside keeps loading plastically (every point plastic, the stress ratio rises
   every step, 3.57 -> 4.29 with --quick), and the band/outside ratio of the volume-averaged
-  deviatoric strain eps_S = sqrt(2/3)|dev eps| (:func:`ddfenics.triaxial.localisation_ratio`)
+  deviatoric strain eps_S = sqrt(2/3)|dev eps| (:func:`ddfenics.cases.triaxial_test.localisation_ratio`)
   grows while the band softens: 2.63 -> 3.51 (``--quick``), 3.06 -> 4.79 -> 4.45 (paper mesh).
   At 48° the band's simple shear is, in the x-z axes, nearly a plane-strain compression
   (eps_xx ~ -eps_zz, eps_yy small; the FE band ends at eps = (0.30, 0.16, -0.32)), which
@@ -68,7 +68,7 @@ data-efficient.
   (docs/history.md, "Localisation of the softening band", lists the options measured). With
   ideal data (every Gauss point's own FE path) the same DD solver localises with FE from the
   first step (tests/test_history_localisation.py). This case keeps the shift 1/2 of the
-  accelerated update (its band softens; ddfenics.accelerated, point 6). summary.json holds
+  accelerated update (its band softens; ddfenics.method.accelerated, point 6). summary.json holds
   per iteration ``localisation_ratio_fe`` and ``localisation_ratio_dd`` (final step) with
   their per-step values, and Fig. 8b is drawn for both (fig8b_localisation.png: DD, last
   iteration; fig8b_localisation_fe.png).
@@ -117,19 +117,19 @@ import ddfenics  # noqa: F401  (loads MPI before dolfinx)
 import numpy as np
 from mpi4py import MPI
 
-from ddfenics.accelerated import SHIFT
-from ddfenics.admissible import Admissibility
-from ddfenics.convex import history_interpolation
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.loading_path import LoadingPath
+from ddfenics.method.accelerated import SHIFT
+from ddfenics.method.admissible import Admissibility
+from ddfenics.method.convex import history_interpolation
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.data.loading_path import LoadingPath
 from ddfenics.materials import DruckerPrager, MaterialModel, ModelOracle
 from ddfenics.materials.driver import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
-from ddfenics.metric import Metric
-from ddfenics.reference import ErrorHistory
-from ddfenics.run import prepare_output
-from ddfenics.runfolder import options_of, run_cli
+from ddfenics.method.metric import Metric
+from ddfenics.solve.reference import ErrorHistory
+from ddfenics.solve.run import prepare_output
+from ddfenics.output.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import add_control_options, control_mask, control_rules
 from ddfenics.sampling.efficiency import Efficiency, points_needed
@@ -138,9 +138,9 @@ from ddfenics.sampling.random_paths import random_strain_paths
 from ddfenics.cases.triaxial import (ADDED_OPTIONS, TriaxialCase, add_solver_options, dataset_from_responses,
                                      monotonic_path)
 from ddfenics import plotting
-from ddfenics.notation import deviatoric_strain
-from ddfenics.results import DDResults
-from ddfenics.triaxial import localisation_ratio, macroscopic_response
+from ddfenics.data.notation import deviatoric_strain
+from ddfenics.output.results import DDResults
+from ddfenics.cases.triaxial_test import localisation_ratio, macroscopic_response
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
 
 P0, H, EPS_A = 100.0, 2.3, 0.15
@@ -201,7 +201,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                     help="interpolated admissible states from K data points (0: the nearest admissible "
                          "data point); docs/history.md: with --update accelerated the error falls with N")
     ap.add_argument("--shift", type=float, default=None, metavar="A",
-                    help="shift factor of the accelerated update (ddfenics.accelerated; default: the solver's "
+                    help="shift factor of the accelerated update (ddfenics.method.accelerated; default: the solver's "
                          "2 for history data, and 1/2 for the softening --case localise, point 6)")
     add_solver_options(ap)
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
@@ -390,7 +390,7 @@ def main(argv: Sequence[str] | None = None, materials: Mapping[str, MaterialMode
     interpolation = history_interpolation(args.interpolation)
     shift = args.shift
     if shift is None and args.update == "accelerated" and args.case == "localise":
-        shift = SHIFT   # softening data: a large shift destabilises their modes (ddfenics.accelerated, point 6)
+        shift = SHIFT   # softening data: a large shift destabilises their modes (ddfenics.method.accelerated, point 6)
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(materials["outside"].elastic_stiffness(6)),
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
                         shift=shift, interpolation=interpolation, moved_fraction=args.moved_fraction)

@@ -16,8 +16,8 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from ddfenics.run import prepare_output
-from ddfenics.runfolder import exit_on_refusal
+from ddfenics.solve.run import prepare_output
+from ddfenics.output.runfolder import exit_on_refusal
 from meshes import COARSE, create_cylinder
 
 dd.abort_on_error()   # under mpiexec, an exception on one rank ends every rank (ddfenics.abort)

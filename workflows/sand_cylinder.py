@@ -56,14 +56,14 @@ import numpy as np
 from mpi4py import MPI
 
 from ddfenics import plotting
-from ddfenics.admissible import Admissibility
+from ddfenics.method.admissible import Admissibility
 from ddfenics.collective import on_root
-from ddfenics.convex import history_interpolation
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.metric import Metric, isotropic_stiffness
-from ddfenics.notation import axial_strain, volumetric_strain
-from ddfenics.run import prepare_output
-from ddfenics.runfolder import options_of, run_cli
+from ddfenics.method.convex import history_interpolation
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.method.metric import Metric, isotropic_stiffness
+from ddfenics.data.notation import axial_strain, volumetric_strain
+from ddfenics.solve.run import prepare_output
+from ddfenics.output.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import add_control_options, control_rules
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions

@@ -42,8 +42,8 @@ from mpi4py import MPI
 
 from ddfenics.materials.ideal_data import global_strain_paths
 from ddfenics.materials.j2 import J2Plasticity
-from ddfenics.run import prepare_output
-from ddfenics.runfolder import exit_on_refusal
+from ddfenics.solve.run import prepare_output
+from ddfenics.output.runfolder import exit_on_refusal
 from meshes import create_box
 from meshes.tags import BOTTOM, TOP
 

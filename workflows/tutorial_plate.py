@@ -36,8 +36,8 @@ from dolfinx import fem, io
 from dolfinx.io import gmsh as gmshio
 from mpi4py import MPI
 
-from ddfenics.run import prepare_output
-from ddfenics.runfolder import exit_on_refusal
+from ddfenics.solve.run import prepare_output
+from ddfenics.output.runfolder import exit_on_refusal
 
 dd.abort_on_error()   # under mpiexec, an exception on one rank ends every rank, with its message
 
@@ -260,11 +260,11 @@ if rank0:
 #   assignments and keeps the lowest global distance (costs n solves).
 # * **the accelerated update**: `DDSolver(problem, update="accelerated")` searches the data
 #   from the mechanical state shifted by half the multiplier correction, which moves the
-#   assignment further per iteration (`ddfenics.accelerated`).
+#   assignment further per iteration (`ddfenics.method.accelerated`).
 # * **the local convex search**: `DDProblem(..., local_convex=dd.LocalConvex(k=6))`
 #   replaces the nearest data point by the nearest convex combination of the k nearest: the
 #   material states move continuously, and the iteration stops when they settle
-#   (`ddfenics.convex`).
+#   (`ddfenics.method.convex`).
 #
 # `initial="elastic"` (start from the data nearest to the linear elastic solution with the
 # metric as stiffness) is measured too.

@@ -1,6 +1,6 @@
 """The mixed-control target rule of a loading path (docs/formats.md, "Loading path").
 
-The one definition, imported by the host (:mod:`ddfenics.loading_path`, the linear elastic
+The one definition, imported by the host (:mod:`ddfenics.data.loading_path`, the linear elastic
 and Drucker-Prager drivers) and by the unit cells inside YADE (:mod:`.loading`, :mod:`.pathio`);
 numpy only, Python 3.11.
 

@@ -3,7 +3,7 @@
 YADE's Python cannot import :mod:`ddfenics` (it needs Python >= 3.12), so the two shared
 files are read and written here with :mod:`json` and :mod:`numpy` only, following
 docs/formats.md ("Loading path", "Response path") to the letter. The host re-validates every
-response with ``ddfenics.response.ResponsePath.load`` before using it.
+response with ``ddfenics.data.response.ResponsePath.load`` before using it.
 """
 
 import json
