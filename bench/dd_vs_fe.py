@@ -126,7 +126,7 @@ def bench(name: str, h_xy: float, h_z: float, sizes, updates=("plain",), interpo
     for N, update, k, screening, shift in runs:
         sets = [strain_path_data(MODELS[r], paths[region == r], SIG0, N // 2, seed=r) for r in (0, 1)]
         a = shifted_candidates if k and update == "plain" else 0.0   # the plain update's hull only
-        case.interpolation = history_interpolation(k, shifted_candidates=a,
+        case.local_convex = history_interpolation(k, shifted_candidates=a,
                                                    distance_fraction=distance_fraction if k else 0.0)
         case.search_screening = screening
         dd_times, pair_fe = [], []

@@ -96,12 +96,12 @@ def test_plain_update_error_falls_as_the_data_grow_with_shifted_candidates(case)
     sizes = [2 * (STEPS + 1), 20 * (STEPS + 1), max(n_points) * (STEPS + 1)]
     dd_case = case[0]
     try:
-        dd_case.interpolation = history_interpolation(8)
+        dd_case.local_convex = history_interpolation(8)
         without = _error(case, sizes[2], "plain", max_iterations=400)
-        dd_case.interpolation = history_interpolation(8, shifted_candidates=HISTORY_SHIFT)
+        dd_case.local_convex = history_interpolation(8, shifted_candidates=HISTORY_SHIFT)
         errors = [_error(case, n, "plain", max_iterations=400) for n in sizes]
     finally:
-        dd_case.interpolation = history_interpolation(8)
+        dd_case.local_convex = history_interpolation(8)
     assert errors[0] > errors[1] > errors[2], errors
     assert errors[2] < 0.035 and without > 2 * errors[2], (errors, without)
 
@@ -115,11 +115,11 @@ def _problems_with_and_without_screening(case):
     out = []
     for screening in (False, True):
         dd_case.search_screening = screening
-        dd_case.interpolation = history_interpolation(8, shifted_candidates=0.5)
+        dd_case.local_convex = history_interpolation(8, shifted_candidates=0.5)
         try:
             out.append(dd_case.problem(dict(zip(dd_case.region_names, sets))))
         finally:
-            dd_case.search_screening, dd_case.interpolation = True, history_interpolation(8)
+            dd_case.search_screening, dd_case.local_convex = True, history_interpolation(8)
     return out
 
 
@@ -177,10 +177,10 @@ def test_distance_fraction_ends_sparse_steps_early_and_leaves_dense_ones(case):
     out = {}
     try:
         for c in (0.0, 1.0):
-            dd_case.interpolation = history_interpolation(8, distance_fraction=c)
+            dd_case.local_convex = history_interpolation(8, distance_fraction=c)
             out[c] = [_run(case, n, "accelerated") for n in (sparse, dense)]
     finally:
-        dd_case.interpolation = history_interpolation(8)
+        dd_case.local_convex = history_interpolation(8)
     (err_s0, its_s0), (err_d0, its_d0) = out[0.0]
     (err_s1, its_s1), (err_d1, its_d1) = out[1.0]
     assert its_s1 <= 0.6 * its_s0 and err_s1 <= 1.1 * err_s0, out

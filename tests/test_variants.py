@@ -324,7 +324,7 @@ import importlib, numba
 from ddfenics.jit import compile_kernels
 assert compile_kernels() > 0
 loops = [o for m in ("convex", "candidates", "admissible")
-         for o in vars(importlib.import_module("ddfenics." + m)).values()
+         for o in vars(importlib.import_module("ddfenics.method." + m)).values()
          if isinstance(o, numba.core.registry.CPUDispatcher)]
 called = {"_simplex_rows", "_recall_rows", "_keep_rows", "_admissible_rows", "_path_followers",
           "_first_admissible", "_hull_candidates", "_heaviest"}                    # from Python
@@ -427,7 +427,7 @@ def test_variant_options_are_checked(box):
         box.problem(data, local_convex=8)
     hist = MaterialDataSet(data.strain, data.stress, np.zeros(50), np.zeros(50))
     pb = box.problem(hist, local_convex=LocalConvex(4), history=Admissibility(), initial_state=[0])
-    assert pb.projection.interpolation == LocalConvex(4)   # history data: admissible states interpolated
+    assert pb.projection.local_convex == LocalConvex(4)   # history data: admissible states interpolated
 
 
 @pytest.mark.mpi

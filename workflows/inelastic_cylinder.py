@@ -387,13 +387,13 @@ def main(argv: Sequence[str] | None = None, materials: Mapping[str, MaterialMode
     log = prepare_output(args.out, args.fresh, comm)
     mesh, cell_tags, facet_tags = create_cylinder(comm, h_xy=cfg["mesh"].h_xy, h_z=cfg["mesh"].h_z,
                                                   band=BandSpec() if band else None)
-    interpolation = history_interpolation(args.interpolation)
+    local_convex = history_interpolation(args.interpolation)
     shift = args.shift
     if shift is None and args.update == "accelerated" and args.case == "localise":
         shift = SHIFT   # softening data: a large shift destabilises their modes (ddfenics.method.accelerated, point 6)
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(materials["outside"].elastic_stiffness(6)),
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
-                        shift=shift, interpolation=interpolation, moved_fraction=args.moved_fraction)
+                        shift=shift, local_convex=local_convex, moved_fraction=args.moved_fraction)
     oracles = {n: ModelOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
     initial = {nm: initial_data(oracles[nm], cfg["data_increments"], plane_strain=args.case == "localise")
                for nm in names}

@@ -239,7 +239,7 @@ def main() -> None:
     case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
                         Admissibility(energy_tolerance=args.energy_tolerance),
                         shared=lambda k: band and k >= shared_from, update=args.update,
-                        interpolation=history_interpolation(args.interpolation),
+                        local_convex=history_interpolation(args.interpolation),
                         moved_fraction=args.moved_fraction)
     outside_curve = cell_curve(triaxial_responses["outside"], EPS_A * case.times)
     reference = None if band else outside_curve

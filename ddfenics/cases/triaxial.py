@@ -121,7 +121,7 @@ class TriaxialCase:
     shift : the accelerated update's shift factor (``DDSolver(shift=...)``; None: the solver's
         default for history data, 2; softening data want less, :mod:`ddfenics.method.accelerated`
         point 6).
-    interpolation : None (nearest admissible data points) or a :class:`~ddfenics.method.convex.LocalConvex`
+    local_convex : None (nearest admissible data points) or a :class:`~ddfenics.method.convex.LocalConvex`
         (interpolated admissible states, :mod:`ddfenics.method.admissible`).
     search_screening : skip the searches whose answer is proven unchanged (exact;
         :class:`~ddfenics.solve.problem.DDProblem`).
@@ -142,7 +142,7 @@ class TriaxialCase:
     shared: Callable[[int], bool] = lambda iteration: False
     update: str = "plain"
     shift: float | None = None
-    interpolation: LocalConvex | None = None
+    local_convex: LocalConvex | None = None
     search_screening: bool = True
     moved_fraction: float = 0.0
 
@@ -179,7 +179,7 @@ class TriaxialCase:
         dirichlet, loads = self.conditions()
         return DDProblem(self.V, regions, dirichlet, loads, facet_tags=self.facet_tags,
                          cell_tags=self.cell_tags if two else None, history=self.admissibility,
-                         local_convex=self.interpolation, search_screening=self.search_screening,
+                         local_convex=self.local_convex, search_screening=self.search_screening,
                          initial_state=initial)
 
     def simulation(self, log: Callable[[str], None], workflow: str,

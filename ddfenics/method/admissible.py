@@ -36,7 +36,7 @@ energy accumulated: on the band cylinder with every Gauss point's own path in th
 (bench/dd_vs_fe.py, N = 1e5), the transition to a point's *own* path misses the balance by
 0.8-1.0 x the transition scale (median) but by 0.5-0.8 % of the state scale, so the
 transition scale locks nearest-point assignments on the path taken at the first step.
-Interpolated states (``interpolation=LocalConvex(k)``) carry interpolated energies, and the
+Interpolated states (``local_convex=LocalConvex(k)``) carry interpolated energies, and the
 transition scale suits them: on the same cylinder (coarse mesh, N = 1e4, five steps) the
 stress error against FE ends at 0.030 against 0.032 with the state scale, and in the
 homogeneous triaxial case of workflows/inelastic_cylinder.py the state scale admits
@@ -54,14 +54,14 @@ than the data, across the onset of yield) can miss the balance.
 
 Two projections onto the admissible set (:class:`AdmissibleProjection`):
 
-* the nearest admissible data point (``interpolation=None``): eq. (14) over eq. (17).
+* the nearest admissible data point (``local_convex=None``): eq. (14) over eq. (17).
   Staying and the next few states of the own path are tried first (always admissible); the
   k nearest candidates nearer than the best of them come from the k-d tree, are filtered by
   admissibility in one vectorised pass, and k is widened (x4) only for the points where no
   candidate qualified while closer candidates may remain. Exact up to ``k_max`` candidates:
   ``stats["capped"]`` counts the points whose ``k_max`` nearest candidates were all
   inadmissible (they keep their best state so far).
-* the nearest convex combination of admissible data points (``interpolation=LocalConvex(k)``,
+* the nearest convex combination of admissible data points (``local_convex=LocalConvex(k)``,
   ``DDProblem(..., local_convex=LocalConvex(k))``; with the accelerated update it is the
   configuration whose error falls as the data grow, docs/history.md): the candidates are the k nearest
   admissible data points, the successors along their paths of the points the current state
@@ -106,6 +106,10 @@ from .convex import LocalConvex, moved_beyond, simplex_combination
 from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates, StateKey, same_state_radius
+
+#: The counters of the widening candidate search (``stats`` of the projections): search rounds,
+#: rows searched again with more candidates, rows left at ``k_max``.
+WIDENING_COUNTERS = ("rounds", "widened", "capped")
 
 ADMISSIBILITY_MODES = ("balance", "second_law")
 ENERGY_SCALES = ("transition", "state", "dissipation")
@@ -382,6 +386,7 @@ def _pairs_by_tree(ds, key, radius: float, rows: np.ndarray) -> np.ndarray:
     return rows[pairs] if pairs.size else np.zeros((0, 2), np.int64)
 
 
+
 class _PathEntries(NamedTuple):
     """Where the paths of a data set pass through states that several data points share."""
 
@@ -434,7 +439,7 @@ class AdmissibleProjection(DataProjection):
     initial_state : (M,) region-local data indices of the initial material state of every
         point (e.g. the consolidated state every response path starts from).
     rule : the :class:`Admissibility` rule.
-    interpolation : None (the nearest admissible data point) or a
+    local_convex : None (the nearest admissible data point) or a
         :class:`~ddfenics.method.convex.LocalConvex` (the nearest convex combination of admissible
         data points; module docstring).
     backend, workers, tie_tolerance : as :class:`DataProjection`.
@@ -451,19 +456,19 @@ class AdmissibleProjection(DataProjection):
     """
 
     def __init__(self, regions: Sequence[Region], point_region: np.ndarray, initial_state: np.ndarray,
-                 rule: Admissibility | None = None, interpolation: LocalConvex | None = None, *,
+                 rule: Admissibility | None = None, local_convex: LocalConvex | None = None, *,
                  backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8, k0: int = 16,
                  k_max: int = 1024, lookahead: int = 4, screening: bool = True, comm: Any = None) -> None:
         for r in regions:
             if not r.dataset.has_history:
                 raise ValueError(f"region {r.name!r}: history-dependent DD needs data with free energy and "
                                  "dissipation (MaterialDataSet.free_energy / .dissipation)")
-        if interpolation is not None and not isinstance(interpolation, LocalConvex):
-            raise TypeError(f"interpolation must be None or a ddfenics.LocalConvex, got {type(interpolation).__name__}")
+        if local_convex is not None and not isinstance(local_convex, LocalConvex):
+            raise TypeError(f"local_convex must be None or a ddfenics.LocalConvex, got {type(local_convex).__name__}")
         super().__init__(regions, point_region, backend=backend, workers=workers, tie_tolerance=tie_tolerance,
                          screening=screening)
-        self.rule = (rule or Admissibility()).for_projection(interpolation is not None)
-        self.interpolation = interpolation
+        self.rule = (rule or Admissibility()).for_projection(local_convex is not None)
+        self.local_convex = local_convex
         self.comm = comm
         if not 2 <= k0 <= k_max:
             raise ValueError(f"need 2 <= k0 <= k_max, got k0={k0}, k_max={k_max}")
@@ -628,7 +633,7 @@ class AdmissibleProjection(DataProjection):
         nb = states.neighbours.copy()
         for r, sel in enumerate(self._members):
             nb[sel] = self._next[r][nb[sel]]
-        shared = self._shared_starts(states, mechanical) if self.interpolation is None else []
+        shared = self._shared_starts(states, mechanical) if self.local_convex is None else []
         for rows, j in shared:
             nb[rows] = j
         eps = np.empty_like(states.eps)
@@ -692,17 +697,17 @@ class AdmissibleProjection(DataProjection):
 
     def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],
               distance: Callable[[], float]) -> np.ndarray:
-        if self.interpolation is None:
+        if self.local_convex is None:
             return self.changed(new.index, old.index)
-        return moved_beyond(self._metric_rows, new, old, self.interpolation.radius(scale, distance))
+        return moved_beyond(self._metric_rows, new, old, self.local_convex.radius(scale, distance))
 
     def project(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None = None,
                 warm_start: bool = True) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
         """Nearest *admissible* material state of every material point (eq. 14 on eq. 17):
-        a data point, or with ``interpolation`` a convex combination of admissible data
+        a data point, or with ``local_convex`` a convex combination of admissible data
         points. ``current``: the current iterate (its data points lose ties, and with
         interpolation they are candidates and the start of the weights)."""
-        if self.interpolation is None:
+        if self.local_convex is None:
             return self._point_states(eps, sig, current)
         return self._nearest_combination(eps, sig, self.current if current is None else current)
 
@@ -715,7 +720,7 @@ class AdmissibleProjection(DataProjection):
     def vertices(self) -> "VertexProjection | None":
         """With interpolated states, the nearest admissible data points of the same admissible
         sets (:class:`VertexProjection`); None for the nearest-point projection itself."""
-        return None if self.interpolation is None else VertexProjection(self)
+        return None if self.local_convex is None else VertexProjection(self)
 
     # ------------------------------------------------------------------ the widening candidate search
     def _widening_search(self, r: int, sel: np.ndarray, z: np.ndarray, k: int,
@@ -727,7 +732,7 @@ class AdmissibleProjection(DataProjection):
         valid-and-admissible masks, (n, k)), which consumes them and returns the rows that
         need more candidates. Those rows are searched again with 4k candidates, up to
         ``k_max``; rows that still need more when every candidate was seen are done. Returns
-        the counters (rounds, widened rows, capped rows)."""
+        the counters of :data:`WIDENING_COUNTERS`."""
         N, n_distinct = len(self.regions[r].dataset), self._rep[r].size
         todo = np.arange(sel.size)
         rounds = widened = capped = 0
@@ -812,19 +817,19 @@ class AdmissibleProjection(DataProjection):
                 return ~has
             counts += self._widening_search(r, sel_s, z[search], min(self.k0, n_distinct), take, bound,
                                             combined=False)
-        self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist()))
+        self.stats = dict(zip(WIDENING_COUNTERS, counts.tolist()))
         return idx, dist, tie_move
 
     # ------------------------------------------------------------------ nearest admissible combination
     def _nearest_combination(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates
                              ) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
-        k = self.interpolation.k
+        k = self.local_convex.k
         M = eps.shape[0]
         committed = self.current
         blocks, dist = [], np.empty(M)
         e_out, s_out = np.empty_like(eps), np.empty_like(sig)
         counts, unfinished, proven_total = np.zeros(3, dtype=np.int64), 0, 0
-        a = self.interpolation.shifted_candidates
+        a = self.local_convex.shifted_candidates
         shifted = shifted_state(eps, sig, current.eps, current.sig, [r.metric for r in self.regions],
                                 self.point_region, factor=a) if a else None
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
@@ -871,7 +876,7 @@ class AdmissibleProjection(DataProjection):
                                                   chosen, self._group[r])
             # the second law of the combination itself: sum_i w_i D_i >= D_n (eq. 17)
             floor = np.where(valid, ds.dissipation[cand] - self._current_energies[1][sel, None], 0.0)
-            w, cut = simplex_combination(self._z[r], cand, z, valid, start, self.interpolation.max_rounds,
+            w, cut = simplex_combination(self._z[r], cand, z, valid, start, self.local_convex.max_rounds,
                                          floor=floor)
             unfinished += int(cut.sum())
             width = int((w > 0).sum(axis=1).max(initial=1))   # zero weights carry nothing; the rest keep D >= D_n
@@ -886,8 +891,7 @@ class AdmissibleProjection(DataProjection):
             nb_all[sel, :nb.shape[1]] = nb
             nb_all[sel, nb.shape[1]:] = nb[:, :1]
             w_all[sel, :nb.shape[1]] = ww
-        self.stats = dict(zip(("rounds", "widened", "capped"), counts.tolist())) | {"unfinished": unfinished,
-                                                                                  "proven": proven_total}
+        self.stats = dict(zip(WIDENING_COUNTERS, counts.tolist())) | {"unfinished": unfinished, "proven": proven_total}
         return MaterialStates(nb_all, w_all, e_out, s_out), dist, np.zeros(M, dtype=bool)
 
 

@@ -35,7 +35,7 @@ moves. Warm start: the k-th nearest
 distance of a query is at most its largest distance to the previous k nearest, which bounds
 the k-NN tree walk exactly. This projection is for history-independent data (§2.1); the
 history-dependent one interpolates admissible states the same way
-(:class:`~ddfenics.method.admissible.AdmissibleProjection` with ``interpolation=LocalConvex(k)``).
+(:class:`~ddfenics.method.admissible.AdmissibleProjection` with ``local_convex=LocalConvex(k)``).
 """
 
 from __future__ import annotations
@@ -408,14 +408,15 @@ class LocalConvexProjection(DataProjection):
     ----------
     regions, point_region, backend, workers, tie_tolerance : as :class:`DataProjection`
         (its nearest-point search stays available, e.g. for an "elastic" first assignment).
-    options : the :class:`LocalConvex` options.
+    local_convex : the :class:`LocalConvex` options (``DDProblem(local_convex=...)``).
     """
 
-    def __init__(self, regions: Sequence[Region], point_region: np.ndarray, options: LocalConvex | None = None, *,
-                 backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8) -> None:
+    def __init__(self, regions: Sequence[Region], point_region: np.ndarray,
+                 local_convex: LocalConvex | None = None, *, backend: str = DEFAULT_BACKEND, workers: int = 1,
+                 tie_tolerance: float = 1e-8) -> None:
         super().__init__(regions, point_region, backend=backend, workers=workers, tie_tolerance=tie_tolerance)
-        self.options = options or LocalConvex()
-        if self.options.shifted_candidates:
+        self.local_convex = local_convex or LocalConvex()
+        if self.local_convex.shifted_candidates:
             raise ValueError("LocalConvex.shifted_candidates is for history-dependent data "
                              "(ddfenics.method.admissible.AdmissibleProjection); use update='accelerated' here")
         #: counters of the last search: points whose active set was cut at max_rounds
@@ -424,7 +425,7 @@ class LocalConvexProjection(DataProjection):
     def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],
               distance: Callable[[], float]) -> np.ndarray:
         """Points whose state changed by more than the radius of :meth:`LocalConvex.radius`."""
-        return moved_beyond(self._metric_rows, new, old, self.options.radius(scale, distance))
+        return moved_beyond(self._metric_rows, new, old, self.local_convex.radius(scale, distance))
 
     def project(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates | None = None,
                 warm_start: bool = True, block: int = 2048) -> tuple[MaterialStates, np.ndarray, np.ndarray]:
@@ -433,7 +434,7 @@ class LocalConvexProjection(DataProjection):
         (eps, sig) to them, no tie moves). ``block``: rows processed together."""
         if current is None:
             current = self.from_index(self.project_point(eps, sig))
-        M, k = eps.shape[0], self.options.k
+        M, k = eps.shape[0], self.local_convex.k
         # the current support, heaviest first, at most k points: candidates and the start
         order = np.argsort(-current.weights, axis=1, kind="stable")[:, :k]
         sup = np.take_along_axis(current.neighbours, order, axis=1)
@@ -483,7 +484,7 @@ class LocalConvexProjection(DataProjection):
         cand = np.concatenate([near, sup], axis=1)
         valid = np.concatenate([near_ok, (sup_w > 0) & ~dup], axis=1)
         A = zr[cand] - z[:, None, :]
-        w, cut = simplex_least_squares(A, valid, start, self.options.max_rounds)
+        w, cut = simplex_least_squares(A, valid, start, self.local_convex.max_rounds)
         d = np.sqrt((np.einsum("mk,mkd->md", w, A) ** 2).sum(axis=1))
         return cand, w, d, cut
 
