@@ -12,7 +12,7 @@ from matplotlib import image as mpimg
 
 from support import BOTTOM, LATERAL, TOP, tagged_box, triaxial_bcs, triaxial_exact, vector_space
 
-from ddfenics import plotting
+from ddfenics.output import plotting
 from ddfenics.fem.bcs import BodyForce, Dirichlet, Platen, Pressure, Traction
 from ddfenics.fem.boundary import BoundaryData
 from ddfenics.fem.constraint import ConstraintSet

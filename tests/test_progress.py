@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from ddfenics import progress
+from ddfenics.output import progress
 from ddfenics.output.progress import Tracker, clock
 
 #: a campaign of 3 jobs inside a loop of 2 iterations, as the sampling loop runs one

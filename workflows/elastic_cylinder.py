@@ -34,7 +34,7 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from ddfenics import plotting
+from ddfenics.output import plotting
 from ddfenics.data.dataset import MaterialDataSet, load_datasets
 from ddfenics.fem.fem_utils import tagged_area
 from ddfenics.method.metric import Metric

@@ -137,7 +137,7 @@ from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, Sam
 from ddfenics.sampling.random_paths import random_strain_paths
 from ddfenics.cases.triaxial import (ADDED_OPTIONS, TriaxialCase, add_solver_options, dataset_from_responses,
                                      monotonic_path)
-from ddfenics import plotting
+from ddfenics.output import plotting
 from ddfenics.data.notation import deviatoric_strain
 from ddfenics.output.results import DDResults
 from ddfenics.cases.triaxial_test import localisation_ratio, macroscopic_response

@@ -55,7 +55,7 @@ import ddfenics  # noqa: F401  (loads MPI before dolfinx)
 import numpy as np
 from mpi4py import MPI
 
-from ddfenics import plotting
+from ddfenics.output import plotting
 from ddfenics.method.admissible import Admissibility
 from ddfenics.collective import on_root
 from ddfenics.method.convex import history_interpolation
