@@ -39,7 +39,7 @@ from ddfenics.cases.triaxial import monotonic_path
 from ddfenics.data.loading_path import LoadingPath
 from ddfenics.data.notation import axial_strain, volumetric_strain
 from ddfenics.output.runfolder import claim, exit_on_refusal
-from ddfenics.cases.triaxial_test import curve_error
+from ddfenics.cases.triaxial_loading import curve_error
 from micro_yade import YadeUnitCellOracle
 from micro_yade.campaign import default_executor
 

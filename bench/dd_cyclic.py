@@ -62,7 +62,7 @@ from ddfenics.jit import compile_kernels
 from ddfenics.materials import DruckerPrager, isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE, NewtonConvergenceError
 from ddfenics.materials.ideal_data import global_strain_paths, strain_path_data
-from ddfenics.cases.triaxial_test import rigid_body_pins
+from ddfenics.cases.triaxial_loading import rigid_body_pins
 from meshes import BandSpec, create_box, create_cylinder
 from meshes.tags import BAND, BOTTOM, LATERAL, OUTSIDE, TOP
 

@@ -47,7 +47,7 @@ from ddfenics.solve.problem import DDProblem
 from ddfenics.method.projection import DataProjection, Region
 from ddfenics.solve.reference import ErrorHistory, LinearElasticFE, relative_l2_displacement_error, relative_l2_point_error
 from ddfenics.solve.solver import ConvergenceWarning, DDSolver
-from ddfenics.cases.triaxial_test import TriaxialTest
+from ddfenics.cases.triaxial_loading import TriaxialTest
 from meshes import COARSE, create_box, create_cylinder
 
 E, NU, H = 100.0, 0.3, 2.3

@@ -44,7 +44,7 @@ _LAZY = {
     "relative_l2_point_error": "solve.reference", "relative_l2_element_error": "solve.reference",
     "ResultsWriter": "output.results_writer", "ParaViewWriter": "output.results_writer", "DDResults": "output.results",
     "ConstitutiveFE": "materials.fe", "strain_path_data": "materials.ideal_data", "ModelOracle": "materials.oracle",
-    "MaterialModel": "materials.driver", "TriaxialTest": "cases.triaxial_test",
+    "MaterialModel": "materials.driver", "TriaxialTest": "cases.triaxial_loading",
     "abort_on_error": "abort", "aborting": "abort",
 }
 

@@ -48,7 +48,7 @@ MOVED = {
     "ddfenics.reference": "ddfenics.solve.reference",
     "ddfenics.run": "ddfenics.solve.run",
     "ddfenics.oracle": "ddfenics.materials.experiment",
-    "ddfenics.triaxial": "ddfenics.cases.triaxial_test",
+    "ddfenics.triaxial": "ddfenics.cases.triaxial_loading",
 }
 
 

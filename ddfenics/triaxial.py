@@ -1,4 +1,4 @@
-"""Moved to :mod:`ddfenics.cases.triaxial_test`; this path goes in the next release."""
+"""Moved to :mod:`ddfenics.cases.triaxial_loading`; this path goes in the next release."""
 
 from ._moved import reexport
 

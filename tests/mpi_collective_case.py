@@ -10,7 +10,7 @@ import numpy as np
 from mpi4py import MPI
 
 from ddfenics.collective import on_root
-from ddfenics.cases.triaxial_test import localisation_ratio, macroscopic_response
+from ddfenics.cases.triaxial_loading import localisation_ratio, macroscopic_response
 
 
 def root_only(value):

@@ -10,7 +10,7 @@ from mpi4py import MPI
 
 from ddfenics.fem.bcs import Dirichlet, Pressure
 from ddfenics.method.metric import isotropic_stiffness
-from ddfenics.cases.triaxial_test import rigid_body_pins
+from ddfenics.cases.triaxial_loading import rigid_body_pins
 from meshes.tags import BOTTOM, LATERAL, TOP
 
 

@@ -241,7 +241,7 @@ def _band_reversal():
     6 steps and reversed towards extension: step 8 reverses the loading in one plastic step,
     step 9 enters extension, where the sand reaches the cone's apex."""
     from ddfenics.materials import DruckerPrager
-    from ddfenics.cases.triaxial_test import rigid_body_pins
+    from ddfenics.cases.triaxial_loading import rigid_body_pins
     from meshes import BandSpec, create_cylinder
     from meshes.tags import BAND, LATERAL, OUTSIDE
 

@@ -305,7 +305,7 @@ def test_cylinder_triaxial_with_platen_is_exact():
     from mpi4py import MPI
 
     from meshes import COARSE, create_cylinder
-    from ddfenics.cases.triaxial_test import TriaxialTest
+    from ddfenics.cases.triaxial_loading import TriaxialTest
 
     msh, _, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z)
     area = msh.comm.allreduce(fem.assemble_scalar(fem.form(1.0 * ufl.Measure("ds", msh, subdomain_data=ft)(2))))
@@ -333,7 +333,7 @@ def test_linear_elastic_reference_with_platen_matches_the_analytic_triaxial_stat
     """The FE reference itself: isotropic stage with a force-controlled platen, then axial
     displacement from where it stopped; homogeneous exact answer at every step."""
     msh, ft = tagged_box((3, 3, 5), (1.0, 1.0, H))
-    from ddfenics.cases.triaxial_test import TriaxialTest
+    from ddfenics.cases.triaxial_loading import TriaxialTest
 
     test = TriaxialTest(H, 1.0, P0, n_isotropic=2, n_axial=3)
     bcs, loads = test.conditions()

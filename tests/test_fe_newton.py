@@ -29,7 +29,7 @@ from ddfenics.method.metric import Metric
 from ddfenics.solve.problem import DDProblem
 from ddfenics.method.projection import Region
 from ddfenics.solve.reference import LinearElasticFE
-from ddfenics.cases.triaxial_test import TriaxialTest
+from ddfenics.cases.triaxial_loading import TriaxialTest
 
 P0 = 100.0                                    # kPa, isotropic consolidation
 SIG0 = isotropic_stress(P0)
@@ -229,7 +229,7 @@ def test_user_errors_are_clear():
 def test_localisation_ratio_of_known_fields():
     """eps_S = sqrt(2/3)|dev eps|: simple shear gamma gives gamma/sqrt(3), an isotropic strain
     nothing; the ratio is of weighted means over the band and the outside."""
-    from ddfenics.cases.triaxial_test import localisation_ratio
+    from ddfenics.cases.triaxial_loading import localisation_ratio
 
     g = 0.3
     shear = np.array([0, 0, 0, 0, np.sqrt(2) * g / 2, 0])            # eps_xz = gamma/2, Mandel
@@ -255,7 +255,7 @@ def test_softening_band_localises_in_the_direct_fe_solution():
     every outside point plastic, every band point past alpha_r, min 0.31). Energy balance and
     the second law hold."""
     from meshes import COARSE, BAND, OUTSIDE, BandSpec, create_cylinder
-    from ddfenics.cases.triaxial_test import localisation_ratio
+    from ddfenics.cases.triaxial_loading import localisation_ratio
 
     materials = workflow_module("inelastic_cylinder").MATERIALS["localise"]
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())

@@ -20,7 +20,7 @@ from ddfenics.solve.run import run_dd
 from ddfenics.sampling.expansion import expand
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.solve.solver import DDSolver
-from ddfenics.cases.triaxial_test import rigid_body_pins
+from ddfenics.cases.triaxial_loading import rigid_body_pins
 
 P0, H = 100.0, 2.3
 MODEL = DruckerPrager()

@@ -5,7 +5,7 @@ the coarse band mesh, 15 % axial strain in 5 steps. The direct FE solution local
 band (tests/test_fe_newton.py). With ideal data (the responses along every Gauss point's own
 FE strain path, and three copies of each path scaled componentwise by factors in [0.9, 1.1]:
 4 x 6 states per point) DD must localise with it: the same band/outside ratio of the
-deviatoric strain (:func:`ddfenics.cases.triaxial_test.localisation_ratio`) at every step, within 10 %.
+deviatoric strain (:func:`ddfenics.cases.triaxial_loading.localisation_ratio`) at every step, within 10 %.
 Measured (a = 1/2, k = 8): FE 2.91, 3.59, 3.62, 3.58, 3.55; DD 3.05, 3.80, 3.83, 3.78, 3.74
 (+5 %), stress error against FE 0.040 -> 0.141. With the paths alone (1 x) DD falls 12-16 %
 short (2.54 ... 3.11, stress error 0.10 -> 0.24; a = 2: 2.62 ... 3.24; k = 16: 2.60 ... 3.23):
@@ -26,7 +26,7 @@ from ddfenics.materials import isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
 from ddfenics.method.metric import Metric
-from ddfenics.cases.triaxial_test import localisation_ratio
+from ddfenics.cases.triaxial_loading import localisation_ratio
 from ddfenics.cases.triaxial import TriaxialCase
 from ddfenics.solve.solver import DDSolver
 from meshes import COARSE, BandSpec, create_cylinder

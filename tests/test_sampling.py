@@ -26,7 +26,7 @@ from ddfenics.sampling.experiments import (ControlRule, control_mask, parse_cont
                                              state_path)
 from ddfenics.sampling.expansion import expand
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.cases.triaxial_test import TriaxialTest
+from ddfenics.cases.triaxial_loading import TriaxialTest
 
 E, NU, P0, H = 100.0, 0.3, 10.0, 2.3
 METRIC = Metric.isotropic(E, NU)

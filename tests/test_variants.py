@@ -159,7 +159,7 @@ def test_accelerated_update_on_the_cylinder_triaxial():
 
     from ddfenics.fem.fem_utils import tagged_area
     from ddfenics.solve.reference import ErrorHistory
-    from ddfenics.cases.triaxial_test import TriaxialTest
+    from ddfenics.cases.triaxial_loading import TriaxialTest
     from meshes import COARSE, create_cylinder
 
     msh, _, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z)

@@ -50,7 +50,7 @@ from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.experiments import control_mask
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
 from ddfenics.solve.solver import DDSolver
-from ddfenics.cases.triaxial_test import TriaxialTest
+from ddfenics.cases.triaxial_loading import TriaxialTest
 from meshes import COARSE, PAPER, create_cylinder
 
 E, NU, P0, H, EPS_A = 100.0, 0.3, 10.0, 2.3, 0.15

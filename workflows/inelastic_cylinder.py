@@ -49,7 +49,7 @@ data-efficient.
   direct FE solution: the whole band flows from the first step and reaches its residual
   strength, the outside keeps loading plastically (every point plastic, the stress ratio rises
   every step, 3.57 -> 4.29 with --quick), and the band/outside ratio of the volume-averaged
-  deviatoric strain eps_S = sqrt(2/3)|dev eps| (:func:`ddfenics.cases.triaxial_test.localisation_ratio`)
+  deviatoric strain eps_S = sqrt(2/3)|dev eps| (:func:`ddfenics.cases.triaxial_loading.localisation_ratio`)
   grows while the band softens: 2.63 -> 3.51 (``--quick``), 3.06 -> 4.79 -> 4.45 (paper mesh).
   At 48° the band's simple shear is, in the x-z axes, nearly a plane-strain compression
   (eps_xx ~ -eps_zz, eps_yy small; the FE band ends at eps = (0.30, 0.16, -0.32)), which
@@ -140,7 +140,7 @@ from ddfenics.cases.triaxial import (ADDED_OPTIONS, TriaxialCase, add_solver_opt
 from ddfenics.output import plotting
 from ddfenics.data.notation import deviatoric_strain
 from ddfenics.output.results import DDResults
-from ddfenics.cases.triaxial_test import localisation_ratio, macroscopic_response
+from ddfenics.cases.triaxial_loading import localisation_ratio, macroscopic_response
 from meshes import COARSE, PAPER, BandSpec, create_cylinder
 
 P0, H, EPS_A = 100.0, 2.3, 0.15

@@ -44,7 +44,7 @@ from ..sampling.orchestrator import AdaptiveSampling
 from ..solve.problem import DDProblem
 from ..solve.run import run_dd
 from ..solve.solver import checked_moved_fraction
-from .triaxial_test import BOTTOM, LATERAL, TOP, curve_error, localisation_ratio, macroscopic_response, rigid_body_pins
+from .triaxial_loading import BOTTOM, LATERAL, TOP, curve_error, localisation_ratio, macroscopic_response, rigid_body_pins
 
 #: region name -> cell tag of the band mesh (:mod:`meshes.tags`)
 REGION_TAGS = {"outside": OUTSIDE, "inside": BAND}
@@ -210,7 +210,7 @@ class TriaxialCase:
 
     def localisation(self, results: DDResults) -> dict[str, Any]:
         """The band/outside ratio of the DD solution's deviatoric strain (Fig. 8b's measure,
-        :func:`ddfenics.cases.triaxial_test.localisation_ratio`): ``localisation_ratio_dd`` at the last
+        :func:`ddfenics.cases.triaxial_loading.localisation_ratio`): ``localisation_ratio_dd`` at the last
         step and ``localisation_ratio_dd_per_step``. Needs the "inside" region."""
         if "inside" not in self.region_names:
             raise ValueError(f"the localisation ratio needs a band (an 'inside' region), got {self.region_names}")
