@@ -47,7 +47,6 @@ MOVED = {
     "ddfenics.solver": "ddfenics.solve.solver",
     "ddfenics.reference": "ddfenics.solve.reference",
     "ddfenics.run": "ddfenics.solve.run",
-    "ddfenics.oracle": "ddfenics.materials.experiment",
     "ddfenics.triaxial": "ddfenics.cases.triaxial_loading",
 }
 

@@ -1,4 +1,4 @@
-"""The YADE unit cell as a :class:`ddfenics.materials.experiment.Oracle` (paper §4.2.5).
+"""The YADE unit cell as a :class:`ddfenics.oracle.Oracle` (paper §4.2.5).
 
 :class:`YadeUnitCellOracle` prepares (consolidates) its cell once, saves it under
 ``workdir/cells/<cell key>/`` and reuses it from then on, also across instances and
@@ -131,7 +131,7 @@ class YadeUnitCellOracle:
 
     def run_many(self, paths: Sequence[LoadingPath]) -> list[ResponsePath | JobError]:
         """Responses to ``paths`` (order preserved), after all jobs finished; a failed job
-        has its :class:`JobError` in its place (the :class:`ddfenics.materials.experiment.Oracle` protocol:
+        has its :class:`JobError` in its place (the :class:`ddfenics.oracle.Oracle` protocol:
         one failure costs one experiment). :meth:`run_all` raises instead."""
         return [r.response if r.ok else r.error for r in self.results(paths)]  # type: ignore[misc]
 

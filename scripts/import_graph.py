@@ -29,6 +29,7 @@ LAYERS = (
     ("errors", "import_order", "mpi_setup", "abort", "collective"),
     ("data",),
     ("method",),
+    ("oracle",),
     ("fem",),
     ("output",),
     ("solve",),

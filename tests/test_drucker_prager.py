@@ -10,7 +10,7 @@ from ddfenics.materials import (DriverConvergenceError, DruckerPrager, DruckerPr
                                 isotropic_stress)
 from ddfenics.materials.drucker_prager import APEX, CONE, ELASTIC, IDENTITY
 from ddfenics.data.notation import deviatoric_strain, deviatoric_stress, pressure, volumetric_strain
-from ddfenics.materials.experiment import LinearElasticOracle, Oracle
+from ddfenics.oracle import LinearElasticOracle, Oracle
 from ddfenics.data.response import ResponsePath
 
 P0 = 100.0

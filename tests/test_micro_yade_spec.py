@@ -9,7 +9,7 @@ import pytest
 
 from ddfenics.errors import FormatError
 from ddfenics.data.loading_path import LoadingPath
-from ddfenics.materials.experiment import Oracle
+from ddfenics.oracle import Oracle
 from ddfenics.data.response import ResponsePath
 from micro_yade import DivergenceError, JobError, SpecError, YadeUnitCellOracle, write_job
 from micro_yade.cell import pathio

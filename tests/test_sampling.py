@@ -12,7 +12,7 @@ from support import tagged_box, vector_space
 from ddfenics.data.dataset import MaterialDataSet, load_datasets
 from ddfenics.errors import RunFolderError
 from ddfenics.method.metric import Metric
-from ddfenics.materials.experiment import LinearElasticOracle
+from ddfenics.oracle import LinearElasticOracle
 from ddfenics.solve.problem import DDProblem
 from ddfenics.method.projection import Region
 from ddfenics.solve.reference import ErrorHistory, LinearElasticFE
@@ -297,7 +297,7 @@ def test_resume_with_another_oracle_of_the_same_name_is_refused(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         _loop(w, crash_at=0).run()
     recorded = json.loads((w / "run_options.json").read_text())["options"]["regions"]["m"]["oracle"]
-    assert recorded == {"class": "ddfenics.materials.experiment.LinearElasticOracle", "name": "linear_elastic",
+    assert recorded == {"class": "ddfenics.oracle.LinearElasticOracle", "name": "linear_elastic",
                         "parameters": {"E": 100.0, "nu": 0.3, "gdim": 3}}
     rec = {"iteration": 0, "database_size": 50, "global_distance": 1.0, "stop": "finished (test)"}
     (w / "iterations" / "000" / "record.json").write_text(json.dumps(rec))

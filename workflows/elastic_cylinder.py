@@ -39,7 +39,7 @@ from ddfenics.data.dataset import MaterialDataSet, load_datasets
 from ddfenics.fem.fem_utils import tagged_area
 from ddfenics.method.metric import Metric
 from ddfenics.data.notation import axial_strain, volumetric_strain
-from ddfenics.materials.experiment import LinearElasticOracle
+from ddfenics.oracle import LinearElasticOracle
 from ddfenics.solve.problem import DDProblem
 from ddfenics.method.projection import Region
 from ddfenics.solve.reference import ErrorHistory, LinearElasticFE

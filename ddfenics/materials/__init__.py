@@ -6,10 +6,8 @@
 * :mod:`.j2`: :class:`J2Plasticity`, von Mises plasticity with linear isotropic and kinematic
   hardening, radial return, consistent tangent, exact free energy and dissipation;
 * :mod:`.driver`: mixed strain/stress control along a :class:`~ddfenics.data.loading_path.LoadingPath`;
-* :mod:`.experiment`: the lower-scale experiment interface (:class:`~ddfenics.materials.experiment.Oracle`) and the
-  linear elastic oracle;
 * :mod:`.oracle`: :class:`ModelOracle` (any model of the driver's protocol,
-  :class:`MaterialModel`) and :class:`DruckerPragerOracle`, :class:`~ddfenics.materials.experiment.Oracle` objects;
+  :class:`MaterialModel`) and :class:`DruckerPragerOracle`, :class:`~ddfenics.oracle.Oracle` objects;
 * :mod:`.ideal_data`, :mod:`.fe`: path data along given strain histories, and the Newton FE
   reference with one model per region (it needs :mod:`ddfenics.solve`).
 """

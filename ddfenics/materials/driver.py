@@ -5,7 +5,7 @@ In every increment each component is strain- or stress-controlled
 the strains of the stress-controlled ones are found by Newton's method on the stress residual
 with the consistent tangent, the model being integrated by backward Euler from the last
 converged state. Targets are cumulative within a control segment (docs/formats.md), exactly as
-in :meth:`ddfenics.materials.experiment.LinearElasticOracle.run`, so that errors do not accumulate.
+in :meth:`ddfenics.oracle.LinearElasticOracle.run`, so that errors do not accumulate.
 
 Each increment may be split into ``substeps`` equal sub-increments (of the controlled
 quantities), and a sub-increment whose Newton iteration fails is bisected up to

@@ -1,4 +1,4 @@
-"""Constitutive oracles: any material-point model as an :class:`~ddfenics.materials.experiment.Oracle`.
+"""Constitutive oracles: any material-point model as an :class:`~ddfenics.oracle.Oracle`.
 
 A lower-scale "experiment" with exact thermodynamics (paper §2.2, eq. 15-17) for validating the
 history-dependent data-driven machinery without DEM: every loading path is run from the same
@@ -17,13 +17,13 @@ import numpy.typing as npt
 
 from ..data.loading_path import LoadingPath
 from ..data.response import ResponsePath
+from ..oracle import run_each
 from .driver import MaterialModel, drive
 from .drucker_prager import DruckerPrager
-from .experiment import run_each
 
 
 class ModelOracle:
-    """Drive any material-point model along loading paths: an :class:`~ddfenics.materials.experiment.Oracle`
+    """Drive any material-point model along loading paths: an :class:`~ddfenics.oracle.Oracle`
     for a model of the driver's protocol (:class:`~ddfenics.materials.driver.MaterialModel`,
     e.g. :class:`~ddfenics.materials.j2.J2Plasticity` or a model of one's own).
 

@@ -42,8 +42,8 @@ import numpy as np
 from ..collective import on_root
 from ..data.atomic import write_json
 from ..data.dataset import MaterialDataSet, load_datasets, save_datasets
-from ..materials.experiment import Oracle
 from ..method.metric import Metric
+from ..oracle import Oracle
 from ..output.progress import Tracker
 from ..output.results import DDResults
 from ..output.runfolder import check_options
@@ -111,7 +111,7 @@ class RegionSampling:
     def __post_init__(self) -> None:
         if not isinstance(self.oracle, Oracle):
             missing = [a for a in ("name", "run", "run_many") if not hasattr(self.oracle, a)]
-            raise TypeError(f"RegionSampling(oracle=...) needs an oracle (ddfenics.materials.experiment.Oracle: name, run, "
+            raise TypeError(f"RegionSampling(oracle=...) needs an oracle (ddfenics.oracle.Oracle: name, run, "
                             f"run_many); a {type(self.oracle).__name__} has no {', '.join(missing)}. A material "
                             "model is not an oracle: wrap it in one (e.g. ddfenics.materials.DruckerPragerOracle(model))")
 
