@@ -31,7 +31,7 @@ SIG0 = isotropic_stress(P0)
 def case():
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=0.5, h_z=0.5, band=BandSpec())
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
-                        STEPS, admissibility=Admissibility(), interpolation=history_interpolation(8))
+                        STEPS, admissibility=Admissibility(), local_convex=history_interpolation(8))
     dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))
     pb0 = case.problem(dict(zip(case.region_names, [dummy, dummy])))
     fe = ConstitutiveFE.from_problem(pb0, MODELS, initial_stress=SIG0)

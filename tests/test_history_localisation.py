@@ -40,7 +40,7 @@ def test_history_dd_localises_with_the_fe_solution():
     models = [materials["outside"], materials["inside"]]
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=COARSE.h_xy, h_z=COARSE.h_z, band=BandSpec())
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(models[0].elastic_stiffness(6)), P0, EPS_A, H,
-                        STEPS, admissibility=Admissibility(), interpolation=history_interpolation(8))
+                        STEPS, admissibility=Admissibility(), local_convex=history_interpolation(8))
     dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))
     pb0 = case.problem(dict(zip(case.region_names, [dummy, dummy])))
     fe = ConstitutiveFE.from_problem(pb0, models, initial_stress=SIG0, max_halvings=8)
