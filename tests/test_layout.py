@@ -48,3 +48,11 @@ print("ok")
 """
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr[-3000:]
+
+
+def test_the_architecture_doc_draws_the_code():
+    """docs/architecture.md holds the graph scripts/import_graph.py draws today."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    drawn = text.split("```mermaid\n", 1)[1].split("```", 1)[0].strip()
+    assert drawn == import_graph.mermaid(import_graph.graph()[0]), \
+        "docs/architecture.md: the dependency graph is out of date; paste in `scripts/import_graph.py`'s"
