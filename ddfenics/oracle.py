@@ -1,8 +1,8 @@
 """Lower-scale experiments ("oracles", paper §3): the interface and the linear elastic one.
 
-An oracle drives a material sample along a :class:`~ddfenics.loading_path.LoadingPath`
+An oracle drives a material sample along a :class:`~ddfenics.data.loading_path.LoadingPath`
 (mixed strain/stress control per component) and returns its
-:class:`~ddfenics.response.ResponsePath`. The YADE unit cells (``micro_yade``) and the
+:class:`~ddfenics.data.response.ResponsePath`. The YADE unit cells (``micro_yade``) and the
 constitutive oracles implement the same interface, so the sampling layer does not know
 which one it calls.
 """
@@ -15,9 +15,9 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
-from .loading_path import LoadingPath
-from .metric import isotropic_stiffness
-from .response import ResponsePath
+from .data.loading_path import LoadingPath
+from .data.response import ResponsePath
+from .method.metric import isotropic_stiffness
 
 
 @runtime_checkable

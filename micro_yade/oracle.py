@@ -22,8 +22,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ddfenics.loading_path import LoadingPath
-from ddfenics.response import ResponsePath
+from ddfenics.data.loading_path import LoadingPath
+from ddfenics.data.response import ResponsePath
 
 from .campaign import run_jobs
 from .cell.spec import STRESS_UNITS, SpecError, cell_key, normalise_cell, normalise_control

@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from ddfenics.admissible import Admissibility
-from ddfenics.convex import history_interpolation
-from ddfenics.dataset import MaterialDataSet
+from ddfenics.method.admissible import Admissibility
+from ddfenics.method.convex import history_interpolation
+from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.materials import DruckerPrager, isotropic_stress
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
-from ddfenics.metric import Metric
-from ddfenics.reference import relative_l2_point_error
+from ddfenics.method.metric import Metric
+from ddfenics.solve.reference import relative_l2_point_error
 from ddfenics.cases.triaxial import TriaxialCase
-from ddfenics.solver import DDSolver
+from ddfenics.solve.solver import DDSolver
 from meshes import BandSpec, create_cylinder
 
 P0, H, STEPS, EPS_A = 100.0, 2.3, 3, 0.03
@@ -31,7 +31,7 @@ SIG0 = isotropic_stress(P0)
 def case():
     msh, ct, ft = create_cylinder(MPI.COMM_WORLD, h_xy=0.5, h_z=0.5, band=BandSpec())
     case = TriaxialCase(msh, ct, ft, ["outside", "inside"], Metric(MODELS[0].elastic_stiffness(6)), P0, EPS_A, H,
-                        STEPS, admissibility=Admissibility(), interpolation=history_interpolation(8))
+                        STEPS, admissibility=Admissibility(), local_convex=history_interpolation(8))
     dummy = MaterialDataSet(np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(1), np.zeros(1))
     pb0 = case.problem(dict(zip(case.region_names, [dummy, dummy])))
     fe = ConstitutiveFE.from_problem(pb0, MODELS, initial_stress=SIG0)
@@ -72,7 +72,7 @@ def test_history_dd_error_falls_as_the_data_grow(case):
 
 
 def test_history_shift_converges_faster_and_closer(case):
-    """The accelerated update's shift factor for history data (ddfenics.accelerated, point 5):
+    """The accelerated update's shift factor for history data (ddfenics.method.accelerated, point 5):
     with every point's own path in the data, a = 2 (the default with history) needs at most
     0.6x the iterations of a = 1/2 and ends no farther from FE (measured 23 against 59
     iterations, largest error 0.0014 against 0.0052)."""
@@ -90,18 +90,18 @@ def test_plain_update_error_falls_as_the_data_grow_with_shifted_candidates(case)
     candidates (``shifted_candidates=HISTORY_SHIFT``, the accelerated update's search point
     for history data) it falls strictly with the data and ends below 3.5 % (measured 0.150,
     0.042, 0.0256; with a = 1/2: 0.150, 0.042, 0.0275)."""
-    from ddfenics.accelerated import HISTORY_SHIFT
+    from ddfenics.method.accelerated import HISTORY_SHIFT
 
     n_points = int((case[3] == 0).sum()), int((case[3] == 1).sum())
     sizes = [2 * (STEPS + 1), 20 * (STEPS + 1), max(n_points) * (STEPS + 1)]
     dd_case = case[0]
     try:
-        dd_case.interpolation = history_interpolation(8)
+        dd_case.local_convex = history_interpolation(8)
         without = _error(case, sizes[2], "plain", max_iterations=400)
-        dd_case.interpolation = history_interpolation(8, shifted_candidates=HISTORY_SHIFT)
+        dd_case.local_convex = history_interpolation(8, shifted_candidates=HISTORY_SHIFT)
         errors = [_error(case, n, "plain", max_iterations=400) for n in sizes]
     finally:
-        dd_case.interpolation = history_interpolation(8)
+        dd_case.local_convex = history_interpolation(8)
     assert errors[0] > errors[1] > errors[2], errors
     assert errors[2] < 0.035 and without > 2 * errors[2], (errors, without)
 
@@ -115,17 +115,17 @@ def _problems_with_and_without_screening(case):
     out = []
     for screening in (False, True):
         dd_case.search_screening = screening
-        dd_case.interpolation = history_interpolation(8, shifted_candidates=0.5)
+        dd_case.local_convex = history_interpolation(8, shifted_candidates=0.5)
         try:
             out.append(dd_case.problem(dict(zip(dd_case.region_names, sets))))
         finally:
-            dd_case.search_screening, dd_case.interpolation = True, history_interpolation(8)
+            dd_case.search_screening, dd_case.local_convex = True, history_interpolation(8)
     return out
 
 
 def test_candidate_lists_give_the_searched_states(case):
     """Reusing the candidate lists between iterations (``search_screening``, the default;
-    ddfenics.candidates) gives the states of searching every point every time: the same
+    ddfenics.method.candidates) gives the states of searching every point every time: the same
     projection of queries that converge on the FE states of the first step, then jump to those
     of the last step, then come back; most searches of the converging queries are proven, few
     of the jumped ones."""
@@ -177,10 +177,10 @@ def test_distance_fraction_ends_sparse_steps_early_and_leaves_dense_ones(case):
     out = {}
     try:
         for c in (0.0, 1.0):
-            dd_case.interpolation = history_interpolation(8, distance_fraction=c)
+            dd_case.local_convex = history_interpolation(8, distance_fraction=c)
             out[c] = [_run(case, n, "accelerated") for n in (sparse, dense)]
     finally:
-        dd_case.interpolation = history_interpolation(8)
+        dd_case.local_convex = history_interpolation(8)
     (err_s0, its_s0), (err_d0, its_d0) = out[0.0]
     (err_s1, its_s1), (err_d1, its_d1) = out[1.0]
     assert its_s1 <= 0.6 * its_s0 and err_s1 <= 1.1 * err_s0, out

@@ -55,15 +55,15 @@ import ddfenics  # noqa: F401  (loads MPI before dolfinx)
 import numpy as np
 from mpi4py import MPI
 
-from ddfenics import plotting
-from ddfenics.admissible import Admissibility
+from ddfenics.output import plotting
+from ddfenics.method.admissible import Admissibility
 from ddfenics.collective import on_root
-from ddfenics.convex import history_interpolation
-from ddfenics.dataset import MaterialDataSet
-from ddfenics.metric import Metric, isotropic_stiffness
-from ddfenics.notation import axial_strain, volumetric_strain
-from ddfenics.run import prepare_output
-from ddfenics.runfolder import options_of, run_cli
+from ddfenics.method.convex import history_interpolation
+from ddfenics.data.dataset import MaterialDataSet
+from ddfenics.method.metric import Metric, isotropic_stiffness
+from ddfenics.data.notation import axial_strain, volumetric_strain
+from ddfenics.solve.run import prepare_output
+from ddfenics.output.runfolder import options_of, run_cli
 from ddfenics.sampling.clustering import Clustering
 from ddfenics.sampling.consistency import add_consistency_option, consistency_check
 from ddfenics.sampling.experiments import add_control_options, control_rules
@@ -241,7 +241,7 @@ def main() -> None:
     case = TriaxialCase(mesh, cell_tags, facet_tags, regions, metric, P0_KPA, EPS_A, H, cfg["n_steps"],
                         Admissibility(energy_tolerance=args.energy_tolerance),
                         shared=lambda k: band and k >= shared_from, update=args.update,
-                        interpolation=history_interpolation(args.interpolation),
+                        local_convex=history_interpolation(args.interpolation),
                         moved_fraction=args.moved_fraction)
     outside_curve = cell_curve(triaxial_responses["outside"], EPS_A * case.times)
     reference = None if band else outside_curve

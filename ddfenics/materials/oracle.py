@@ -15,9 +15,9 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from ..loading_path import LoadingPath
+from ..data.loading_path import LoadingPath
+from ..data.response import ResponsePath
 from ..oracle import run_each
-from ..response import ResponsePath
 from .driver import MaterialModel, drive
 from .drucker_prager import DruckerPrager
 
