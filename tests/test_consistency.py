@@ -12,7 +12,7 @@ import pytest
 from ddfenics.materials import DruckerPragerOracle
 from ddfenics.materials.j2 import J2Plasticity
 from ddfenics.materials.oracle import ModelOracle
-from ddfenics.loading_path import LoadingPath
+from ddfenics.data.loading_path import LoadingPath
 from ddfenics.sampling.consistency import ConsistencyCheck, consistency_error
 
 

@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from ..loading_path import LoadingPath
+from ..data.loading_path import LoadingPath
 from ..oracle import Oracle
-from ..results import DDResults
+from ..output.results import DDResults
 
 
 @dataclass(frozen=True)
