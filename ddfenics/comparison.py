@@ -1,8 +1,8 @@
 """Do two runs give the same answer? Their outputs compared leaf by leaf (serial against MPI).
 
 A run under ``mpiexec`` must give the serial answer. :func:`run_differences` compares two
-output folders: ``summary.json`` leaf by leaf (numbers within a relative tolerance, everything
-else exactly, measured wall times left out: :func:`is_wall_time`), and every ``results.h5``
+output folders: ``summary.json`` leaf by leaf (numbers within a relative tolerance or both
+below :data:`ZERO`, everything else exactly, measured wall times left out: :func:`is_wall_time`), and every ``results.h5``
 of the first folder with the file at the same place in the second (:func:`results_differences`:
 per-step records and point fields, the data indices exactly). Differences are listed as
 ``key: recorded A, now B`` with A from the first folder, B from the second. ::
@@ -28,6 +28,10 @@ from .output.runfolder import differences
 
 #: relative tolerance of the comparison (round-off of reductions in another order)
 RTOL = 1e-10
+#: summary numbers both at most this in magnitude agree: round-off of a vanishing quantity
+#: (a global distance or a consistency error of 1e-14 where the data hold the solution), which
+#: no relative tolerance can compare
+ZERO = 1e-12
 _WALL_TIME = re.compile(r"(^|_)(wall|seconds)(_|$)")
 
 
@@ -37,10 +41,12 @@ def is_wall_time(key: str) -> bool:
     return bool(_WALL_TIME.search(key))
 
 
-def summary_differences(a: str | os.PathLike, b: str | os.PathLike, rtol: float = RTOL) -> list[str]:
-    """Differences between two ``summary.json`` files, leaf by leaf, wall times aside."""
+def summary_differences(a: str | os.PathLike, b: str | os.PathLike, rtol: float = RTOL,
+                        zero: float = ZERO) -> list[str]:
+    """Differences between two ``summary.json`` files, leaf by leaf, wall times aside; numbers
+    within ``rtol`` (relative) or both at most ``zero`` in magnitude agree."""
     first, second = (json.loads(Path(p).read_text()) for p in (a, b))
-    return differences(first, second, rel_tol=rtol, skip=is_wall_time)
+    return differences(first, second, rel_tol=rtol, skip=is_wall_time, zero=zero)
 
 
 def results_differences(a: str | os.PathLike, b: str | os.PathLike, rtol: float = RTOL) -> list[str]:

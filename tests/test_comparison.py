@@ -49,3 +49,13 @@ def test_a_missing_file_is_a_difference(tmp_path):
 def test_wall_time_keys():
     assert all(map(is_wall_time, ["wall_time_s", "total_wall_time_s", "wall_s", "seconds"]))
     assert not any(map(is_wall_time, ["stress_error", "wallet", "n_steps", "time", "t"]))
+
+
+def test_round_off_of_a_vanishing_quantity_agrees_and_nothing_larger(tmp_path):
+    """Where the data hold the solution, a global distance of 1e-14 on one run is 1.4e-14 on
+    another: both below ZERO (1e-12) agree; 1e-11 against 1.4e-11 do not, nor 0 against 1e-11."""
+    for a, b, same in ((1.2e-14, 1.45e-14, True), (1e-11, 1.4e-11, False), (0.0, 1e-11, False)):
+        _write(tmp_path / "a", {"global_distance": a})
+        _write(tmp_path / "b", {"global_distance": b})
+        assert (summary_differences(tmp_path / "a" / "summary.json", tmp_path / "b" / "summary.json") == []) is same
+    assert summary_differences(tmp_path / "a" / "summary.json", tmp_path / "b" / "summary.json", zero=1e-10) == []

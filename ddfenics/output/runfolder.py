@@ -133,9 +133,10 @@ def check_options(folder: str | os.PathLike, options: Mapping[str, Any], *, firs
 
 
 def differences(recorded: Any, current: Any, where: str = "", *, rel_tol: float = 1e-12,
-                skip: Callable[[str], bool] | None = None) -> list[str]:
+                skip: Callable[[str], bool] | None = None, zero: float = 0.0) -> list[str]:
     """Human-readable differences between two JSON values (dotted keys). Numbers agree within
-    ``rel_tol`` (relative); the entries of dicts whose key ``skip(key)`` accepts are left out."""
+    ``rel_tol`` (relative), or when both are at most ``zero`` in magnitude (round-off of a
+    vanishing quantity); the entries of dicts whose key ``skip(key)`` accepts are left out."""
     if isinstance(recorded, dict) and isinstance(current, dict):
         out = []
         for k in sorted(set(recorded) | set(current)):
@@ -147,12 +148,13 @@ def differences(recorded: Any, current: Any, where: str = "", *, rel_tol: float 
             elif k not in current:
                 out.append(f"{key}: recorded {json.dumps(recorded[k])}, now absent")
             else:
-                out += differences(recorded[k], current[k], key, rel_tol=rel_tol, skip=skip)
+                out += differences(recorded[k], current[k], key, rel_tol=rel_tol, skip=skip, zero=zero)
         return out
     if isinstance(recorded, list) and isinstance(current, list) and len(recorded) == len(current):
         return [d for i, (a, b) in enumerate(zip(recorded, current))
-                for d in differences(a, b, f"{where}[{i}]", rel_tol=rel_tol, skip=skip)]
-    if _number(recorded) and _number(current) and math.isclose(recorded, current, rel_tol=rel_tol, abs_tol=1e-300):
+                for d in differences(a, b, f"{where}[{i}]", rel_tol=rel_tol, skip=skip, zero=zero)]
+    if _number(recorded) and _number(current) and (math.isclose(recorded, current, rel_tol=rel_tol, abs_tol=1e-300)
+                                                   or max(abs(recorded), abs(current)) <= zero):
         return []       # a float recomputed from the same inputs (e.g. a fitted metric) may differ in its last bit
     return [] if recorded == current else [f"{where or 'options'}: recorded {json.dumps(recorded)}, "
                                             f"now {json.dumps(current)}"]
