@@ -25,7 +25,8 @@ def _run(script: str, *args: str, timeout: int = 600, returncode: int = 0) -> su
 
 def test_elastic_cylinder_workflow(tmp_path):
     out = tmp_path / "el"
-    _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--max-baseline-size", "2000", "--out", str(out))
+    _run("elastic_cylinder.py", "--quick", "--iterations", "2", "--max-baseline-size", "2000",
+         "--consistency-sample", "0", "--out", str(out))   # the check: the homogeneous case below
     summary = json.loads((out / "summary.json").read_text())
     its = summary["iterations"]
     assert len(its) == 2
@@ -98,6 +99,10 @@ def test_inelastic_cylinder_homogeneous_validation_1(tmp_path):
     assert rec[-1]["response_error"] < rec[0]["response_error"] / 5
     assert rec[-1]["volumetric_error"] < rec[0]["volumetric_error"] / 5
     assert rec[-1]["global_distance"] < rec[0]["global_distance"] / 10
+    # the consistency check of every iteration (the oracle along the DD paths) falls with them
+    ec = [r["consistency_error"] for r in rec]
+    print("consistency error", ec)
+    assert rec[0]["consistency_experiments"] >= 4 and ec[-1] < ec[0] / 5, ec
     figs = {fig: _figure(out / f"{fig}.png") for fig in (
         "fig10_clustered_paths", "fig11_mechanical_response_stress_ratio", "fig11_mechanical_response_volumetric_strain",
         "fig12_material_response_stress_ratio", "fig12_material_response_volumetric_strain", "fig13a_path_distances",
