@@ -156,8 +156,8 @@ def test_a_shared_state_predicts_the_successor_of_the_continuing_visit():
     assert np.all(twins.step[predicted.index] == 6), twins.step[predicted.index]
 
 
-@pytest.mark.parametrize("configuration", ["nearest", "interpolated"])
-def test_dissipation_never_decreases_at_any_material_point(block, configuration):
+@pytest.mark.parametrize("configuration", ["nearest", pytest.param("interpolated", marks=pytest.mark.slow)])
+def test_dissipation_never_decreases_at_any_material_point(block, configuration):   # interpolated: 8 s, test-all
     """eq. (17): D never decreases along a point's material states, for nearest data points
     and for interpolated states, whose combination must itself be admissible (before the
     fix: every run with interpolated states had point-steps where D fell)."""
@@ -169,6 +169,7 @@ def test_dissipation_never_decreases_at_any_material_point(block, configuration)
     assert np.count_nonzero(np.diff(D, axis=0) < -tol) == 0
 
 
+@pytest.mark.slow   # 8 s (make test-all): its capped run takes 200 iterations a step
 def test_steps_end_when_only_near_ties_move(block, monkeypatch):
     """30 % of the paths and three copies of them whose stresses differ by 1e-8, plain updates
     (the accelerated update falls back to them): every step ends well before the iteration limit, where the iteration capped at 200 iterations ends

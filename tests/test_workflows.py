@@ -234,7 +234,8 @@ def test_inelastic_cylinder_with_a_model_of_ones_own(tmp_path):
         "      'inside': J2Plasticity(E=6e4, yield_stress=100.0, isotropic_hardening=2e3, kinematic_hardening=2e3)}\n"
         "wf.run_cli(lambda: wf.main(sys.argv[2:], j2))\n")
     out = tmp_path / "j2"
-    p = subprocess.run([sys.executable, "-c", script, "j2", "--quick", "--iterations", "2", "--out", str(out)],
+    p = subprocess.run([sys.executable, "-c", script, "j2", "--quick", "--iterations", "2", "--consistency-sample", "0",
+                        "--out", str(out)],
                        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
     rec = _records(out)
