@@ -38,6 +38,7 @@ import numpy.typing as npt
 
 from ..data.loading_path import LoadingPath
 from ..data.response import ResponsePath
+from .mandel_points import DISSIPATION_ROUND_OFF, dissipation_scale
 
 
 class DriverConvergenceError(RuntimeError):
@@ -87,7 +88,7 @@ def _components(state: MaterialState, ncomp: int) -> tuple[np.ndarray, np.ndarra
 
 def drive(model: MaterialModel, path: LoadingPath, initial_stress: npt.ArrayLike | None = None,
           substeps: int = 1, stress_rtol: float = 1e-11, max_iterations: int = 30,
-          max_bisections: int = 8, dissipation_tol: float = 1e-12) -> ResponsePath:
+          max_bisections: int = 8, dissipation_tol: float = DISSIPATION_ROUND_OFF) -> ResponsePath:
     """Run one material point along ``path`` from its virgin state under ``initial_stress``.
 
     Parameters
@@ -179,7 +180,7 @@ def drive(model: MaterialModel, path: LoadingPath, initial_stress: npt.ArrayLike
         A[k + 1] = state.free_energy[0]
         dD = float(model.dissipation_increment(row_start, state)[0])
         W_k = 0.5 * (sig[k] + sig[k + 1]) @ (eps[k + 1] - eps[k])
-        energy = max(abs(A[k]), abs(A[k + 1]), abs(W_k), abs(D[k]))
+        energy = float(dissipation_scale(A[k], A[k + 1], W_k, D[k]))
         if dD < -dissipation_tol * energy:
             raise ValueError(f"increment {k}: the mid-point dissipation increment of eq. (16) is "
                              f"negative (ΔD = {dD:.4g}, energy scale {energy:.4g}); the plastic "

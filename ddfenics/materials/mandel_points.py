@@ -94,11 +94,18 @@ DISSIPATION_ROUND_OFF = 1e-12
 MAX_REFINEMENTS = 10
 
 
+def dissipation_scale(A_a: npt.ArrayLike, A_b: npt.ArrayLike, work: npt.ArrayLike, D_a: npt.ArrayLike) -> np.ndarray:
+    """The energy scale a fall of D is measured against: max(|A_a|, |A_b|, |W|, |D_a|), the
+    free energies of the two states, the mid-point work between them and the committed D (row
+    by row; :func:`dissipation_falls`, the driver's check of a response)."""
+    return np.max(np.abs([A_a, A_b, work, D_a]), axis=0)
+
+
 def dissipation_falls(old: Any, new: Any) -> np.ndarray:
-    """Rows whose step from ``old`` to ``new`` decreases D beyond round-off (the energy scale
-    of the driver's check: the free energies, the mid-point work and the committed D)."""
+    """Rows whose step from ``old`` to ``new`` decreases D beyond round-off
+    (:data:`DISSIPATION_ROUND_OFF` of :func:`dissipation_scale`)."""
     work = 0.5 * inner(old.stress + new.stress, new.strain - old.strain)
-    scale = np.max(np.abs([old.free_energy, new.free_energy, work, old.dissipation]), axis=0)
+    scale = dissipation_scale(old.free_energy, new.free_energy, work, old.dissipation)
     return new.dissipation - old.dissipation < -DISSIPATION_ROUND_OFF * scale
 
 
