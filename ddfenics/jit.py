@@ -1,9 +1,10 @@
 """The compiled per-point loops (numba) of the history-dependent search, and their warm-up.
 
-Three modules hold loops compiled by numba at their first call: the simplex solves of the
+Four modules hold loops compiled by numba at their first call: the simplex solves of the
 interpolated states (:func:`ddfenics.method.convex.simplex_combination`), the recall of the candidate
 lists (:class:`ddfenics.method.candidates.CandidateLists`) and the admissibility and
-path-following tests of the constrained search (:mod:`ddfenics.method.admissible`). The first call
+path-following tests and the search of listed admissible sets of the constrained search
+(:mod:`ddfenics.method.admissible`, :mod:`ddfenics.method.admissible_sets`). The first call
 after an install compiles them (about 16 s on a 2-core machine); the machine code is then
 cached in ``ddfenics/__pycache__`` and loads in about 1 s. :func:`compile_kernels` makes that
 happen up front, e.g. before a timed run, or on one MPI rank before the others start.

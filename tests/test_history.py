@@ -336,9 +336,10 @@ def test_shift_factor_defaults_and_bounds():
 
 
 def test_the_widening_search_finds_the_nearest_admissible_point_far_away():
-    """Most data points inadmissible: the search widens its candidate lists over several
-    rounds and still returns the nearest admissible data point of every query, that of a
-    brute-force search over the whole set."""
+    """Most data points inadmissible: the tree's first candidates hold no admissible one, the
+    points' admissible sets are listed (AdmissibleSets), and the search still returns the
+    nearest admissible data point of every query, that of a brute-force search over the whole
+    set; searched again, the listed points give the same answer from their lists."""
     rng = np.random.default_rng(11)
     N, M = 4000, 300
     strain = rng.normal(scale=1e-2, size=(N, 6))
@@ -360,4 +361,7 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away():
     assert adm.mean() < 0.05
     assert np.array_equal(states.neighbours[:, 0], dist.argmin(axis=1))
     assert np.allclose(d, dist.min(axis=1), rtol=1e-12)
-    assert proj.stats["widened"] > M // 2 and proj.stats["rounds"] >= 4 and proj.stats["capped"] == 0, proj.stats
+    assert proj.stats["listed"] > M // 4 and proj.stats["capped"] == 0, proj.stats
+    again, d_again, _ = proj.project(eps, sig)
+    assert np.array_equal(again.neighbours[:, 0], states.neighbours[:, 0]) and np.array_equal(d_again, d)
+    assert proj.stats["listed"] > M // 4 and proj.stats["rounds"] <= 1, proj.stats

@@ -56,11 +56,15 @@ Two projections onto the admissible set (:class:`AdmissibleProjection`):
 
 * the nearest admissible data point (``local_convex=None``): eq. (14) over eq. (17).
   Staying and the next few states of the own path are tried first (always admissible); the
-  k nearest candidates nearer than the best of them come from the k-d tree, are filtered by
-  admissibility in one vectorised pass, and k is widened (x4) only for the points where no
-  candidate qualified while closer candidates may remain. Exact up to ``k_max`` candidates:
-  ``stats["capped"]`` counts the points whose ``k_max`` nearest candidates were all
-  inadmissible (they keep their best state so far).
+  ``k0`` nearest candidates nearer than the best of them come from the k-d tree and are
+  filtered by admissibility in one vectorised pass. A point for which none qualified while
+  nearer data may remain has its admissible set listed for the rest of the step, and is
+  searched in its list (:mod:`ddfenics.method.admissible_sets`): exact, with no cap
+  (``stats["listed"]`` counts the points searched so). On the cyclic benchmark's band at 30 %
+  of the paths, 3-20 % of the data are admissible from a point; the widening tree search that
+  this replaces (x4 candidates per round, up to ``k_max``) spent 40 % of the DD time in its
+  wider rounds, proving the nearest admissible state among inadmissible ones, and left 1 043
+  point-searches capped, unproven.
 * the nearest convex combination of admissible data points (``local_convex=LocalConvex(k)``,
   ``DDProblem(..., local_convex=LocalConvex(k))``; with the accelerated update it is the
   configuration whose error falls as the data grow, docs/history.md): the candidates are the k nearest
@@ -101,6 +105,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .accelerated import shifted_state
+from .admissible_sets import LIST_BLOCK, AdmissibleSets
 from .candidates import CandidateLists
 from .convex import LocalConvex, moved_beyond, simplex_combination
 from .projection import DataProjection, Region
@@ -110,6 +115,8 @@ from .states import MaterialStates, StateKey, same_state_radius
 #: The counters of the widening candidate search (``stats`` of the projections): search rounds,
 #: rows searched again with more candidates, rows left at ``k_max``.
 WIDENING_COUNTERS = ("rounds", "widened", "capped")
+#: candidates a listed admissible set answers with (the nearest and its ties, :class:`AdmissibleSets`)
+LISTED_CANDIDATES = 4
 
 ADMISSIBILITY_MODES = ("balance", "second_law")
 ENERGY_SCALES = ("transition", "state", "dissipation")
@@ -443,8 +450,9 @@ class AdmissibleProjection(DataProjection):
         :class:`~ddfenics.method.convex.LocalConvex` (the nearest convex combination of admissible
         data points; module docstring).
     backend, workers, tie_tolerance : as :class:`DataProjection`.
-    k0 : candidates of the first round of the nearest-point search.
-    k_max : the widest candidate list.
+    k0 : candidates of the k-d tree's round of the nearest-point search (a point none of them
+        answers has its admissible set listed).
+    k_max : the widest candidate list of the widening search of interpolated states.
     lookahead : the next ``lookahead`` states of the own path are tried first (nearest-point
         search); the nearest of them (or staying) bounds the tree search.
     screening : with interpolation, keep every point's admissible candidates between the
@@ -457,7 +465,7 @@ class AdmissibleProjection(DataProjection):
 
     def __init__(self, regions: Sequence[Region], point_region: np.ndarray, initial_state: np.ndarray,
                  rule: Admissibility | None = None, local_convex: LocalConvex | None = None, *,
-                 backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8, k0: int = 16,
+                 backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8, k0: int = 4,
                  k_max: int = 1024, lookahead: int = 4, screening: bool = True, comm: Any = None) -> None:
         for r in regions:
             if not r.dataset.has_history:
@@ -491,6 +499,8 @@ class AdmissibleProjection(DataProjection):
         # 8 x 2 ncomp bytes per data point, 9.6 MB for 1e5 points in 3D (history data sets are
         # small: every point stands for a step of a response path)
         self._z = [z[0:len(z)] for z in self._z]
+        #: per region: the listed admissible sets of its points for the step (nearest-point search)
+        self._sets = [AdmissibleSets(sel.size) for sel in self._members]
         self._commit(self.from_index(self._checked_index(initial_state)))
         #: counters of the last projection: candidate rounds, widened and capped points
         self.stats = {"rounds": 0, "widened": 0, "capped": 0}
@@ -581,6 +591,8 @@ class AdmissibleProjection(DataProjection):
                                     states.eps.copy(), states.sig.copy()))
         for lists in self._lists.values():
             lists.clear()
+        for sets in self._sets:
+            sets.clear()
 
     def _continued(self, neighbours: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """``neighbours`` with every data point that has other visits on its path (the same
@@ -761,7 +773,7 @@ class AdmissibleProjection(DataProjection):
         idx = cur_all.copy()
         dist = np.empty(M)
         tie_move = np.zeros(M, dtype=bool)
-        counts = np.zeros(3, dtype=np.int64)
+        counts = np.zeros(4, dtype=np.int64)
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
@@ -786,9 +798,10 @@ class AdmissibleProjection(DataProjection):
             # can be nearer, and the tree search is skipped (the steps where the data hold the
             # solution: one iteration each, the search its whole cost)
             search = d_best > 1e-3 * self._same[r]
-            sel_s = sel[search]
+            sel_s, pos = sel[search], np.flatnonzero(search)
             prev = (cur if previous is None else previous[sel])[search]
             bound = d_best[search] * (1.0 + 1e-9) + 1e-300
+            z_s = z[search]
 
             def take(todo, d, ic, adm):
                 """The nearest admissible candidate (ties: not the previous one); more where none."""
@@ -815,10 +828,42 @@ class AdmissibleProjection(DataProjection):
                 idx[sel_s[todo[rows]]] = ic[rows, pick]
                 dist[sel_s[todo[rows]]] = d[rows, pick]
                 return ~has
-            counts += self._widening_search(r, sel_s, z[search], min(self.k0, n_distinct), take, bound,
-                                            combined=False)
-        self.stats = dict(zip(WIDENING_COUNTERS, counts.tolist()))
+
+            # points whose admissible set is listed: searched in the list; the others by the
+            # tree, and listed where its first candidates hold no admissible one while nearer
+            # data may remain (AdmissibleSets: exact, no cap)
+            sets, k0 = self._sets[r], min(self.k0, n_distinct)
+            listed = np.flatnonzero(sets.listed[pos])
+            unlisted = np.flatnonzero(~sets.listed[pos])
+            found = [np.zeros(0, dtype=np.int64)]
+
+            def first_round(todo, d, ic, adm):
+                rows = unlisted[todo]
+                more = take(rows, d, ic, adm) & (d[:, -1] <= bound[rows]) & (k0 < n_distinct)
+                found.append(rows[more])
+                return np.zeros(todo.size, dtype=bool)
+            if unlisted.size:
+                counts[:3] += self._widening_search(r, sel_s[unlisted], z_s[unlisted], k0, first_round, bound[unlisted],
+                                                combined=False)
+            new_rows = np.concatenate(found)
+            self._list_sets(r, pos[new_rows])
+            for rows in (listed, new_rows):
+                if rows.size:
+                    d, ic = sets.nearest(pos[rows], z_s[rows], self._z[r], bound[rows], LISTED_CANDIDATES)
+                    take(rows, d, np.minimum(ic, len(reg.dataset) - 1), np.isfinite(d))
+            counts[3] += listed.size + new_rows.size
+        self.stats = dict(zip(WIDENING_COUNTERS + ("listed",), counts.tolist()))
         return idx, dist, tie_move
+
+    def _list_sets(self, r: int, rows: np.ndarray) -> None:
+        """List the admissible sets of the points ``rows`` (positions among the members of
+        region ``r``) over every distinct data state (:class:`AdmissibleSets`)."""
+        states = self._rep[r]
+        block = max(1, LIST_BLOCK // max(states.size, 1))
+        for start in range(0, rows.size, block):
+            part = rows[start:start + block]
+            cand = np.broadcast_to(states, (part.size, states.size))
+            self._sets[r].add(part, self._reachable(r, self._members[r][part], cand, False), states)
 
     # ------------------------------------------------------------------ nearest admissible combination
     def _nearest_combination(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates
@@ -1047,3 +1092,6 @@ def compile_loops() -> None:
     _first_admissible(out, cand, chosen, np.arange(2))
     hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)
     _heaviest(hull, start, 2, points[:, :6], points[:, 6:])
+    sets = AdmissibleSets(2)
+    sets.add(np.arange(2), np.ones(cand.shape, dtype=bool), cand[0])
+    sets.nearest(np.arange(2), points[:2], points, np.full(2, np.inf), LISTED_CANDIDATES)
