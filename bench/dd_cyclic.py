@@ -32,7 +32,8 @@ JSON per run (``--json``): ``geometry``, ``programme``, ``fraction``, ``N``, ``c
 ``displacement_error_final``, ``iterations`` and ``converged`` (per step),
 ``d_decrease_count`` (point-steps where the DD material state's dissipation D falls by more
 than 1e-12 of the largest D), ``spurious_dissipation`` (the change of the total D over the
-steps where FE dissipates nothing, relative to FE's total D then), ``ratio_dd_over_fe`` (DD
+steps where FE dissipates nothing, relative to FE's total D then; the totals per step are
+``dissipation_dd`` and ``dissipation_fe``), ``ratio_dd_over_fe`` (DD
 wall time, problem set-up included, over the Newton FE run just before it), the force on the
 loaded boundary per step (DD and FE) and the warnings.
 
@@ -272,6 +273,7 @@ def run_case(setup: Setup, kind: str, fractions: Sequence[float], configurations
                    "iterations": per["iterations"], "converged": per["converged"], "d_decrease_count": decreases,
                    "spurious_dissipation": spurious, "ratio_dd_over_fe": t_dd / t_pair, "dd_time_s": t_dd,
                    "fe_time_s": t_pair, "force_dd": per["force"], "force_fe": ref["force"],
+                   "dissipation_dd": D_dd.tolist(), "dissipation_fe": D_fe.tolist(),
                    "warnings": sorted({str(w.message)[:160] for w in caught})}
             rows.append(row)
             print(f"  {conf:>12s} fraction {frac:g} (N = {row['N']}): stress error at the peak "
