@@ -862,7 +862,7 @@ class AdmissibleProjection(DataProjection):
         block = max(1, LIST_BLOCK // max(states.size, 1))
         for start in range(0, rows.size, block):
             part = rows[start:start + block]
-            cand = np.broadcast_to(states, (part.size, states.size))
+            cand = np.broadcast_to(states, (part.size, states.size)).copy()
             self._sets[r].add(part, self._reachable(r, self._members[r][part], cand, False), states)
 
     # ------------------------------------------------------------------ nearest admissible combination
