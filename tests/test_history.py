@@ -5,6 +5,7 @@ import pytest
 
 from support import BOTTOM, LATERAL, TOP, tagged_box, vector_space
 
+from ddfenics.method import admissible_sets
 from ddfenics.method.admissible import Admissibility, AdmissibleProjection
 from ddfenics.fem.bcs import Dirichlet, Pressure
 from ddfenics.data.dataset import MaterialDataSet
@@ -335,11 +336,16 @@ def test_shift_factor_defaults_and_bounds():
     assert DDSolver(elastic, update="accelerated").shift == SHIFT == 0.5
 
 
-def test_the_widening_search_finds_the_nearest_admissible_point_far_away():
+@pytest.mark.parametrize("lists", ["listed", "full"])
+def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, monkeypatch):
     """Most data points inadmissible: the tree's first candidates hold no admissible one, the
     points' admissible sets are listed (AdmissibleSets), and the search still returns the
     nearest admissible data point of every query, that of a brute-force search over the whole
-    set; searched again, the listed points give the same answer from their lists."""
+    set; searched again, the listed points give the same answer from their lists. With the
+    lists full after a few points ("full"), the others widen the tree's candidates instead,
+    with the same answer."""
+    if lists == "full":
+        monkeypatch.setattr(admissible_sets, "LIST_ENTRIES", 500)
     rng = np.random.default_rng(11)
     N, M = 4000, 300
     strain = rng.normal(scale=1e-2, size=(N, 6))
@@ -361,6 +367,9 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away():
     assert adm.mean() < 0.05
     assert np.array_equal(states.neighbours[:, 0], dist.argmin(axis=1))
     assert np.allclose(d, dist.min(axis=1), rtol=1e-12)
+    if lists == "full":
+        assert 0 < proj.stats["listed"] < M // 4 and proj.stats["widened"] > 0 and proj.stats["capped"] == 0, proj.stats
+        return
     assert proj.stats["listed"] > M // 4 and proj.stats["capped"] == 0, proj.stats
     again, d_again, _ = proj.project(eps, sig)
     assert np.array_equal(again.neighbours[:, 0], states.neighbours[:, 0]) and np.array_equal(d_again, d)

@@ -846,7 +846,13 @@ class AdmissibleProjection(DataProjection):
                 counts[:3] += self._widening_search(r, sel_s[unlisted], z_s[unlisted], k0, first_round, bound[unlisted],
                                                 combined=False)
             new_rows = np.concatenate(found)
-            self._list_sets(r, pos[new_rows])
+            kept = self._list_sets(r, pos[new_rows])
+            if kept < new_rows.size:   # the lists are full: the tree, with 4x wider rounds up to k_max
+                rest = new_rows[kept:]
+                counts[:3] += self._widening_search(
+                    r, sel_s[rest], z_s[rest], min(4 * k0, n_distinct, self.k_max),
+                    lambda todo, d, ic, adm: take(rest[todo], d, ic, adm), bound[rest], combined=False)
+                new_rows = new_rows[:kept]
             for rows in (listed, new_rows):
                 if rows.size:
                     d, ic = sets.nearest(pos[rows], z_s[rows], self._z[r], bound[rows], LISTED_CANDIDATES)
@@ -855,15 +861,20 @@ class AdmissibleProjection(DataProjection):
         self.stats = dict(zip(WIDENING_COUNTERS + ("listed",), counts.tolist()))
         return idx, dist, tie_move
 
-    def _list_sets(self, r: int, rows: np.ndarray) -> None:
+    def _list_sets(self, r: int, rows: np.ndarray) -> int:
         """List the admissible sets of the points ``rows`` (positions among the members of
-        region ``r``) over every distinct data state (:class:`AdmissibleSets`)."""
-        states = self._rep[r]
+        region ``r``) over every distinct data state (:class:`AdmissibleSets`), in order, until
+        the lists hold :data:`~ddfenics.method.admissible_sets.LIST_ENTRIES`; returns how many
+        rows were listed."""
+        states, sets = self._rep[r], self._sets[r]
         block = max(1, LIST_BLOCK // max(states.size, 1))
         for start in range(0, rows.size, block):
+            if sets.full:
+                return start
             part = rows[start:start + block]
             cand = np.broadcast_to(states, (part.size, states.size)).copy()
-            self._sets[r].add(part, self._reachable(r, self._members[r][part], cand, False), states)
+            sets.add(part, self._reachable(r, self._members[r][part], cand, False), states)
+        return rows.size
 
     # ------------------------------------------------------------------ nearest admissible combination
     def _nearest_combination(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates

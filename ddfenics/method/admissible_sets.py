@@ -8,7 +8,8 @@ data near a point are inadmissible it must list many of them) has its admissible
 once, by the rule over all distinct data states, and is searched in that list, by brute
 force, for the rest of the step: exact, with no cap on the candidates. The lists are
 dropped when the admissible sets change (:meth:`AdmissibleSets.clear`, at every committed
-step).
+step). They hold at most :data:`LIST_ENTRIES` data indices per region (128 MB); points past
+that are searched by the tree with widening candidate lists.
 
 On the cyclic benchmark's data (bench/dd_cyclic.py, 30 % of the paths) a point's admissible
 set holds 3-20 % of the distinct data states, so listing it costs one evaluation of the rule
@@ -21,7 +22,10 @@ import numba
 import numpy as np
 
 #: (rows x distinct states) evaluations of the rule per block when the sets are listed
-LIST_BLOCK = 1 << 21
+LIST_BLOCK = 1 << 18
+#: the most members the lists of one region hold (8 bytes each): points beyond it are searched
+#: by the tree (:class:`~ddfenics.method.admissible.AdmissibleProjection`)
+LIST_ENTRIES = 1 << 24
 
 
 class AdmissibleSets:
@@ -39,17 +43,25 @@ class AdmissibleSets:
         self._indptr = np.zeros(n_rows + 1, dtype=np.int64)
         self._indices = np.zeros(0, dtype=np.int64)
         self._stale = False
+        self._entries = 0
+
+    @property
+    def full(self) -> bool:
+        """Whether the lists hold :data:`LIST_ENTRIES` members or more."""
+        return self._entries >= LIST_ENTRIES
 
     def clear(self) -> None:
         """Forget every list (the admissible sets changed)."""
         self.listed[:] = False
         self._lists.clear()
+        self._entries = 0
         self._stale = True
 
     def add(self, rows: np.ndarray, admissible: np.ndarray, states: np.ndarray) -> None:
         """List ``states[admissible[i]]`` as the admissible set of row ``rows[i]``."""
         for i, row in enumerate(rows.tolist()):
             self._lists[row] = states[admissible[i]]
+            self._entries += self._lists[row].size
         self.listed[rows] = True
         self._stale = True
 
