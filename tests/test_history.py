@@ -357,20 +357,32 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
     proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, rule, k0=8, k_max=N)
     eps = strain[cur] + rng.normal(scale=1e-2, size=(M, 6))
     sig = stress[cur] + rng.normal(scale=50.0, size=(M, 6))
-    states, d, _ = proj.project(eps, sig)
     s0 = 1e-12 * max(np.abs(A).max(), D.max())
     adm = rule.admissible(strain[cur][:, None], stress[cur][:, None], A[cur][:, None], D[cur][:, None],
                           strain[None], stress[None], A[None], D[None], s0)
     adm[np.arange(M), cur] = True    # staying is always admissible
-    dist = np.sqrt(((METRIC.whiten(eps, sig)[:, None] - METRIC.whiten(strain, stress)[None]) ** 2).sum(axis=2))
-    dist[~adm] = np.inf
     assert adm.mean() < 0.05
-    assert np.array_equal(states.neighbours[:, 0], dist.argmin(axis=1))
-    assert np.allclose(d, dist.min(axis=1), rtol=1e-12)
+
+    def brute_force(eps, sig):
+        dist = np.sqrt(((METRIC.whiten(eps, sig)[:, None] - METRIC.whiten(strain, stress)[None]) ** 2).sum(axis=2))
+        dist[~adm] = np.inf
+        return dist.argmin(axis=1), dist.min(axis=1)
+
+    states, d, _ = proj.project(eps, sig)
+    best, d_best = brute_force(eps, sig)
+    assert np.array_equal(states.neighbours[:, 0], best)
+    assert np.allclose(d, d_best, rtol=1e-12)
     if lists == "full":
         assert 0 < proj.stats["listed"] < M // 4 and proj.stats["widened"] > 0 and proj.stats["capped"] == 0, proj.stats
         return
     assert proj.stats["listed"] > M // 4 and proj.stats["capped"] == 0, proj.stats
-    again, d_again, _ = proj.project(eps, sig)
+    again, d_again, _ = proj.project(eps, sig, states)
     assert np.array_equal(again.neighbours[:, 0], states.neighbours[:, 0]) and np.array_equal(d_again, d)
     assert proj.stats["listed"] > M // 4 and proj.stats["rounds"] <= 1, proj.stats
+    # queries away from the ones the lists were made about (their anchors): the same answers
+    for scale in (0.05, 0.5):
+        eps2 = eps + rng.normal(scale=scale * 1e-2, size=(M, 6))
+        sig2 = sig + rng.normal(scale=scale * 50.0, size=(M, 6))
+        moved, d2, _ = proj.project(eps2, sig2, states)
+        best, d_best = brute_force(eps2, sig2)
+        assert np.array_equal(moved.neighbours[:, 0], best) and np.allclose(d2, d_best, rtol=1e-12), scale

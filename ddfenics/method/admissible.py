@@ -500,7 +500,10 @@ class AdmissibleProjection(DataProjection):
         # small: every point stands for a step of a response path)
         self._z = [z[0:len(z)] for z in self._z]
         #: per region: the listed admissible sets of its points for the step (nearest-point search)
-        self._sets = [AdmissibleSets(sel.size) for sel in self._members]
+        self._sets = [AdmissibleSets(sel.size, 2 * self.ncomp) for sel in self._members]
+        #: per region: the distinct states by increasing D, their D, and the slack below D_n
+        #: within which the second law can admit one (None: D falls along a path, no filter)
+        self._by_dissipation = [self._dissipation_order(r) for r in range(len(self.regions))]
         self._commit(self.from_index(self._checked_index(initial_state)))
         #: counters of the last projection: candidate rounds, widened and capped points
         self.stats = {"rounds": 0, "widened": 0, "capped": 0}
@@ -846,13 +849,13 @@ class AdmissibleProjection(DataProjection):
                 counts[:3] += self._widening_search(r, sel_s[unlisted], z_s[unlisted], k0, first_round, bound[unlisted],
                                                 combined=False)
             new_rows = np.concatenate(found)
-            kept = self._list_sets(r, pos[new_rows])
-            if kept < new_rows.size:   # the lists are full: the tree, with 4x wider rounds up to k_max
-                rest = new_rows[kept:]
+            kept = self._list_sets(r, pos[new_rows], z_s[new_rows])
+            if not kept.all():   # the lists are full: the tree, with 4x wider rounds up to k_max
+                rest = new_rows[~kept]
                 counts[:3] += self._widening_search(
                     r, sel_s[rest], z_s[rest], min(4 * k0, n_distinct, self.k_max),
                     lambda todo, d, ic, adm: take(rest[todo], d, ic, adm), bound[rest], combined=False)
-                new_rows = new_rows[:kept]
+                new_rows = new_rows[kept]
             for rows in (listed, new_rows):
                 if rows.size:
                     d, ic = sets.nearest(pos[rows], z_s[rows], self._z[r], bound[rows], LISTED_CANDIDATES)
@@ -861,20 +864,53 @@ class AdmissibleProjection(DataProjection):
         self.stats = dict(zip(WIDENING_COUNTERS + ("listed",), counts.tolist()))
         return idx, dist, tie_move
 
-    def _list_sets(self, r: int, rows: np.ndarray) -> int:
+    def _dissipation_order(self, r: int) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """The distinct states of region ``r`` by increasing dissipation, their D, and the
+        slack tau_D s_max: a transition from D_n to D < D_n - slack breaks dD >= -tau_D s for
+        every energy scale s of the rule (s_max bounds |W| + |dA| + |dD| + |A_n| + |D_n| + s_0
+        over the data). Only where D never falls along a path (so that the states further
+        along the paths through a point's support, admissible whatever their D, have at least
+        the D of that support point); None otherwise."""
+        ds, states = self.regions[r].dataset, self._rep[r]
+        order = np.lexsort((ds.step, ds.path_id))
+        same_path = ds.path_id[order[1:]] == ds.path_id[order[:-1]]
+        e = max(np.abs(ds.free_energy).max(), np.abs(ds.dissipation).max(), 1e-300)
+        if np.any(np.diff(ds.dissipation[order])[same_path] < -1e-12 * e):
+            return None
+        s_max = (2.0 * ds.ncomp * np.abs(ds.stress).max() * np.abs(ds.strain).max()
+                 + 4.0 * np.abs(ds.free_energy).max() + 4.0 * np.abs(ds.dissipation).max() + self._s0[r])
+        by_d = states[np.argsort(ds.dissipation[states], kind="stable")]
+        return by_d, ds.dissipation[by_d], 2.0 * self.rule.dissipation_tolerance * s_max + 1e-12 * e
+
+    def _list_sets(self, r: int, rows: np.ndarray, anchors: np.ndarray) -> np.ndarray:
         """List the admissible sets of the points ``rows`` (positions among the members of
-        region ``r``) over every distinct data state (:class:`AdmissibleSets`), in order, until
-        the lists hold :data:`~ddfenics.method.admissible_sets.LIST_ENTRIES`; returns how many
-        rows were listed."""
-        states, sets = self._rep[r], self._sets[r]
-        block = max(1, LIST_BLOCK // max(states.size, 1))
-        for start in range(0, rows.size, block):
-            if sets.full:
-                return start
-            part = rows[start:start + block]
+        region ``r``), with the distances of their members to the queries ``anchors``
+        (:class:`AdmissibleSets`): the rule over every distinct data state that the second law
+        does not exclude by its D alone (:meth:`_dissipation_order`), in blocks of points of
+        similar D_n, until the lists hold
+        :data:`~ddfenics.method.admissible_sets.LIST_ENTRIES`. Returns which rows were listed."""
+        sets, members = self._sets[r], self._members[r]
+        # the least D an admissible state can have: D_n - slack by the rule, and a support
+        # point's D on the paths through it (an interpolated committed state, VertexProjection)
+        nb, w = self.current.neighbours[members[rows]], self.current.weights[members[rows]]
+        D = self.regions[r].dataset.dissipation
+        D_n = np.minimum(self._current_energies[1][members[rows]], np.where(w > 0, D[nb], np.inf).min(axis=1))
+        order = np.argsort(D_n, kind="stable")
+        done = np.zeros(rows.size, dtype=bool)
+        by_d = self._by_dissipation[r]
+        start = 0
+        while start < rows.size and not sets.full:
+            if by_d is None:
+                states = self._rep[r]
+            else:
+                states = by_d[0][np.searchsorted(by_d[1], D_n[order[start]] - by_d[2]):]
+            part = order[start:start + max(1, LIST_BLOCK // max(states.size, 1))]
             cand = np.broadcast_to(states, (part.size, states.size)).copy()
-            sets.add(part, self._reachable(r, self._members[r][part], cand, False), states)
-        return rows.size
+            sets.add(rows[part], states, self._reachable(r, members[rows[part]], cand, False), anchors[part],
+                     self._z[r])
+            done[part] = True
+            start += part.size
+        return done
 
     # ------------------------------------------------------------------ nearest admissible combination
     def _nearest_combination(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates
@@ -1103,6 +1139,6 @@ def compile_loops() -> None:
     _first_admissible(out, cand, chosen, np.arange(2))
     hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)
     _heaviest(hull, start, 2, points[:, :6], points[:, 6:])
-    sets = AdmissibleSets(2)
-    sets.add(np.arange(2), np.ones(cand.shape, dtype=bool), cand[0])
+    sets = AdmissibleSets(2, 12)
+    sets.add(np.arange(2), cand[0], np.ones(cand.shape, dtype=bool), points[:2], points)
     sets.nearest(np.arange(2), points[:2], points, np.full(2, np.inf), LISTED_CANDIDATES)
