@@ -78,14 +78,22 @@ def _snapshot(folder: Path) -> dict[str, bytes | None]:
     return {str(p.relative_to(folder)): None if p.is_dir() else p.read_bytes() for p in folder.rglob("*")}
 
 
-def test_every_script_refuses_a_folder_of_other_files(tmp_path):
+#: the scripts the default suite tries (every one of SCRIPTS: make test-all)
+QUICK_SCRIPTS = ("workflows/quickstart.py", "workflows/inelastic_cylinder.py")
+
+
+@pytest.mark.parametrize("scripts", [pytest.param(QUICK_SCRIPTS, id="two"),
+                                     pytest.param(tuple(SCRIPTS), id="all", marks=pytest.mark.slow)])
+def test_every_script_refuses_a_folder_of_other_files(tmp_path, scripts):
     """One rule for every script that writes an output folder (before: quickstart.py overwrote a
     foreign folder's results.h5 and added ParaView files, tutorial_plate.py its summary.json and
     plate.png, calibrate_unit_cell.py had no check): a folder of other files is refused at once,
-    with the message and no traceback, and left as it was."""
+    with the message and no traceback, and left as it was. Every script in make test-all, two
+    in the default suite (each run costs an interpreter with dolfinx: 40 s for all of them)."""
     assert set(SCRIPTS) >= {f"workflows/{p.name}" for p in (ROOT / "workflows").glob("*.py")}
     runs = {}
-    for script, option in SCRIPTS.items():
+    for script in scripts:
+        option = SCRIPTS[script]
         d = _foreign(tmp_path / Path(script).stem)
         (d / "results.h5").write_bytes(b"my own results")
         (d / "summary.json").write_text('{"mine": true}')
