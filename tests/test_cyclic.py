@@ -207,12 +207,16 @@ def test_the_error_falls_as_the_data_grow(block):
 
 
 @pytest.mark.mpi
-@pytest.mark.slow   # 8 s (make test-all); tests/test_mpi.py and test_variants.py run MPI agreement in make test
-def test_two_ranks_give_the_serial_answer(tmp_path):
+@pytest.mark.slow   # 8 s each (make test-all); tests/test_mpi.py and test_variants.py run MPI agreement in make test
+@pytest.mark.parametrize("geometry", ["block", "band"])
+def test_two_ranks_give_the_serial_answer(tmp_path, geometry):
     """Issue 37: the defaults under mpiexec -n 2, 30 % of the paths (the data drawn from all
     ranks' paths in the global order; the shared-state prediction from global means, ties to
     the lowest index): the same iterations and data indices at every step as in one process,
-    global distances and reactions to 1e-10."""
+    global distances and reactions to 1e-10 (1e-9). The J2 block, and the band cylinder loaded and
+    reversed, whose data (from the FE paths of each partition) differ by round-off: a
+    transition whose D falls by round-off was admissible on one partition and not on the
+    other (iterations 12 against 13 at step 7) until the second law allowed round-off."""
     import os
     import subprocess
     import sys
@@ -227,12 +231,13 @@ def test_two_ranks_give_the_serial_answer(tmp_path):
     env = os.environ | {"OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([str(here), str(here.parent)])}
     for n in (1, 2):
         p = subprocess.run([str(mpiexec), "-n", str(n), sys.executable, str(here / "mpi_cyclic_case.py"),
-                            str(tmp_path / f"{n}.h5")], env=env, capture_output=True, text=True, timeout=300)
+                            str(tmp_path / f"{n}.h5"), geometry], env=env, capture_output=True, text=True, timeout=300)
         assert p.returncode == 0, p.stderr[-3000:]
     a, b = DDResults(tmp_path / "1.h5"), DDResults(tmp_path / "2.h5")
-    assert a.complete and b.complete and a.n_steps == b.n_steps == len(TIMES)
+    assert a.complete and b.complete and a.n_steps == b.n_steps
     assert np.array_equal(a.iterations, b.iterations)
-    assert np.allclose(a.global_distance, b.global_distance, rtol=1e-10, atol=0)
+    # (a global distance of round-off, 1e-15 at the band's elastic first step, agrees below 1e-12)
+    assert np.allclose(a.global_distance, b.global_distance, rtol=1e-10, atol=1e-12)
     assert np.allclose(a.reactions, b.reactions, rtol=1e-9, atol=1e-9)
     assert np.array_equal(a.field("index"), b.field("index"))
 

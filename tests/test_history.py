@@ -90,6 +90,8 @@ def test_admissibility_rules():
     assert ok(de, s1, A1, 0.0)                                # elastic: balance exact
     assert ok(e0, s0, A0, 0.0)                                # staying is admissible
     assert not ok(de, s1, A1, 0.0, Dn=1.0)                    # dissipation would decrease
+    # a D below D_n by round-off (data of another partition, issue 37) is no decrease; by 1e-9, it is
+    assert ok(de, s1, A1, 1.0 - 1e-15, Dn=1.0) and not ok(de, s1, A1, 1.0 - 1e-9, Dn=1.0)
     assert not ok(de, s1, A1 - 0.5, 0.0)                      # creates 0.5 of dissipation it does not record
     assert ok(de, s1, A1 - 0.5, 0.5)                          # ... unless it records it
     assert ok(de, s1, A1 - 0.5, 0.0, mode="second_law")       # relaxed: any non-negative dissipation

@@ -10,12 +10,12 @@ from y_n are admissible (eq. 17). With
 
 and an energy scale s (below), the rules implemented (:class:`Admissibility`) are
 
-* ``mode="balance"`` (default): dD >= -tau_D s  and  |r| <= tau_E s. The second law
+* ``mode="balance"`` (default): dD >= -tau_D s - s_0  and  |r| <= tau_E s. The second law
   (dissipation never decreases) and the discrete energy balance of eq. (16): the data
   point's own dissipation increment must be the one the transition would dissipate. This is
   what tells loading, unloading and reloading apart: unloading along a loading path would
   lower D; a jump to another path with a different history breaks the balance.
-* ``mode="second_law"`` (the relaxation of Fig. 2): dD >= -tau_D s  and  W - dA >= -tau_E s.
+* ``mode="second_law"`` (the relaxation of Fig. 2): dD >= -tau_D s - s_0  and  W - dA >= -tau_E s.
 
 The energy scale. ``scale="transition"``: s = |W| + |dA| + |dD| + s_0, the energy the
 transition moves; ``scale="state"``: s also includes |A_n| + |D_n|, the energy the current
@@ -43,7 +43,10 @@ homogeneous triaxial case of workflows/inelastic_cylinder.py the state scale adm
 transitions between paths of different histories (response error 0.034 after 3 iterations,
 against 0.0037 with the transition scale).
 s_0 = 1e-12 x the energy scale of the data set keeps the test meaningful for transitions
-that do not move. Staying at the current state (d_eps = dA = dD = 0) is always admissible.
+that do not move. In the second law it stands for the round-off of D: data made from the FE
+paths of another partition differ by 1e-15 relative, which puts a data point of the current
+state's D (a mirror-symmetric path) on either side of D_n, and tau_D s (1e-21 there) decided
+whether it was admissible (issue 37). Staying at the current state (d_eps = dA = dD = 0) is always admissible.
 
 Paths. With ``follow_paths=True`` (default) the states further along a path through the
 current state (the same path id at a later step, or any path through a state equal to it:
@@ -252,7 +255,7 @@ def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau
                     s = s + abs(A_n[row]) + abs(D_n[row])
             if want_residual:
                 residual[row, c] = (dD - (W - dA)) / s
-            ok = dD >= -tau_D * s
+            ok = dD >= -tau_D * s - s0   # a D lower by round-off (s0) is not a decrease
             if balance:
                 out[row, c] = ok and abs(dD - (W - dA)) <= tau_E * s
             else:
