@@ -363,3 +363,35 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away():
     assert np.array_equal(states.neighbours[:, 0], dist.argmin(axis=1))
     assert np.allclose(d, dist.min(axis=1), rtol=1e-12)
     assert proj.stats["widened"] > M // 2 and proj.stats["rounds"] >= 4 and proj.stats["capped"] == 0, proj.stats
+
+
+@pytest.mark.parametrize("gain", [1e-15, 0.5])
+def test_the_polish_must_gain_more_than_round_off(monkeypatch, gain):
+    """A step with interpolated states is polished onto single data points only if that
+    lowers the global distance by more than round-off (solver.POLISH_ROUND_OFF): on single
+    data points both answers are the same states, and which one won depended on the last
+    bits of the solves, which the parallel MUMPS solve varies from run to run (issue 37: 1
+    or 2 DD iterations at the band cylinder's last step on 2 ranks)."""
+    from dataclasses import replace
+
+    import ddfenics.solve.solver as solver_module
+    from ddfenics.method.convex import history_interpolation
+
+    ea = np.array([1e-3, 2e-3])
+    pb = _triaxial_problem(_data(), ea, True, local_convex=history_interpolation(8))
+    solver = DDSolver(pb)
+    step_pass = []
+    iterate = solver_module.DDSolver._iterate
+
+    def polish_gains(self, state, projection=None, **kw):
+        """The polish's pass with a global distance ``gain`` (relative) below the step's."""
+        p = iterate(self, state, projection, **kw)
+        if projection is None:
+            step_pass.append(p)
+            return p
+        return replace(p, converged=True, global_distance=step_pass[-1].global_distance * (1.0 - gain))
+
+    monkeypatch.setattr(solver_module.DDSolver, "_iterate", polish_gains)
+    info = solver.solve_step(1.0)
+    assert step_pass[-1].global_distance > 0
+    assert info.polished == (gain > 1e-12)

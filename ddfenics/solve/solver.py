@@ -75,6 +75,11 @@ PREDICTORS = ("path", "none")
 STALL, STALL_DECREASE = 5, 1e-10
 #: iterations of the polish of a step with interpolated states (:meth:`DDSolver._polish`)
 POLISH_ITERATIONS = 10
+#: the polish must lower the global distance by more than this fraction of the global norm of
+#: the material states (sqrt of the integral of |y|^2 in the metric of eq. 8): on single data
+#: points both answers are the same states, and their distances differ by the round-off of the
+#: solves (the parallel MUMPS solve differs by 1e-15 from run to run, issue 37)
+POLISH_ROUND_OFF = 1e-12
 
 
 def checked_moved_fraction(phi: float) -> float:
@@ -326,7 +331,8 @@ class DDSolver:
         inherit. From the vertex projection of the step's mechanical states
         (:meth:`~ddfenics.method.projection.DataProjection.vertices`), at most
         :data:`POLISH_ITERATIONS` plain iterations on single admissible data points; their
-        answer replaces the step's if it converged, its global distance (eq. 7) is lower and
+        answer replaces the step's if it converged, its global distance (eq. 7) is lower (by
+        more than :data:`POLISH_ROUND_OFF` of the states' global norm) and
         no point dissipates less than its committed state (eq. 16). Otherwise the step's own
         pair is restored. Collective."""
         view = self.problem.projection.vertices()
@@ -335,7 +341,9 @@ class DDSolver:
         start = view.project(p.eps, p.sig, p.state)[0]
         q = self._iterate(start, view, accelerate=False, max_iterations=POLISH_ITERATIONS,
                           abandon_above=2.0 * p.global_distance)
-        better = q.converged and q.global_distance < p.global_distance
+        margin = POLISH_ROUND_OFF * np.sqrt(max(self.problem.points.integral(
+            self._local_distance_sq(p.eps_star, p.sig_star, 0.0, 0.0)), 0.0))
+        better = q.converged and q.global_distance < p.global_distance - margin
         if self.comm.allreduce(better and bool(np.all(view.keeps_second_law(q.state))), op=MPI.LAND):
             return replace(q, iterations=p.iterations + q.iterations, changed=p.changed + q.changed,
                            search_time=p.search_time + q.search_time), True
