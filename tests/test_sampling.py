@@ -54,6 +54,19 @@ def test_dbscan_defaults_follow_the_paper():
         Clustering(noise="drop")
 
 
+
+def test_a_cluster_of_members_tied_to_round_off_is_represented_by_its_first():
+    """Mirror-symmetric members are equally near the cluster mean up to round-off, which the
+    partition of an MPI run changes (issue 37): the first of them represents the cluster,
+    not the one round-off puts nearest. A member nearer by more than round-off still wins."""
+    centre = np.array([10.0, 5.0])
+    X = centre + np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    X[3, 1] += 4e-15                                          # the last member nearer by round-off
+    fit = Clustering(radius=2.0, min_samples=1).fit
+    assert fit(X, np.ones(4)).representatives.tolist() == [0]
+    X[3, 1] += 1e-3                                           # ... by more than round-off
+    assert fit(X, np.ones(4)).representatives.tolist() == [3]
+
 def test_path_metric_is_eq25():
     rng = np.random.default_rng(1)
     eps, sig = rng.normal(size=(5, 7, 6)), rng.normal(size=(5, 7, 6))

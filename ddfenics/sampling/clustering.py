@@ -7,7 +7,8 @@ distance matrix; in the whitened space it is the Euclidean distance of the stack
 
 Defaults of §4.2.4: radius r = 0.1 x the mean distance of the n_p poorly covered samples,
 s_min = ceil(n_p / 10). One representative per cluster: the member closest to the cluster
-mean (for paths: to the time-averaged cluster path, §4.2.5).
+mean (for paths: to the time-averaged cluster path, §4.2.5); of members equally near to
+round-off (:data:`REPRESENTATIVE_TIE`), the first sample.
 
 Noise (samples DBSCAN leaves out of every cluster): ``noise="ignore"`` (default, as the
 paper: only cluster representatives are sampled) or ``noise="sample"``: every noise sample
@@ -24,6 +25,11 @@ from scipy.spatial.distance import cdist
 from sklearn.cluster import DBSCAN
 
 NOISE_POLICIES = ("ignore", "sample")
+#: members whose squared distances to the cluster mean differ by at most this fraction of the
+#: largest squared norm of a member are equally near (round-off: the states of mirror-symmetric
+#: points of a run on 2 ranks differ by 1e-15); the first sample of them represents the cluster,
+#: whatever the round-off (issue 37)
+REPRESENTATIVE_TIE = 1e-12
 
 
 @dataclass
@@ -115,7 +121,10 @@ class Clustering:
         for c in range(int(labels.max()) + 1 if n else 0):
             members = np.flatnonzero(labels == c)
             mean = flat[members].mean(axis=0)  # for paths: the time-averaged cluster path
-            reps.append(members[np.argmin(((flat[members] - mean) ** 2).sum(axis=1))])
+            d2 = ((flat[members] - mean) ** 2).sum(axis=1)
+            # members as near as round-off (mirror-symmetric points) tie: the first of them
+            tie = REPRESENTATIVE_TIE * float((flat[members] ** 2).sum(axis=1).max())
+            reps.append(members[np.flatnonzero(d2 <= d2.min() + tie)[0]])
             rep_labels.append(c)
         if self.noise == "sample":
             noise = np.flatnonzero(labels < 0)
