@@ -21,7 +21,7 @@ from support import BOTTOM, TOP, tagged_box, vector_space
 from ddfenics.method.accelerated import shifted_state
 from ddfenics.method.admissible import Admissibility
 from ddfenics.fem.bcs import Dirichlet, Traction
-from ddfenics.method.convex import LocalConvex, simplex_combination, simplex_least_squares
+from ddfenics.method.convex import RIDGE, LocalConvex, simplex_combination, simplex_least_squares
 from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.method.metric import Metric, metric_from_data, transversely_isotropic_stiffness
 from ddfenics.solve.problem import DDProblem
@@ -263,8 +263,8 @@ def _kkt_violation(A: np.ndarray, w: np.ndarray, valid: np.ndarray) -> float:
 
 def test_simplex_least_squares_is_exact():
     """Random problems (general, degenerate like elastic data, with invalid candidates and
-    warm starts): feasible weights meeting the KKT conditions to 1e-8, and objectives equal to
-    SLSQP's to 1e-8 on a sample."""
+    warm starts): feasible weights meeting the KKT conditions to the ridge (2 x RIDGE), and
+    objectives equal to SLSQP's to 1e-8 on a sample."""
     rng = np.random.default_rng(0)
     M, k = 3000, 10
     A = rng.normal(size=(M, k, 12)) + rng.normal(size=(M, 1, 12))
@@ -279,7 +279,7 @@ def test_simplex_least_squares_is_exact():
         w, unfinished = simplex_least_squares(A_, valid_, start_)
         assert not unfinished.any()
         assert w.min() >= 0 and np.abs(w.sum(axis=1) - 1).max() < 1e-12 and not w[~valid_].any()
-        assert _kkt_violation(A_, w, valid_) < 1e-8
+        assert _kkt_violation(A_, w, valid_) < 2 * RIDGE
         for m in range(10):
             G = A_[m][valid_[m]] @ A_[m][valid_[m]].T
             r = minimize(lambda x: x @ G @ x, np.full(len(G), 1 / len(G)), jac=lambda x: 2 * G @ x,
@@ -307,7 +307,7 @@ def test_simplex_combination_reads_the_candidates_in_place():
     f = ((np.einsum("mk,mkd->md", w, points[cand]) - z) ** 2).sum(axis=1)
     f_ref = ((np.einsum("mk,mkd->md", w_ref, points[cand]) - z) ** 2).sum(axis=1)
     assert np.allclose(f, f_ref, rtol=1e-9, atol=1e-12)
-    assert _kkt_violation(points[cand] - z[:, None, :], w, valid) < 1e-8
+    assert _kkt_violation(points[cand] - z[:, None, :], w, valid) < 2 * RIDGE
     # indices are read unchecked by the compiled loop: the wrapper refuses bad ones by name
     with pytest.raises(ValueError, match="must index the 500 points"):
         simplex_combination(points, np.where(cand == cand.max(), len(points), cand), z, valid, start)

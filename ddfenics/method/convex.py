@@ -21,8 +21,8 @@ by a batched primal active-set method (Lawson-Hanson on the simplex): from a fea
 constrained problem on the free set (G_FF p = 1, v = p / sum p); if v has a negative weight
 it steps back to the boundary and drops the blocking weight, otherwise it frees the candidate
 of most negative KKT multiplier (G w)_i - w^T G w, until none is negative. It is exact (up to
-a ridge of 1e-10 max G_ii that keeps G_FF invertible when candidates are affinely dependent,
-as elastic data are: they span a 6-D subspace of the 12-D phase space), one compiled loop
+a ridge of :data:`RIDGE` max G_ii that keeps G_FF invertible when candidates are affinely
+dependent, as elastic data are: they span a 6-D subspace of the 12-D phase space), one compiled loop
 over the points (numba): a problem of a few candidates is too small for batched numpy to pay
 (6-9x faster than the batched numpy rounds it replaces, on the band cylinder's problems;
 compiled at its first call after an install, :mod:`ddfenics.jit`).
@@ -52,6 +52,16 @@ from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates
 
+
+#: the ridge of the simplex problems, relative to max G_ii (:func:`_simplex_rows`). Where the
+#: candidates are (nearly) affinely dependent the weights along the dependence are set by the
+#: ridge alone, and round-off of the query moves them by about round-off / ridge: with 1e-10
+#: the free energy and dissipation of interpolated states moved by 1e-8 between 1 and 2 ranks
+#: (the parallel solve differs by 1e-15), and the runs parted by 2e-9 in their summaries
+#: (workflows/inelastic_cylinder.py --quick, localise); with 1e-7 the band and localise cases
+#: give the serial summary and results on 2 ranks to 1e-10 (issue 37). The weights are optimal
+#: to 1e-7 of max G_ii.
+RIDGE = 1e-7
 
 #: the ``tolerance`` for history-dependent problems (interpolated admissible states). Measured
 #: on the band cylinder (coarse mesh, N = 1e4, accelerated, steps 2-5): 35, 8, 10, 7 DD
@@ -209,8 +219,8 @@ def _simplex_rows(points, cand, z, valid, start, coef, max_rounds, w_out, unfini
     """A primal active-set method on the simplex, row by row (see :func:`simplex_combination`):
     Lawson-Hanson, with the optional constraint c . w >= 0 (``coef`` (M, m), or empty).
 
-    Per row, on its valid columns only, a_i = y_i - z: G = (a_i . a_j) with a ridge of 1e-10
-    max G_ii (it keeps G_FF invertible when candidates are affinely dependent) and the
+    Per row, on its valid columns only, a_i = y_i - z: G = (a_i . a_j) with a ridge of
+    :data:`RIDGE` max G_ii (it keeps G_FF invertible when candidates are affinely dependent) and the
     multiplier tolerance 1e-12 max G_ii. Each round solves the equality-constrained problem on
     the free set F: min x.G x with 1.x = 1, and c.x = 0 while that constraint is active
     (2 G x = l1 1 + lc c: x = (l1 G^-1 1 + lc G^-1 c) / 2, a 2 x 2 system for l1, lc). If x has a
@@ -254,7 +264,7 @@ def _simplex_rows(points, cand, z, valid, start, coef, max_rounds, w_out, unfini
                 G[j, i] = s
             scale = max(scale, G[i, i])
         for i in range(n):
-            G[i, i] += 1e-10 * scale + 1e-300
+            G[i, i] += RIDGE * scale + 1e-300
         tol = 1e-12 * scale + 1e-300
         for i in range(n):
             w[i] = start[row, cols[i]]
@@ -368,7 +378,7 @@ def _simplex_rows(points, cand, z, valid, start, coef, max_rounds, w_out, unfini
 
 @numba.njit(cache=True, nogil=True)
 def _cholesky(G, idx, nf, L):  # pragma: no cover (compiled)
-    """L L^T = G_FF with F = idx[:nf]. G_FF is a Gram matrix plus the ridge r = 1e-10 max G_ii,
+    """L L^T = G_FF with F = idx[:nf]. G_FF is a Gram matrix plus the ridge r = RIDGE max G_ii,
     so its pivots are at least r less a round-off of about nf 1e-16 max G_ii; a pivot is kept
     at least 5e-11 max_F G_ii (<= r / 2) all the same."""
     floor = 0.0
