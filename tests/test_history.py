@@ -368,7 +368,7 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away():
 @pytest.mark.parametrize("gain", [1e-15, 0.5])
 def test_the_polish_must_gain_more_than_round_off(monkeypatch, gain):
     """A step with interpolated states is polished onto single data points only if that
-    lowers the global distance by more than round-off (solver.POLISH_ROUND_OFF): on single
+    lowers the global distance by more than round-off (solver.ROUND_OFF): on single
     data points both answers are the same states, and which one won depended on the last
     bits of the solves, which the parallel MUMPS solve varies from run to run (issue 37: 1
     or 2 DD iterations at the band cylinder's last step on 2 ranks)."""

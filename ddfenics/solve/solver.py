@@ -75,11 +75,12 @@ PREDICTORS = ("path", "none")
 STALL, STALL_DECREASE = 5, 1e-10
 #: iterations of the polish of a step with interpolated states (:meth:`DDSolver._polish`)
 POLISH_ITERATIONS = 10
-#: the polish must lower the global distance by more than this fraction of the global norm of
-#: the material states (sqrt of the integral of |y|^2 in the metric of eq. 8): on single data
-#: points both answers are the same states, and their distances differ by the round-off of the
-#: solves (the parallel MUMPS solve differs by 1e-15 from run to run, issue 37)
-POLISH_ROUND_OFF = 1e-12
+#: global distances that differ by less than this fraction of the global norm of the material
+#: states (the square root of the integral of |y|^2 in the metric of eq. 8) are equal: the
+#: decisions on a global distance (progress, the stall, the polish) leave such differences to
+#: round-off, which the partition and the parallel MUMPS solve (its last bits vary from run to
+#: run) change (issue 37)
+ROUND_OFF = 1e-12
 
 
 def checked_moved_fraction(phi: float) -> float:
@@ -332,7 +333,7 @@ class DDSolver:
         (:meth:`~ddfenics.method.projection.DataProjection.vertices`), at most
         :data:`POLISH_ITERATIONS` plain iterations on single admissible data points; their
         answer replaces the step's if it converged, its global distance (eq. 7) is lower (by
-        more than :data:`POLISH_ROUND_OFF` of the states' global norm) and
+        more than round-off, :data:`ROUND_OFF`) and
         no point dissipates less than its committed state (eq. 16). Otherwise the step's own
         pair is restored. Collective."""
         view = self.problem.projection.vertices()
@@ -341,9 +342,7 @@ class DDSolver:
         start = view.project(p.eps, p.sig, p.state)[0]
         q = self._iterate(start, view, accelerate=False, max_iterations=POLISH_ITERATIONS,
                           abandon_above=2.0 * p.global_distance)
-        margin = POLISH_ROUND_OFF * np.sqrt(max(self.problem.points.integral(
-            self._local_distance_sq(p.eps_star, p.sig_star, 0.0, 0.0)), 0.0))
-        better = q.converged and q.global_distance < p.global_distance - margin
+        better = q.converged and q.global_distance < p.global_distance - self._round_off(p.state)
         if self.comm.allreduce(better and bool(np.all(view.keeps_second_law(q.state))), op=MPI.LAND):
             return replace(q, iterations=p.iterations + q.iterations, changed=p.changed + q.changed,
                            search_time=p.search_time + q.search_time), True
@@ -380,7 +379,8 @@ class DDSolver:
                  max_iterations: int | None = None, abandon_above: float = np.inf) -> _Pass:
         """The staggered iteration from ``state`` until no material state moves (or, with
         plain updates, the global distance has not fallen for :data:`STALL` iterations: only
-        near-ties still move). ``projection``: P_D (default the problem's); ``accelerate``:
+        near-ties still move; a global distance lower by round-off, :data:`ROUND_OFF`, is no
+        progress). ``projection``: P_D (default the problem's); ``accelerate``:
         the accelerated update (default as the solver's); ``abandon_above``: stop, not
         converged, when the global distance of the first iteration exceeds it."""
         pts, cs = self.problem.points, self.problem.constraint
@@ -390,6 +390,7 @@ class DDSolver:
         converged = False
         gd_prev = gd_best = np.inf
         stalled = 0
+        round_off = self._round_off(state)
         guard = _Safeguard(self.update == "accelerated" if accelerate is None else accelerate, self._patience)
         for it in range(1, (self.max_iterations if max_iterations is None else max_iterations) + 1):
             y = state
@@ -414,11 +415,11 @@ class DDSolver:
             gd = float(np.sqrt(pts.integral(dist**2)))
             if it == 1 and gd > abandon_above:
                 break
-            if n_strict == 0 and gd >= gd_prev * (1.0 - 1e-12):
+            if n_strict == 0 and gd >= gd_prev * (1.0 - 1e-12) - round_off:
                 # only tie moves and no progress: stay (tied data points would alternate)
                 converged = True
                 break
-            stalled = 0 if guard.accelerate or gd < gd_best * (1.0 - STALL_DECREASE) else stalled + 1
+            stalled = 0 if guard.accelerate or gd < gd_best * (1.0 - STALL_DECREASE) - round_off else stalled + 1
             gd_best = min(gd_best, gd)
             if stalled >= STALL:
                 # plain updates that no longer lower the global distance: near-ties hopping
@@ -430,6 +431,12 @@ class DDSolver:
         dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, y.eps, y.sig), 0.0))
         gd = float(np.sqrt(pts.integral(dist**2)))
         return _Pass(it, converged, changed, eps, sig, y.eps, y.sig, dist, y, gd, t_search)
+
+    def _round_off(self, states: MaterialStates) -> float:
+        """:data:`ROUND_OFF` times the global norm of ``states``: global distances closer than
+        this are equal. Collective."""
+        return ROUND_OFF * float(np.sqrt(max(self.problem.points.integral(
+            self._local_distance_sq(states.eps, states.sig, 0.0, 0.0)), 0.0)))
 
     def _rms(self, eps, sig, eps_star, sig_star) -> float:
         """RMS over the body of the local distance of eq. (8) between the two states."""
