@@ -395,3 +395,27 @@ def test_the_polish_must_gain_more_than_round_off(monkeypatch, gain):
     info = solver.solve_step(1.0)
     assert step_pass[-1].global_distance > 0
     assert info.polished == (gain > 1e-12)
+
+
+def test_data_points_as_near_as_round_off_go_to_the_lowest_index():
+    """Two data points of one strain and stress and different dissipation (one state reached
+    in one coarse step and in several fine ones, as the homogeneous case's data hold it) are
+    equally near every query: the nearest admissible point is the lower data index, not the
+    one that round-off of the query (or of the data, 1e-15) puts nearer (issue 37)."""
+    e1 = np.array([0.0, 0.0, -1e-3, 0.0, 0.0, 0.0])
+    s1 = METRIC.C @ e1
+    W = 0.5 * s1 @ e1
+    far = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+
+    def nearest(factor: float, query: np.ndarray) -> int:
+        """The nearest admissible data point of (e1, query) when row 2 has the stress factor x s1."""
+        stress = np.array([np.zeros(6), s1, factor * s1, METRIC.C @ far])
+        ds = MaterialDataSet(np.array([np.zeros(6), e1, e1, far]), stress, np.array([0.0, W, W - 0.5, 0.0]),
+                             np.array([0.0, 0.0, 0.5, 0.0]), np.array([0, 0, 1, 2]), np.array([0, 1, 1, 0]))
+        proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(1, dtype=int), np.zeros(1, dtype=int),
+                                    Admissibility("second_law", follow_paths=False), k0=2)
+        return int(proj.project(e1[None], query[None])[0].index[0])
+
+    for query in (s1, s1 * (1.0 - 1e-16), s1 * (1.0 + 1e-16)):
+        assert nearest(1.0 - 2e-16, query) == 1                  # row 2 nearer by round-off
+    assert nearest(1.0 - 1e-6, s1 * (1.0 - 1e-6)) == 2           # nearer beyond round-off

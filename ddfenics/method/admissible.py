@@ -110,6 +110,12 @@ from .projection import DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates, StateKey, same_state_radius
 
+#: admissible data points whose distances from a query differ by at most this fraction of the
+#: query's norm are equally near (the nearest-point search takes the lowest data index of them):
+#: the same strain and stress on two paths of different dissipation (a coarse and a fine step to
+#: one state) tie, and the round-off of the partition's solve chose between them (issue 37)
+ROUND_OFF_TIE = 1e-12
+
 #: The counters of the widening candidate search (``stats`` of the projections): search rounds,
 #: rows searched again with more candidates, rows left at ``k_max``.
 WIDENING_COUNTERS = ("rounds", "widened", "capped")
@@ -793,26 +799,39 @@ class AdmissibleProjection(DataProjection):
             prev = (cur if previous is None else previous[sel])[search]
             bound = d_best[search] * (1.0 + 1e-9) + 1e-300
 
+            z_norm = np.sqrt((z[search] ** 2).sum(axis=1))
+
+            def lowest(adm, d, ic, col, level):
+                """Per row, of the admissible columns as near as column ``col`` to round-off
+                (within ``level`` of it, ROUND_OFF_TIE), the one of the lowest data index."""
+                at = np.arange(len(col))
+                alike = adm & (d <= (d[at, col] + level)[:, None])
+                return np.argmin(np.where(alike, ic, np.iinfo(np.int64).max), axis=1)
+
             def take(todo, d, ic, adm):
-                """The nearest admissible candidate (ties: not the previous one); more where none."""
+                """The nearest admissible candidate (of candidates as near as round-off, the lowest
+                data index; ties: not the previous one); more where none."""
                 has = adm.any(axis=1)
                 rows = np.flatnonzero(has)
-                first = np.argmax(adm, axis=1)[rows]
+                level = ROUND_OFF_TIE * z_norm[todo[rows]]
+                first = lowest(adm[rows], d[rows], ic[rows], np.argmax(adm, axis=1)[rows], level)
                 pick = first.copy()
                 if self.tie_tolerance > 0 and rows.size:
                     # ties: leave the previous assignment for an equally near admissible state;
-                    # only rows with another admissible candidate within the tie tolerance can tie
+                    # only rows with another admissible candidate within the tie tolerance (or
+                    # round-off, at distances of round-off) can tie
                     d1 = d[rows, first]
-                    near = adm[rows] & (d[rows] <= (d1 * (1 + self.tie_tolerance))[:, None])
+                    reach = d1 * (1 + self.tie_tolerance) + level
+                    near = adm[rows] & (d[rows] <= reach[:, None])
                     near[np.arange(rows.size), first] = False
                     t = np.flatnonzero(near.any(axis=1))
                     tie = np.zeros(rows.size, dtype=bool)
                     if t.size:
                         rt, best = rows[t], ic[rows[t], first[t]]
                         adm2 = adm[rt] & self.distinct(r, ic[rt], best[:, None])
-                        second = np.argmax(adm2, axis=1)
+                        second = lowest(adm2, d[rt], ic[rt], np.argmax(adm2, axis=1), level[t])
                         tie[t] = (adm2.any(axis=1) & ~self.distinct(r, best, prev[todo[rt]])
-                                  & (d[rt, second] <= d1[t] * (1 + self.tie_tolerance)))
+                                  & (d[rt, second] <= reach[t]))
                         pick[t] = np.where(tie[t], second, first[t])
                     tie_move[sel_s[todo[rows]]] = tie
                 idx[sel_s[todo[rows]]] = ic[rows, pick]
