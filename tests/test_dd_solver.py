@@ -345,3 +345,20 @@ def test_linear_elastic_reference_with_platen_matches_the_analytic_triaxial_stat
         eps = fe.eps
         eps_x, sig_x = test.exact_elastic(E, NU, t)
         assert np.abs(eps - eps_x).max() < 1e-13 and np.abs(sig - sig_x).max() < 1e-11
+
+
+def test_data_points_as_near_as_round_off_go_to_the_lower_index():
+    """Two data points equally near a query up to round-off (a grid about the exact solution):
+    the nearer is the lower data index, whichever round-off of the query (the partition of an
+    MPI run changes it) puts nearer; one nearer by more than round-off still wins (issue 37)."""
+    from ddfenics.method.projection import DataProjection
+
+    e = np.array([1e-3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    eps = np.array([e, -e, 10 * e])
+    proj = DataProjection([Region(MaterialDataSet(eps, eps @ METRIC.C.T), METRIC)], np.zeros(1, dtype=int))
+    current = proj.from_index(np.array([2]))
+    for shift in (0.0, 1e-14, -1e-14):
+        q = (shift * e)[None]
+        assert proj.project(q, q @ METRIC.C.T, current)[0].index.tolist() == [0]
+    q = (-1e-6 * e)[None]
+    assert proj.project(q, q @ METRIC.C.T, current)[0].index.tolist() == [1]

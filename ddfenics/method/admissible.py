@@ -106,15 +106,9 @@ from scipy.spatial import cKDTree
 from .accelerated import shifted_state
 from .candidates import CandidateLists
 from .convex import LocalConvex, moved_beyond, simplex_combination
-from .projection import DataProjection, Region
+from .projection import ROUND_OFF_TIE, DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates, StateKey, same_state_radius
-
-#: admissible data points whose distances from a query differ by at most this fraction of the
-#: query's norm are equally near (the nearest-point search takes the lowest data index of them):
-#: the same strain and stress on two paths of different dissipation (a coarse and a fine step to
-#: one state) tie, and the round-off of the partition's solve chose between them (issue 37)
-ROUND_OFF_TIE = 1e-12
 
 #: The counters of the widening candidate search (``stats`` of the projections): search rounds,
 #: rows searched again with more candidates, rows left at ``k_max``.
@@ -799,6 +793,9 @@ class AdmissibleProjection(DataProjection):
             prev = (cur if previous is None else previous[sel])[search]
             bound = d_best[search] * (1.0 + 1e-9) + 1e-300
 
+            # admissible data points as near as round-off (:data:`ROUND_OFF_TIE`; the same strain and
+            # stress on two paths of different dissipation, a coarse and a fine step to one state)
+            # are equally near, whatever the round-off of the partition's solve (issue 37)
             z_norm = np.sqrt((z[search] ** 2).sum(axis=1))
 
             def lowest(adm, d, ic, col, level):
@@ -813,8 +810,9 @@ class AdmissibleProjection(DataProjection):
                 data index; ties: not the previous one); more where none."""
                 has = adm.any(axis=1)
                 rows = np.flatnonzero(has)
-                level = ROUND_OFF_TIE * z_norm[todo[rows]]
-                first = lowest(adm[rows], d[rows], ic[rows], np.argmax(adm, axis=1)[rows], level)
+                nearest = np.argmax(adm, axis=1)[rows]
+                level = ROUND_OFF_TIE * (z_norm[todo[rows]] + d[rows, nearest])
+                first = lowest(adm[rows], d[rows], ic[rows], nearest, level)
                 pick = first.copy()
                 if self.tie_tolerance > 0 and rows.size:
                     # ties: leave the previous assignment for an equally near admissible state;

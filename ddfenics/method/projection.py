@@ -17,7 +17,10 @@ need the second neighbour (a k = 2 query, about 1.5x the cost of k = 1); they ar
 when the loads change but inside the iterations too (a random start passes through nearly
 homogeneous states), so every search checks them; ``tie_tolerance = 0`` turns this off.
 Duplicate data points (the same state, :mod:`ddfenics.method.states`, at different indices) are
-never a change of assignment, and never a tie to move to.
+never a change of assignment, and never a tie to move to. Of two data points whose distances
+differ by round-off (:data:`ROUND_OFF_TIE` of the query's norm and distance) the lower data index is the
+nearest: the partition of an MPI run changes the round-off, and it chose among the points of a
+grid equally near the exact solution (issue 37).
 
 Screening (``screening=True``, the default). A point whose last search, from q0, found the
 nearest distinct state a at d1 and every other state at least d2 away keeps a, untied, as
@@ -55,6 +58,10 @@ from ..data.dataset import MaterialDataSet
 from .metric import Metric, metric_rows
 from .search import BLOCK_ROWS, DEFAULT_BACKEND, build_index, nearest
 from .states import MaterialStates, StateKey, same_state_radius
+
+#: distances of two data points from a query that differ by at most this fraction of the
+#: query's norm plus the distance are equal (round-off; the nearest is then the lower data index)
+ROUND_OFF_TIE = 1e-12
 
 
 @dataclass
@@ -308,10 +315,14 @@ class DataProjection:
                 bound = upper + np.minimum(GAP_REACH * step, GAP_REACH_CAP * upper)
             d, i = self._nearest(r, zs, bound, k=2)
             n = len(reg.dataset)
+            # the two nearest as near as round-off: the lower data index first, whatever the round-off
+            level = ROUND_OFF_TIE * (np.sqrt((zs**2).sum(axis=1)) + d[:, 0]) + 1e-300
+            swap = (i[:, 1] < n) & (d[:, 1] <= d[:, 0] + level) & (i[:, 1] < i[:, 0])
+            d[swap], i[swap] = d[swap][:, ::-1], i[swap][:, ::-1]
             first = np.minimum(i[:, 0], n - 1)
             on_prev = first == prev
             on_prev[~on_prev] = ~self.distinct(r, first[~on_prev], prev[~on_prev])
-            pick_second = on_prev & (i[:, 1] < n) & (d[:, 1] <= d[:, 0] * (1.0 + self.tie_tolerance) + 1e-300)
+            pick_second = on_prev & (i[:, 1] < n) & (d[:, 1] <= d[:, 0] * (1.0 + self.tie_tolerance) + level)
             col = pick_second.astype(np.int64)
             at = np.arange(rows.size)
             dist[pts], idx[pts] = d[at, col], i[at, col]
