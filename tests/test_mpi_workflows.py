@@ -2,12 +2,14 @@
 by leaf within 1e-10 relative, wall times aside (:mod:`ddfenics.comparison`), and the same data
 indices at every material point and step.
 
-The history-dependent cases are compared over their first DD simulation: from the second on
-(after a data expansion) the interpolated states of the two runs drift apart by 1e-10 to 4e-7
-relative (the simplex weights amplify the round-off of the parallel FE solve; the method core,
-being reworked, owns that), which the strict test below records. The elastic grid baseline is
-left out: its data points tie at the exact solution, and round-off picks one of them.
-The sand cylinder (YADE) is compared over its first DD simulation (``-m yade``)."""
+The discrete choices of the method leave round-off alone (docs/parallel.md, "Decisions that
+leave round-off alone"), so the elastic workflow agrees with its baselines, and the band case
+of the inelastic workflow over all its iterations. Interpolated states are determined to the
+tolerance of a pass (1e-3 of the RMS state norm), and a choice made differently inside a pass
+moves them by up to it: the homogeneous case agrees in its indices and iteration counts over
+two iterations but one summary leaf differs by 5e-10 (its response error, 9e-5, a difference
+of two responses), which the strict test below records; the localise case parts at its fourth
+iteration. The sand cylinder (YADE) is compared over its first DD simulation (``-m yade``)."""
 
 import json
 import os
@@ -69,6 +71,14 @@ def test_tutorial_on_two_ranks(tmp_path):
 
 
 @pytest.mark.slow
+def test_tutorial_cyclic_on_two_ranks(tmp_path):
+    """History-dependent DD of one's own model (J2), all paths and 30 % of them."""
+    serial, mpi = _serial_and_two_ranks(tmp_path, "tutorial_cyclic.py", "--quick")
+    assert (serial / "summary.json").exists()
+    assert run_differences(serial, mpi) == []
+
+
+@pytest.mark.slow
 def test_elastic_cylinder_on_two_ranks(tmp_path):
     serial, mpi = _serial_and_two_ranks(tmp_path, "elastic_cylinder.py", "--quick", "--iterations", "2",
                                         "--no-baselines")
@@ -86,8 +96,18 @@ def test_inelastic_cylinder_on_two_ranks(tmp_path, case):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="interpolated history states after a data expansion differ by 1e-10 "
-                                       "to 4e-7 between 1 and 2 ranks (issue 37, item 1: the method core)")
+def test_inelastic_band_every_iteration_on_two_ranks(tmp_path):
+    """The band case over its six iterations (data expansions between them): the summary and
+    results files agree (they parted by up to 1.1e-10 in the summary and 1e-8 in the free
+    energy and dissipation fields before the simplex ridge was 1e-7)."""
+    serial, mpi = _serial_and_two_ranks(tmp_path, "inelastic_cylinder.py", "--quick", "--case", "band")
+    assert run_differences(serial, mpi) == []
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="interpolated history states are determined to the pass tolerance: the "
+                                       "homogeneous case's response error (9e-5) differs by 5e-10 relative "
+                                       "between 1 and 2 ranks in the second iteration (issue 37)")
 def test_inelastic_cylinder_second_iteration_on_two_ranks(tmp_path):
     serial, mpi = _serial_and_two_ranks(tmp_path, "inelastic_cylinder.py", "--quick", "--iterations", "2",
                                         "--case", "homogeneous")
