@@ -91,6 +91,8 @@ def test_admissibility_rules():
     assert ok(de, s1, A1, 0.0)                                # elastic: balance exact
     assert ok(e0, s0, A0, 0.0)                                # staying is admissible
     assert not ok(de, s1, A1, 0.0, Dn=1.0)                    # dissipation would decrease
+    # a D below D_n by round-off (data of another partition, issue 37) is no decrease; by 1e-9, it is
+    assert ok(de, s1, A1, 1.0 - 1e-15, Dn=1.0) and not ok(de, s1, A1, 1.0 - 1e-9, Dn=1.0)
     assert not ok(de, s1, A1 - 0.5, 0.0)                      # creates 0.5 of dissipation it does not record
     assert ok(de, s1, A1 - 0.5, 0.5)                          # ... unless it records it
     assert ok(de, s1, A1 - 0.5, 0.0, mode="second_law")       # relaxed: any non-negative dissipation
@@ -386,3 +388,59 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
         moved, d2, _ = proj.project(eps2, sig2, states)
         best, d_best = brute_force(eps2, sig2)
         assert np.array_equal(moved.neighbours[:, 0], best) and np.allclose(d2, d_best, rtol=1e-12), scale
+
+
+@pytest.mark.parametrize("gain", [1e-15, 0.5])
+def test_the_polish_must_gain_more_than_round_off(monkeypatch, gain):
+    """A step with interpolated states is polished onto single data points only if that
+    lowers the global distance by more than round-off (solver.ROUND_OFF): on single
+    data points both answers are the same states, and which one won depended on the last
+    bits of the solves, which the parallel MUMPS solve varies from run to run (issue 37: 1
+    or 2 DD iterations at the band cylinder's last step on 2 ranks)."""
+    from dataclasses import replace
+
+    import ddfenics.solve.solver as solver_module
+    from ddfenics.method.convex import history_interpolation
+
+    ea = np.array([1e-3, 2e-3])
+    pb = _triaxial_problem(_data(), ea, True, local_convex=history_interpolation(8))
+    solver = DDSolver(pb)
+    step_pass = []
+    iterate = solver_module.DDSolver._iterate
+
+    def polish_gains(self, state, projection=None, **kw):
+        """The polish's pass with a global distance ``gain`` (relative) below the step's."""
+        p = iterate(self, state, projection, **kw)
+        if projection is None:
+            step_pass.append(p)
+            return p
+        return replace(p, converged=True, global_distance=step_pass[-1].global_distance * (1.0 - gain))
+
+    monkeypatch.setattr(solver_module.DDSolver, "_iterate", polish_gains)
+    info = solver.solve_step(1.0)
+    assert step_pass[-1].global_distance > 0
+    assert info.polished == (gain > 1e-12)
+
+
+def test_data_points_as_near_as_round_off_go_to_the_lowest_index():
+    """Two data points of one strain and stress and different dissipation (one state reached
+    in one coarse step and in several fine ones, as the homogeneous case's data hold it) are
+    equally near every query: the nearest admissible point is the lower data index, not the
+    one that round-off of the query (or of the data, 1e-15) puts nearer (issue 37)."""
+    e1 = np.array([0.0, 0.0, -1e-3, 0.0, 0.0, 0.0])
+    s1 = METRIC.C @ e1
+    W = 0.5 * s1 @ e1
+    far = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+
+    def nearest(factor: float, query: np.ndarray) -> int:
+        """The nearest admissible data point of (e1, query) when row 2 has the stress factor x s1."""
+        stress = np.array([np.zeros(6), s1, factor * s1, METRIC.C @ far])
+        ds = MaterialDataSet(np.array([np.zeros(6), e1, e1, far]), stress, np.array([0.0, W, W - 0.5, 0.0]),
+                             np.array([0.0, 0.0, 0.5, 0.0]), np.array([0, 0, 1, 2]), np.array([0, 1, 1, 0]))
+        proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(1, dtype=int), np.zeros(1, dtype=int),
+                                    Admissibility("second_law", follow_paths=False), k0=2)
+        return int(proj.project(e1[None], query[None])[0].index[0])
+
+    for query in (s1, s1 * (1.0 - 1e-16), s1 * (1.0 + 1e-16)):
+        assert nearest(1.0 - 2e-16, query) == 1                  # row 2 nearer by round-off
+    assert nearest(1.0 - 1e-6, s1 * (1.0 - 1e-6)) == 2           # nearer beyond round-off

@@ -10,12 +10,12 @@ from y_n are admissible (eq. 17). With
 
 and an energy scale s (below), the rules implemented (:class:`Admissibility`) are
 
-* ``mode="balance"`` (default): dD >= -tau_D s  and  |r| <= tau_E s. The second law
+* ``mode="balance"`` (default): dD >= -tau_D s - s_0  and  |r| <= tau_E s. The second law
   (dissipation never decreases) and the discrete energy balance of eq. (16): the data
   point's own dissipation increment must be the one the transition would dissipate. This is
   what tells loading, unloading and reloading apart: unloading along a loading path would
   lower D; a jump to another path with a different history breaks the balance.
-* ``mode="second_law"`` (the relaxation of Fig. 2): dD >= -tau_D s  and  W - dA >= -tau_E s.
+* ``mode="second_law"`` (the relaxation of Fig. 2): dD >= -tau_D s - s_0  and  W - dA >= -tau_E s.
 
 The energy scale. ``scale="transition"``: s = |W| + |dA| + |dD| + s_0, the energy the
 transition moves; ``scale="state"``: s also includes |A_n| + |D_n|, the energy the current
@@ -43,7 +43,10 @@ homogeneous triaxial case of workflows/inelastic_cylinder.py the state scale adm
 transitions between paths of different histories (response error 0.034 after 3 iterations,
 against 0.0037 with the transition scale).
 s_0 = 1e-12 x the energy scale of the data set keeps the test meaningful for transitions
-that do not move. Staying at the current state (d_eps = dA = dD = 0) is always admissible.
+that do not move. In the second law it stands for the round-off of D: data made from the FE
+paths of another partition differ by 1e-15 relative, which puts a data point of the current
+state's D (a mirror-symmetric path) on either side of D_n, and tau_D s (1e-21 there) decided
+whether it was admissible (issue 37). Staying at the current state (d_eps = dA = dD = 0) is always admissible.
 
 Paths. With ``follow_paths=True`` (default) the states further along a path through the
 current state (the same path id at a later step, or any path through a state equal to it:
@@ -108,7 +111,7 @@ from .accelerated import shifted_state
 from .admissible_sets import LIST_BLOCK, AdmissibleSets
 from .candidates import CandidateLists
 from .convex import LocalConvex, moved_beyond, simplex_combination
-from .projection import DataProjection, Region
+from .projection import ROUND_OFF_TIE, DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates, StateKey, same_state_radius
 
@@ -229,6 +232,19 @@ class Admissibility:
         return out
 
 
+@numba.njit(cache=True, nogil=True)
+def _largest_fall(D, path):  # pragma: no cover (compiled)
+    """The largest fall of D below its running maximum along a path (data sorted by path and
+    step)."""
+    fall, top = 0.0, -np.inf
+    for i in range(D.size):
+        if i == 0 or path[i] != path[i - 1]:
+            top = D[i]
+        top = max(top, D[i])
+        fall = max(fall, top - D[i])
+    return fall
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau_E, tau_D, balance, scale,
                      out, residual):  # pragma: no cover (compiled)
@@ -259,7 +275,7 @@ def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau
                     s = s + abs(A_n[row]) + abs(D_n[row])
             if want_residual:
                 residual[row, c] = (dD - (W - dA)) / s
-            ok = dD >= -tau_D * s
+            ok = dD >= -tau_D * s - s0   # a D lower by round-off (s0) is not a decrease
             if balance:
                 out[row, c] = ok and abs(dD - (W - dA)) <= tau_E * s
             else:
@@ -806,26 +822,43 @@ class AdmissibleProjection(DataProjection):
             bound = d_best[search] * (1.0 + 1e-9) + 1e-300
             z_s = z[search]
 
+            # admissible data points as near as round-off (:data:`ROUND_OFF_TIE`; the same strain and
+            # stress on two paths of different dissipation, a coarse and a fine step to one state)
+            # are equally near, whatever the round-off of the partition's solve (issue 37)
+            z_norm = np.sqrt((z[search] ** 2).sum(axis=1))
+
+            def lowest(adm, d, ic, col, level):
+                """Per row, of the admissible columns as near as column ``col`` to round-off
+                (within ``level`` of it, ROUND_OFF_TIE), the one of the lowest data index."""
+                at = np.arange(len(col))
+                alike = adm & (d <= (d[at, col] + level)[:, None])
+                return np.argmin(np.where(alike, ic, np.iinfo(np.int64).max), axis=1)
+
             def take(todo, d, ic, adm):
-                """The nearest admissible candidate (ties: not the previous one); more where none."""
+                """The nearest admissible candidate (of candidates as near as round-off, the lowest
+                data index; ties: not the previous one); more where none."""
                 has = adm.any(axis=1)
                 rows = np.flatnonzero(has)
-                first = np.argmax(adm, axis=1)[rows]
+                nearest = np.argmax(adm, axis=1)[rows]
+                level = ROUND_OFF_TIE * (z_norm[todo[rows]] + d[rows, nearest])
+                first = lowest(adm[rows], d[rows], ic[rows], nearest, level)
                 pick = first.copy()
                 if self.tie_tolerance > 0 and rows.size:
                     # ties: leave the previous assignment for an equally near admissible state;
-                    # only rows with another admissible candidate within the tie tolerance can tie
+                    # only rows with another admissible candidate within the tie tolerance (or
+                    # round-off, at distances of round-off) can tie
                     d1 = d[rows, first]
-                    near = adm[rows] & (d[rows] <= (d1 * (1 + self.tie_tolerance))[:, None])
+                    reach = d1 * (1 + self.tie_tolerance) + level
+                    near = adm[rows] & (d[rows] <= reach[:, None])
                     near[np.arange(rows.size), first] = False
                     t = np.flatnonzero(near.any(axis=1))
                     tie = np.zeros(rows.size, dtype=bool)
                     if t.size:
                         rt, best = rows[t], ic[rows[t], first[t]]
                         adm2 = adm[rt] & self.distinct(r, ic[rt], best[:, None])
-                        second = np.argmax(adm2, axis=1)
+                        second = lowest(adm2, d[rt], ic[rt], np.argmax(adm2, axis=1), level[t])
                         tie[t] = (adm2.any(axis=1) & ~self.distinct(r, best, prev[todo[rt]])
-                                  & (d[rt, second] <= d1[t] * (1 + self.tie_tolerance)))
+                                  & (d[rt, second] <= reach[t]))
                         pick[t] = np.where(tie[t], second, first[t])
                     tie_move[sel_s[todo[rows]]] = tie
                 idx[sel_s[todo[rows]]] = ic[rows, pick]
@@ -866,21 +899,23 @@ class AdmissibleProjection(DataProjection):
 
     def _dissipation_order(self, r: int) -> tuple[np.ndarray, np.ndarray, float] | None:
         """The distinct states of region ``r`` by increasing dissipation, their D, and the
-        slack tau_D s_max: a transition from D_n to D < D_n - slack breaks dD >= -tau_D s for
-        every energy scale s of the rule (s_max bounds |W| + |dA| + |dD| + |A_n| + |D_n| + s_0
-        over the data). Only where D never falls along a path (so that the states further
-        along the paths through a point's support, admissible whatever their D, have at least
-        the D of that support point); None otherwise."""
+        slack: a transition from D_n to D < D_n - slack breaks dD >= -tau_D s - s_0 for every
+        energy scale s of the rule (s_max bounds |W| + |dA| + |dD| + |A_n| + |D_n| + s_0 over
+        the data), and a state further along a path through a point's support (admissible
+        whatever its D) has at least the D of that support point less the largest fall of D
+        along a path (round-off of the data). None where D falls along a path by more than
+        1e-9 of the data's energy scale."""
         ds, states = self.regions[r].dataset, self._rep[r]
         order = np.lexsort((ds.step, ds.path_id))
-        same_path = ds.path_id[order[1:]] == ds.path_id[order[:-1]]
         e = max(np.abs(ds.free_energy).max(), np.abs(ds.dissipation).max(), 1e-300)
-        if np.any(np.diff(ds.dissipation[order])[same_path] < -1e-12 * e):
+        fall = _largest_fall(ds.dissipation[order], ds.path_id[order])
+        if fall > 1e-9 * e:
             return None
         s_max = (2.0 * ds.ncomp * np.abs(ds.stress).max() * np.abs(ds.strain).max()
                  + 4.0 * np.abs(ds.free_energy).max() + 4.0 * np.abs(ds.dissipation).max() + self._s0[r])
+        slack = 2.0 * (self.rule.dissipation_tolerance * s_max + self._s0[r] + fall) + 1e-12 * e
         by_d = states[np.argsort(ds.dissipation[states], kind="stable")]
-        return by_d, ds.dissipation[by_d], 2.0 * self.rule.dissipation_tolerance * s_max + 1e-12 * e
+        return by_d, ds.dissipation[by_d], slack
 
     def _list_sets(self, r: int, rows: np.ndarray, anchors: np.ndarray) -> np.ndarray:
         """List the admissible sets of the points ``rows`` (positions among the members of
@@ -1139,6 +1174,7 @@ def compile_loops() -> None:
     _first_admissible(out, cand, chosen, np.arange(2))
     hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)
     _heaviest(hull, start, 2, points[:, :6], points[:, 6:])
+    _largest_fall(np.zeros(2), ids[:2])
     sets = AdmissibleSets(2, 12)
     sets.add(np.arange(2), cand[0], np.ones(cand.shape, dtype=bool), points[:2], points)
     sets.nearest(np.arange(2), points[:2], points, np.full(2, np.inf), LISTED_CANDIDATES)
