@@ -344,8 +344,8 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
     points' admissible sets are listed (AdmissibleSets), and the search still returns the
     nearest admissible data point of every query, that of a brute-force search over the whole
     set; searched again, the listed points give the same answer from their lists. With the
-    lists full after a few points ("full"), the others widen the tree's candidates instead,
-    with the same answer."""
+    lists full after a few points ("full"), the others are answered by a scan of the data
+    within their bound, with the same answer."""
     if lists == "full":
         monkeypatch.setattr(admissible_sets, "LIST_ENTRIES", 500)
     rng = np.random.default_rng(11)
@@ -375,7 +375,7 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
     assert np.array_equal(states.neighbours[:, 0], best)
     assert np.allclose(d, d_best, rtol=1e-12)
     if lists == "full":
-        assert 0 < proj.stats["listed"] < M // 4 and proj.stats["widened"] > 0 and proj.stats["capped"] == 0, proj.stats
+        assert 0 < proj.stats["listed"] < M // 4 and proj.stats["scanned"] > 0 and proj.stats["capped"] == 0, proj.stats
         return
     assert proj.stats["listed"] > M // 4 and proj.stats["capped"] == 0, proj.stats
     again, d_again, _ = proj.project(eps, sig, states)

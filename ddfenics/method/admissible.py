@@ -63,7 +63,8 @@ Two projections onto the admissible set (:class:`AdmissibleProjection`):
   filtered by admissibility in one vectorised pass. A point for which none qualified while
   nearer data may remain has its admissible set listed for the rest of the step, and is
   searched in its list (:mod:`ddfenics.method.admissible_sets`): exact, with no cap
-  (``stats["listed"]`` counts the points searched so). On the cyclic benchmark's band at 30 %
+  (``stats["listed"]`` counts the points searched so; where the lists are full, the data
+  within the point's bound are scanned in distance order instead, ``stats["scanned"]``). On the cyclic benchmark's band at 30 %
   of the paths, 3-20 % of the data are admissible from a point; the widening tree search that
   this replaces (x4 candidates per round, up to ``k_max``) spent 40 % of the DD time in its
   wider rounds, proving the nearest admissible state among inadmissible ones, and left 1 043
@@ -120,6 +121,9 @@ from .states import MaterialStates, StateKey, same_state_radius
 WIDENING_COUNTERS = ("rounds", "widened", "capped")
 #: candidates a listed admissible set answers with (the nearest and its ties, :class:`AdmissibleSets`)
 LISTED_CANDIDATES = 4
+#: the nearest of a scanned point's data within its bound the rule decides first (then 4x as
+#: many, until one is admissible: :meth:`AdmissibleProjection._scan`)
+SCAN_CANDIDATES = 64
 
 ADMISSIBILITY_MODES = ("balance", "second_law")
 ENERGY_SCALES = ("transition", "state", "dissipation")
@@ -230,6 +234,28 @@ class Admissibility:
                              ENERGY_SCALES.index(self.scale or DEFAULT_SCALES["nearest"]), out,
                              np.empty((0, 0)) if residual is None else residual)
         return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _within(z, points, states, bound, found, d_found):  # pragma: no cover (compiled)
+    """The ``states`` whose whitened ``points`` lie within ``bound`` of ``z``, and their
+    distances, into ``found`` and ``d_found``; returns how many."""
+    limit = bound * bound
+    dim = z.size
+    n = 0
+    for c in range(states.size):
+        j = states[c]
+        s = 0.0
+        for t in range(dim):
+            diff = z[t] - points[j, t]
+            s += diff * diff
+            if s > limit:
+                break
+        if s <= limit:
+            found[n] = j
+            d_found[n] = np.sqrt(s)
+            n += 1
+    return n
 
 
 @numba.njit(cache=True, nogil=True)
@@ -792,7 +818,7 @@ class AdmissibleProjection(DataProjection):
         idx = cur_all.copy()
         dist = np.empty(M)
         tie_move = np.zeros(M, dtype=bool)
-        counts = np.zeros(4, dtype=np.int64)
+        counts = np.zeros(5, dtype=np.int64)
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
@@ -883,19 +909,70 @@ class AdmissibleProjection(DataProjection):
                                                 combined=False)
             new_rows = np.concatenate(found)
             kept = self._list_sets(r, pos[new_rows], z_s[new_rows])
-            if not kept.all():   # the lists are full: the tree, with 4x wider rounds up to k_max
+            if not kept.all():   # the lists are full: every datum within the bound, in distance order
                 rest = new_rows[~kept]
-                counts[:3] += self._widening_search(
-                    r, sel_s[rest], z_s[rest], min(4 * k0, n_distinct, self.k_max),
-                    lambda todo, d, ic, adm: take(rest[todo], d, ic, adm), bound[rest], combined=False)
+                self._scan(r, pos[rest], z_s[rest], bound[rest], lambda todo, d, ic, adm: take(rest[todo], d, ic, adm))
+                counts[4] += rest.size
                 new_rows = new_rows[kept]
             for rows in (listed, new_rows):
                 if rows.size:
                     d, ic = sets.nearest(pos[rows], z_s[rows], self._z[r], bound[rows], LISTED_CANDIDATES)
                     take(rows, d, np.minimum(ic, len(reg.dataset) - 1), np.isfinite(d))
             counts[3] += listed.size + new_rows.size
-        self.stats = dict(zip(WIDENING_COUNTERS + ("listed",), counts.tolist()))
+        self.stats = dict(zip(WIDENING_COUNTERS + ("listed", "scanned"), counts.tolist()))
         return idx, dist, tie_move
+
+    def _admissible_floor(self, r: int, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per point ``rows`` (positions among the members of region ``r``), the least D an
+        admissible state can have (:meth:`_dissipation_order`; -inf where D is not filtered),
+        and the rows ordered by it."""
+        members, by_d = self._members[r], self._by_dissipation[r]
+        if by_d is None:
+            return np.full(rows.size, -np.inf), np.arange(rows.size)
+        # D_n less the slack by the rule, and a support point's D on the paths through it (an
+        # interpolated committed state, VertexProjection)
+        nb, w = self.current.neighbours[members[rows]], self.current.weights[members[rows]]
+        D = self.regions[r].dataset.dissipation
+        floor = np.minimum(self._current_energies[1][members[rows]], np.where(w > 0, D[nb], np.inf).min(axis=1))
+        floor = floor - by_d[2]
+        return floor, np.argsort(floor, kind="stable")
+
+    def _candidate_states(self, r: int, floor: float) -> np.ndarray:
+        """The distinct states of region ``r`` with D >= ``floor`` (all of them if D is not
+        filtered)."""
+        by_d = self._by_dissipation[r]
+        if by_d is None or not np.isfinite(floor):
+            return self._rep[r]
+        return by_d[0][np.searchsorted(by_d[1], floor):]
+
+    def _scan(self, r: int, rows: np.ndarray, z: np.ndarray, bound: np.ndarray,
+              take: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> None:
+        """The exact nearest admissible state of the points ``rows`` (positions among the
+        members of region ``r``; queries ``z``, answers within ``bound``) where their sets cannot
+        be listed: every distinct state the second law does not exclude by D, within the
+        bound, in distance order, handed to ``take(todo, d, i, adm)`` as the tree's
+        candidates are (``todo`` indexes ``rows``)."""
+        Z, members = self._z[r], self._members[r]
+        floor, order = self._admissible_floor(r, rows)
+        for i in order:
+            states = self._candidate_states(r, floor[i])
+            found = np.empty(states.size, dtype=np.int64)
+            d_found = np.empty(states.size)
+            n = _within(np.ascontiguousarray(z[i]), Z, states, float(bound[i]), found, d_found)
+            found, d_found = found[:n], d_found[:n]
+            k = SCAN_CANDIDATES
+            while found.size:   # the rule on the nearest k of them, then the next 4k, ...
+                k = min(k, found.size)
+                first = np.argpartition(d_found, k - 1)[:k] if k < found.size else np.arange(found.size)
+                first = first[np.argsort(d_found[first], kind="stable")]
+                ic, dd = found[first][None], d_found[first][None]
+                adm = self._reachable(r, members[rows[i:i + 1]], ic, False)
+                if adm.any() or k == found.size:
+                    take(np.array([i]), dd, ic, adm)
+                    break
+                rest = np.ones(found.size, dtype=bool)
+                rest[first] = False
+                found, d_found, k = found[rest], d_found[rest], 4 * k
 
     def _dissipation_order(self, r: int) -> tuple[np.ndarray, np.ndarray, float] | None:
         """The distinct states of region ``r`` by increasing dissipation, their D, and the
@@ -925,20 +1002,11 @@ class AdmissibleProjection(DataProjection):
         similar D_n, until the lists hold
         :data:`~ddfenics.method.admissible_sets.LIST_ENTRIES`. Returns which rows were listed."""
         sets, members = self._sets[r], self._members[r]
-        # the least D an admissible state can have: D_n - slack by the rule, and a support
-        # point's D on the paths through it (an interpolated committed state, VertexProjection)
-        nb, w = self.current.neighbours[members[rows]], self.current.weights[members[rows]]
-        D = self.regions[r].dataset.dissipation
-        D_n = np.minimum(self._current_energies[1][members[rows]], np.where(w > 0, D[nb], np.inf).min(axis=1))
-        order = np.argsort(D_n, kind="stable")
+        floor, order = self._admissible_floor(r, rows)
         done = np.zeros(rows.size, dtype=bool)
-        by_d = self._by_dissipation[r]
         start = 0
         while start < rows.size and not sets.full:
-            if by_d is None:
-                states = self._rep[r]
-            else:
-                states = by_d[0][np.searchsorted(by_d[1], D_n[order[start]] - by_d[2]):]
+            states = self._candidate_states(r, floor[order[start]])
             part = order[start:start + max(1, LIST_BLOCK // max(states.size, 1))]
             cand = np.broadcast_to(states, (part.size, states.size)).copy()
             sets.add(rows[part], states, self._reachable(r, members[rows[part]], cand, False), anchors[part],
@@ -1175,6 +1243,7 @@ def compile_loops() -> None:
     hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)
     _heaviest(hull, start, 2, points[:, :6], points[:, 6:])
     _largest_fall(np.zeros(2), ids[:2])
+    _within(points[0], points, ids[:2], 1.0, ids[:2].copy(), np.zeros(2))
     sets = AdmissibleSets(2, 12)
     sets.add(np.arange(2), cand[0], np.ones(cand.shape, dtype=bool), points[:2], points)
     sets.nearest(np.arange(2), points[:2], points, np.full(2, np.inf), LISTED_CANDIDATES)

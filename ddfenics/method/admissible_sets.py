@@ -9,7 +9,8 @@ once, by the rule over all distinct data states, and is searched in that list, b
 force, for the rest of the step: exact, with no cap on the candidates. The lists are
 dropped when the admissible sets change (:meth:`AdmissibleSets.clear`, at every committed
 step). They hold at most :data:`LIST_ENTRIES` members per region (256 MB); points past
-that are searched by the tree with widening candidate lists.
+that are answered by a scan of the same states within their bound, in distance order, each
+time they are searched (exact too).
 
 On the cyclic benchmark's data (bench/dd_cyclic.py, 30 % of the paths) a point's admissible
 set holds 3-20 % of the distinct data states. Listing it costs one evaluation of the rule per
@@ -28,8 +29,8 @@ import numpy as np
 
 #: (rows x distinct states) evaluations of the rule per block when the sets are listed
 LIST_BLOCK = 1 << 18
-#: the most members the lists of one region hold (16 bytes each): points beyond it are searched
-#: by the tree (:class:`~ddfenics.method.admissible.AdmissibleProjection`)
+#: the most members the lists of one region hold (16 bytes each): points beyond it are scanned
+#: (:meth:`~ddfenics.method.admissible.AdmissibleProjection._scan`)
 LIST_ENTRIES = 1 << 24
 
 
@@ -71,8 +72,11 @@ class AdmissibleSets:
         need = self._entries + int(np.count_nonzero(admissible))
         if need > self._indices.size:
             size = max(need, 2 * self._indices.size)
-            self._indices = np.resize(self._indices, size)
-            self._pivot = np.resize(self._pivot, size)
+            for name in ("_indices", "_pivot"):
+                old = getattr(self, name)
+                grown = np.empty(size, dtype=old.dtype)
+                grown[:self._entries] = old[:self._entries]
+                setattr(self, name, grown)
         self._entries = _append(np.ascontiguousarray(admissible), np.ascontiguousarray(candidates, dtype=np.int64),
                                 points, np.ascontiguousarray(anchors, dtype=float),
                                 np.ascontiguousarray(rows, dtype=np.int64), self._entries, self._indices, self._pivot,
