@@ -344,8 +344,8 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
     points' admissible sets are listed (AdmissibleSets), and the search still returns the
     nearest admissible data point of every query, that of a brute-force search over the whole
     set; searched again, the listed points give the same answer from their lists. With the
-    lists full after a few points ("full"), the others are answered by a scan of the data
-    within their bound, with the same answer."""
+    lists full after a few points ("full"), the others widen the tree's candidates up to k_max
+    and are then answered by a scan of the data within their bound, with the same answer."""
     if lists == "full":
         monkeypatch.setattr(admissible_sets, "LIST_ENTRIES", 500)
     rng = np.random.default_rng(11)
@@ -356,7 +356,8 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
     ds = MaterialDataSet(strain, stress, free_energy=A, dissipation=D)
     rule = Admissibility(energy_tolerance=0.05, follow_paths=False)
     cur = rng.integers(0, N, size=M)
-    proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, rule, k0=8, k_max=N)
+    proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, rule, k0=8,
+                                k_max=64 if lists == "full" else N)
     eps = strain[cur] + rng.normal(scale=1e-2, size=(M, 6))
     sig = stress[cur] + rng.normal(scale=50.0, size=(M, 6))
     s0 = 1e-12 * max(np.abs(A).max(), D.max())
@@ -375,7 +376,8 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
     assert np.array_equal(states.neighbours[:, 0], best)
     assert np.allclose(d, d_best, rtol=1e-12)
     if lists == "full":
-        assert 0 < proj.stats["listed"] < M // 4 and proj.stats["scanned"] > 0 and proj.stats["capped"] == 0, proj.stats
+        assert 0 < proj.stats["listed"] < M // 4 and proj.stats["widened"] > 0 and proj.stats["scanned"] > 0
+        assert proj.stats["capped"] == 0, proj.stats
         return
     assert proj.stats["listed"] > M // 4 and proj.stats["capped"] == 0, proj.stats
     again, d_again, _ = proj.project(eps, sig, states)

@@ -63,8 +63,9 @@ Two projections onto the admissible set (:class:`AdmissibleProjection`):
   filtered by admissibility in one vectorised pass. A point for which none qualified while
   nearer data may remain has its admissible set listed for the rest of the step, and is
   searched in its list (:mod:`ddfenics.method.admissible_sets`): exact, with no cap
-  (``stats["listed"]`` counts the points searched so; where the lists are full, the data
-  within the point's bound are scanned in distance order instead, ``stats["scanned"]``). On the cyclic benchmark's band at 30 %
+  (``stats["listed"]`` counts the points searched so; where the lists are full, the tree's
+  candidates widen x4 up to ``k_max``, and the points still without an admissible one have
+  the data within their bound scanned in distance order, ``stats["scanned"]``). On the cyclic benchmark's band at 30 %
   of the paths, 3-20 % of the data are admissible from a point; the widening tree search that
   this replaces (x4 candidates per round, up to ``k_max``) spent 40 % of the DD time in its
   wider rounds, proving the nearest admissible state among inadmissible ones, and left 1 043
@@ -909,10 +910,24 @@ class AdmissibleProjection(DataProjection):
                                                 combined=False)
             new_rows = np.concatenate(found)
             kept = self._list_sets(r, pos[new_rows], z_s[new_rows])
-            if not kept.all():   # the lists are full: every datum within the bound, in distance order
+            if not kept.all():
+                # the lists are full: the tree with 4x wider rounds up to k_max, and for the
+                # points still without an admissible candidate, a scan of the data within the bound
                 rest = new_rows[~kept]
-                self._scan(r, pos[rest], z_s[rest], bound[rest], lambda todo, d, ic, adm: take(rest[todo], d, ic, adm))
-                counts[4] += rest.size
+                k_last = min(self.k_max, n_distinct)
+                capped = [np.zeros(0, dtype=np.int64)]
+
+                def widened(todo, d, ic, adm):
+                    need = take(rest[todo], d, ic, adm)
+                    if d.shape[1] >= k_last:
+                        capped.append(rest[todo[need & (d[:, -1] <= bound[rest[todo]])]])
+                    return need
+                counts[:3] += self._widening_search(r, sel_s[rest], z_s[rest], min(4 * k0, k_last), widened,
+                                                    bound[rest], combined=False)
+                scan = np.concatenate(capped)
+                self._scan(r, pos[scan], z_s[scan], bound[scan], lambda todo, d, ic, adm: take(scan[todo], d, ic, adm))
+                counts[2] -= scan.size
+                counts[4] += scan.size
                 new_rows = new_rows[kept]
             for rows in (listed, new_rows):
                 if rows.size:
