@@ -144,3 +144,51 @@ def test_nearly_singular_metric_is_refused_or_warned():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Metric(spectrum(1e-6))
+
+
+def test_single_precision_index_is_exact():
+    """The float32 tree with float64 rescoring and certification (SinglePrecisionIndex): the k
+    nearest of brute force, in order, with float64 distances, also among near-ties far below
+    float32's resolution (pairs of points 1e-9 apart, queries 1e-10 from them), with bounds,
+    and built from a Rows table (a RowView) without a float64 copy of the points."""
+    from ddfenics.method.projection import RowView
+
+    rng = np.random.default_rng(5)
+    data = 10.0 + rng.normal(size=(6000, 12))
+    data[:200] = data[200:400] + 1e-9 * rng.normal(size=(200, 12))
+    queries = np.concatenate([10.0 + rng.normal(size=(300, 12)), 15 + rng.normal(size=(50, 12)),
+                              data[200:300] + 1e-10 * rng.normal(size=(100, 12))])
+    d_ref = np.sqrt(((queries[:, None, :] - data[None]) ** 2).sum(axis=2))
+    order = np.argsort(d_ref, axis=1)
+    table = RowView(lambda i: data[i], *data.shape)
+    for points in (data, table):
+        index = build_index(points, single=True)
+        assert index._tree._points.dtype == np.float32 and index._tree._points.shape == data.shape
+        for k in (1, 2, 3):
+            d, i = index.query(queries, k=k)
+            assert np.array_equal(i.reshape(len(queries), k), order[:, :k])
+            assert np.allclose(d.reshape(len(queries), k), np.take_along_axis(d_ref, order[:, :k], axis=1),
+                               rtol=1e-13, atol=0)
+    bound = float(np.median(d_ref[np.arange(len(queries)), order[:, 1]]))
+    d, i = index.query(queries, k=2, bound=bound)
+    inside = np.take_along_axis(d_ref, order[:, :2], axis=1) <= bound
+    assert np.array_equal(np.where(inside, i, -1), np.where(inside, order[:, :2], -1))
+    upper = d_ref[np.arange(len(queries)), rng.integers(0, len(data), size=len(queries))]
+    assert np.array_equal(nearest(index, queries, upper)[1], order[:, 0])
+    with pytest.raises(ValueError, match="single-precision"):
+        build_index(data, "ckdtree", single=True)
+
+
+def test_approximate_queries_keep_their_guarantee():
+    """eps > 0: pykdtree's (1 + eps)-approximate search, on the float64 and the float32 tree:
+    every answer within (1 + eps) of the nearest distance, its distance the float64 one of
+    the point returned, and most answers exact."""
+    rng = np.random.default_rng(6)
+    data = rng.normal(size=(5000, 12))
+    queries = rng.normal(size=(400, 12))
+    d_ref = np.sqrt(((queries[:, None, :] - data[None]) ** 2).sum(axis=2))
+    for single in (False, True):
+        d, i = build_index(data, single=single).query(queries, eps=0.5)
+        assert np.all(d <= 1.5 * d_ref.min(axis=1) * (1 + 1e-12))
+        assert np.allclose(d, d_ref[np.arange(len(queries)), i], rtol=1e-13, atol=0)
+        assert 0.5 < np.mean(i == d_ref.argmin(axis=1)) < 1.0
