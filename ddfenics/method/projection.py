@@ -29,6 +29,17 @@ the bound is extended by a few times the point's last step (:data:`GAP_REACH`), 
 learn the gap of a point about to settle. In a DD step the points settle one by one and the
 last iterations search only the few that still move.
 
+Approximate early iterations (``approximate`` = eps > 0). The first iterations of a load
+step move the queries far (several times the gap between data points), and an exact search
+of queries far from the data visits much of the tree. Until an iteration moves no point
+(or :data:`APPROXIMATE_ITERATIONS` have passed), each point takes the (1 + eps)-approximate
+nearest data point (:meth:`~ddfenics.method.search.NeighbourIndex.query`) if it is nearer
+than its current one; from the call where that moves nothing, the exact search (screened as
+above) runs until the end of the load step, so every step ends at a fixed point that the
+exact search certifies (eq. 14 exactly). With ``single``, the tree holds the whitened data
+once in float32 (:class:`~ddfenics.method.search.SinglePrecisionIndex`: exact answers, half
+the memory).
+
 Memory. The whitened data are not stored: :class:`RowView` makes the rows asked for (the
 whitening is row by row, so they are the same numbers); the search tree holds the only copy,
 rotated onto the principal axes and written block by block (:mod:`ddfenics.method.search`). The
@@ -80,6 +91,9 @@ class Region:
             raise ValueError(f"region {self.name!r}: data set has {self.dataset.ncomp} components, "
                              f"the metric {self.metric.ncomp}")
 
+
+#: approximate searches per load step at most (then the exact search, module docstring)
+APPROXIMATE_ITERATIONS = 10
 
 #: screening: a search bounded by the distance u to the current assignment is extended by
 #: GAP_REACH times the point's last step (at most GAP_REACH_CAP u), so that it finds the
@@ -153,13 +167,21 @@ class DataProjection:
     tie_tolerance : relative distance within which two data points count as equally near.
     screening : search only the points not proven to keep their nearest data point
         (:meth:`_proven`; exact, the same results as without).
+    approximate : eps of the approximate search of the first iterations of every load step
+        (module docstring); 0: exact throughout.
+    single : the search tree holds the points in float32 (pykdtree; exact answers).
     """
 
     def __init__(self, regions: Sequence[Region], point_region: np.ndarray, *,
                  backend: str = DEFAULT_BACKEND, workers: int = 1, tie_tolerance: float = 1e-8,
-                 screening: bool = True) -> None:
+                 screening: bool = True, approximate: float = 0.0, single: bool = False) -> None:
         if not 0.0 <= tie_tolerance < 1e-2:
             raise ValueError(f"tie_tolerance must lie in [0, 0.01), got {tie_tolerance}")
+        if not approximate >= 0.0:
+            raise ValueError(f"approximate must be >= 0 (the eps of a (1 + eps)-approximate search), got {approximate}")
+        self.approximate = float(approximate)
+        #: approximate searches made in this load step; -1 once the exact search took over
+        self._approximate_calls = 0 if self.approximate > 0 else -1
         self.tie_tolerance = float(tie_tolerance)
         self.regions = list(regions)
         self.point_region = np.asarray(point_region)
@@ -188,8 +210,8 @@ class DataProjection:
         self._searched, self._seen = np.zeros((M, dim)), np.full((M, dim), np.nan)
         self._first = np.zeros(M, dtype=np.int64)
         self._d1, self._d2 = np.full(M, np.inf), np.zeros(M)
-        self._index = [build_index(RowView(self._whitener(reg), rep.size, 2 * self.ncomp, rep), backend, workers)
-                       for reg, rep in zip(self.regions, self._rep)]
+        self._index = [build_index(RowView(self._whitener(reg), rep.size, 2 * self.ncomp, rep), backend, workers,
+                                   single=single) for reg, rep in zip(self.regions, self._rep)]
 
     # ------------------------------------------------------------------ same states
     def _key_of(self, region: Region) -> StateKey:
@@ -226,11 +248,12 @@ class DataProjection:
         return out
 
     # ------------------------------------------------------------------ states
-    def _nearest(self, r: int, z: np.ndarray, upper: np.ndarray | None = None, k: int = 1
+    def _nearest(self, r: int, z: np.ndarray, upper: np.ndarray | None = None, k: int = 1, eps: float = 0.0
                  ) -> tuple[np.ndarray, np.ndarray]:
-        """k nearest distinct data points (data indices; ``len(dataset)`` where missing)."""
+        """k nearest distinct data points (data indices; ``len(dataset)`` where missing);
+        (1 + eps)-approximate ones with ``eps`` > 0."""
         rep = self._rep[r]
-        d, i = nearest(self._index[r], z, upper, k=min(k, rep.size))
+        d, i = nearest(self._index[r], z, upper, k=min(k, rep.size), eps=eps)
         n = len(self.regions[r].dataset)
         out = np.where(i < rep.size, rep[np.minimum(i, rep.size - 1)], n)
         if k > rep.size:  # fewer distinct states than asked: pad as missing
@@ -274,8 +297,15 @@ class DataProjection:
         ``screening``, points proven to keep their nearest data point are not searched
         (:meth:`_proven`).
         Returns (states, d_e, tie_move), ``tie_move`` marking points that left a tied
-        current assignment.
+        current assignment. With ``approximate``, the first calls of a load step search
+        approximately (module docstring).
         """
+        if self._approximate_calls >= 0 and current is not None:
+            self._approximate_calls += 1
+            states, dist = self._approximate_states(eps, sig, current.index)
+            if self._approximate_calls < APPROXIMATE_ITERATIONS and self.changed(states.index, current.index).any():
+                return states, dist, np.zeros(eps.shape[0], dtype=bool)
+            self._approximate_calls = -1   # settled: the exact search certifies the rest of the step
         M = eps.shape[0]
         idx = np.empty(M, dtype=np.int64)
         dist = np.empty(M)
@@ -322,6 +352,23 @@ class DataProjection:
             self._seen[sel] = z
         return self.from_index(idx), dist, tie_move
 
+    def _approximate_states(self, eps: np.ndarray, sig: np.ndarray, current: np.ndarray
+                            ) -> tuple[MaterialStates, np.ndarray]:
+        """Every point's (1 + eps)-approximate nearest data point where it is nearer than its
+        current one ``current`` (data indices), and the distances. Nothing is proven for the
+        screening (:meth:`_proven`) until the next exact search."""
+        idx, dist = current.copy(), np.empty(eps.shape[0])
+        for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
+            if sel.size == 0:
+                continue
+            z = reg.metric.whiten(eps[sel], sig[sel])
+            d_cur = self._distance(r, z, current[sel])
+            d, i = self._nearest(r, z, d_cur * (1.0 + 1e-9) + 1e-300, eps=self.approximate)
+            better = d < d_cur * (1.0 - 1e-12)
+            idx[sel], dist[sel] = np.where(better, i, current[sel]), np.where(better, d, d_cur)
+            self._d1[sel], self._seen[sel] = np.inf, z
+        return self.from_index(idx), dist
+
     def _distance(self, r: int, z: np.ndarray, index: np.ndarray) -> np.ndarray:
         """Distances (eq. 8) of whitened states ``z`` of region ``r`` to data points ``index``."""
         return np.sqrt(((z - self._z[r][index]) ** 2).sum(axis=1))
@@ -363,4 +410,6 @@ class DataProjection:
         return None
 
     def advance(self, states: MaterialStates) -> None:
-        """Commit the states of a converged load step (nothing to keep without history)."""
+        """Commit the states of a converged load step (nothing to keep without history; with
+        ``approximate``, the next step starts with approximate searches again)."""
+        self._approximate_calls = 0 if self.approximate > 0 else -1

@@ -47,6 +47,11 @@ class DDProblem:
         data point (exact; :meth:`~ddfenics.method.projection.DataProjection.project`); with history
         and interpolated states, those whose kept candidate list does not prove their k nearest
         admissible data points (exact; :mod:`ddfenics.method.candidates`).
+    search_approximate : eps > 0: (1 + eps)-approximate searches in the first iterations of
+        every load step, then the exact search to the end of the step (nearest data point
+        without history only; :mod:`ddfenics.method.projection`); 0 (default): exact throughout.
+    search_single : the search tree holds the whitened data in float32 (exact answers, half
+        the memory; :class:`~ddfenics.method.search.SinglePrecisionIndex`).
     tie_tolerance : relative distance within which data points tie (see
         :mod:`ddfenics.method.projection`); 0 leaves ties to round-off.
     history : an :class:`~ddfenics.method.admissible.Admissibility` rule makes the problem history
@@ -67,7 +72,8 @@ class DDProblem:
                  search_backend: str = DEFAULT_BACKEND, search_workers: int = 1, search_screening: bool = True,
                  tie_tolerance: float = 1e-8, history: Admissibility | None = None,
                  initial_state: Sequence[int] | np.ndarray | None = None,
-                 local_convex: LocalConvex | None = None) -> None:
+                 local_convex: LocalConvex | None = None, search_approximate: float = 0.0,
+                 search_single: bool = False) -> None:
         msh = V.mesh
         gdim = msh.geometry.dim
         if V.ufl_element().reference_value_shape != (gdim,) or V.ufl_element().family_name not in ("P", "Q", "Lagrange"):
@@ -92,13 +98,17 @@ class DDProblem:
         self.points = MaterialPoints(V, self.quadrature_degree, cell_region)
         self.constraint = ConstraintSet(V, self.points, [r.metric for r in regions], dirichlet, loads,
                                         facet_tags, cell_tags, [r.tag for r in regions], linear_solver)
+        if (search_approximate or search_single) and (history is not None or local_convex is not None):
+            raise ValueError("search_approximate and search_single are options of the nearest data point "
+                             "projection without history (history=None, local_convex=None)")
         if history is None:
             if initial_state is not None:
                 raise ValueError("initial_state is only meaningful with history=Admissibility(...)")
             if local_convex is None:
                 self.projection = DataProjection(regions, self.points.region, backend=search_backend,
                                                  workers=search_workers, tie_tolerance=tie_tolerance,
-                                                 screening=search_screening)
+                                                 screening=search_screening, approximate=search_approximate,
+                                                 single=search_single)
             else:
                 self.projection = LocalConvexProjection(regions, self.points.region, local_convex,
                                                         backend=search_backend, workers=search_workers,
