@@ -6,7 +6,11 @@ interface, all exact, and one approximate FAISS index (``"faiss-ivf"``) for comp
 at these dimensions it is no faster than the exact trees (bench/search.py). Warm start: a
 query can carry an upper bound on its nearest distance (the distance to the point it was
 assigned before), which prunes the tree walk; queries far from the data otherwise cost
-10-50x more.
+10-50x more. Large data sets: ``build_index(..., single=True)`` keeps the points once, in
+float32, with exact answers (:class:`SinglePrecisionIndex`; 1e8 points in 12-D take 4.8 GB,
+bench/search_scale.py); ``eps`` > 0 asks any backend for (1 + eps)-approximate neighbours
+(pykdtree's and cKDTree's own approximate walk), which the DD iteration uses in the first
+iterations of a load step only (:class:`ddfenics.method.projection.DataProjection`).
 """
 
 from __future__ import annotations
