@@ -192,3 +192,20 @@ def test_approximate_queries_keep_their_guarantee():
         assert np.all(d <= 1.5 * d_ref.min(axis=1) * (1 + 1e-12))
         assert np.allclose(d, d_ref[np.arange(len(queries)), i], rtol=1e-13, atol=0)
         assert 0.5 < np.mean(i == d_ref.argmin(axis=1)) < 1.0
+
+
+def test_single_precision_index_scans_a_cluster_it_cannot_certify():
+    """400 points within 1e-9 of each other (one float32 point for the tree): no candidate list
+    up to CERTIFY_MAX_K certifies the order, and the scan of all points gives brute force's."""
+    from ddfenics.method.search import CERTIFY_MAX_K
+
+    rng = np.random.default_rng(8)
+    data = rng.normal(size=(3000, 12))
+    data[:400] = data[0] + 1e-9 * rng.normal(size=(400, 12))
+    queries = data[0] + 1e-10 * rng.normal(size=(5, 12))
+    d_ref = np.sqrt(((queries[:, None, :] - data[None]) ** 2).sum(axis=2))
+    assert CERTIFY_MAX_K < 400
+    index = build_index(data, single=True)
+    d, i = index.query(queries, k=2)
+    assert np.array_equal(i, np.argsort(d_ref, axis=1)[:, :2])
+    assert np.allclose(d, np.sort(d_ref, axis=1)[:, :2], rtol=1e-13, atol=0)
