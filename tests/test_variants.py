@@ -327,7 +327,7 @@ loops = [o for m in ("convex", "candidates", "admissible", "admissible_sets")
          for o in vars(importlib.import_module("ddfenics.method." + m)).values()
          if isinstance(o, numba.core.registry.CPUDispatcher)]
 called = {"_simplex_rows", "_recall_rows", "_keep_rows", "_admissible_rows", "_path_followers",
-          "_first_admissible", "_hull_candidates", "_heaviest", "_within", "_largest_fall",
+          "_first_admissible", "_hull_candidates", "_heaviest", "_within_rows", "_largest_fall",
           "_append", "_nearest_listed"}                                              # from Python
 inner = {"_cholesky", "_solve"}                                                           # from those only
 assert {o.__name__ for o in loops} == called | inner, [o.__name__ for o in loops]  # new loop: add it

@@ -238,25 +238,34 @@ class Admissibility:
 
 
 @numba.njit(cache=True, nogil=True)
-def _within(z, points, states, bound, found, d_found):  # pragma: no cover (compiled)
-    """The ``states`` whose whitened ``points`` lie within ``bound`` of ``z``, and their
-    distances, into ``found`` and ``d_found``; returns how many."""
-    limit = bound * bound
-    dim = z.size
-    n = 0
-    for c in range(states.size):
-        j = states[c]
-        s = 0.0
-        for t in range(dim):
-            diff = z[t] - points[j, t]
-            s += diff * diff
-            if s > limit:
-                break
-        if s <= limit:
-            found[n] = j
-            d_found[n] = np.sqrt(s)
-            n += 1
-    return n
+def _within_rows(z, points, states, bound, counts, indptr, found, d_found, fill):  # pragma: no cover (compiled)
+    """Per query row of ``z``, the ``states`` whose whitened ``points`` lie within its
+    ``bound``: their number into ``counts`` (``fill`` False), or (``fill`` True) the states and
+    their distances into ``found``/``d_found`` from ``indptr``, each row nearest first."""
+    dim = z.shape[1]
+    for q in range(z.shape[0]):
+        limit = bound[q] * bound[q]
+        n = 0
+        p = indptr[q] if fill else 0
+        for c in range(states.size):
+            j = states[c]
+            s = 0.0
+            for t in range(dim):
+                diff = z[q, t] - points[j, t]
+                s += diff * diff
+                if s > limit:
+                    break
+            if s <= limit:
+                if fill:
+                    found[p + n] = j
+                    d_found[p + n] = np.sqrt(s)
+                n += 1
+        if fill:
+            order = np.argsort(d_found[p:p + n], kind="mergesort")
+            found[p:p + n] = found[p:p + n][order]
+            d_found[p:p + n] = d_found[p:p + n][order]
+        else:
+            counts[q] = n
 
 
 @numba.njit(cache=True, nogil=True)
@@ -965,29 +974,36 @@ class AdmissibleProjection(DataProjection):
         """The exact nearest admissible state of the points ``rows`` (positions among the
         members of region ``r``; queries ``z``, answers within ``bound``) where their sets cannot
         be listed: every distinct state the second law does not exclude by D, within the
-        bound, in distance order, handed to ``take(todo, d, i, adm)`` as the tree's
-        candidates are (``todo`` indexes ``rows``)."""
+        bound, in distance order (compiled, :func:`_within_rows`), handed to
+        ``take(todo, d, i, adm)`` as the tree's candidates are (``todo`` indexes ``rows``): the
+        nearest :data:`SCAN_CANDIDATES` first, then 4x as many for the points with none
+        admissible among them."""
         Z, members = self._z[r], self._members[r]
         floor, order = self._admissible_floor(r, rows)
-        for i in order:
-            states = self._candidate_states(r, floor[i])
-            found = np.empty(states.size, dtype=np.int64)
-            d_found = np.empty(states.size)
-            n = _within(np.ascontiguousarray(z[i]), Z, states, float(bound[i]), found, d_found)
-            found, d_found = found[:n], d_found[:n]
-            k = SCAN_CANDIDATES
-            while found.size:   # the rule on the nearest k of them, then the next 4k, ...
-                k = min(k, found.size)
-                first = np.argpartition(d_found, k - 1)[:k] if k < found.size else np.arange(found.size)
-                first = first[np.argsort(d_found[first], kind="stable")]
-                ic, dd = found[first][None], d_found[first][None]
-                adm = self._reachable(r, members[rows[i:i + 1]], ic, False)
-                if adm.any() or k == found.size:
-                    take(np.array([i]), dd, ic, adm)
-                    break
-                rest = np.ones(found.size, dtype=bool)
-                rest[first] = False
-                found, d_found, k = found[rest], d_found[rest], 4 * k
+        start = 0
+        while start < rows.size:
+            states = self._candidate_states(r, floor[order[start]])
+            part = order[start:start + max(1, LIST_BLOCK // max(states.size, 1))]
+            start += part.size
+            zp, bp = np.ascontiguousarray(z[part]), np.ascontiguousarray(bound[part], dtype=float)
+            counts = np.zeros(part.size, dtype=np.int64)
+            _within_rows(zp, Z, states, bp, counts, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
+                         np.zeros(1), False)
+            indptr = np.concatenate([[0], np.cumsum(counts)])
+            found, d_found = np.empty(indptr[-1], dtype=np.int64), np.empty(indptr[-1])
+            _within_rows(zp, Z, states, bp, counts, indptr, found, d_found, True)
+            todo, k = np.flatnonzero(counts > 0), SCAN_CANDIDATES
+            while todo.size:
+                width = int(min(k, counts[todo].max()))
+                col = np.arange(width)
+                valid = col[None, :] < counts[todo, None]
+                at = np.minimum(indptr[todo, None] + col[None, :], max(indptr[-1] - 1, 0))
+                ic = np.where(valid, found[at], states[0])
+                dd = np.where(valid, d_found[at], np.inf)
+                adm = self._reachable(r, members[rows[part[todo]]], ic, False) & valid
+                need = take(part[todo], dd, ic, adm)
+                todo = todo[need & (counts[todo] > width)]
+                k *= 4
 
     def _dissipation_order(self, r: int) -> tuple[np.ndarray, np.ndarray, float] | None:
         """The distinct states of region ``r`` by increasing dissipation, their D, and the
@@ -1258,7 +1274,11 @@ def compile_loops() -> None:
     hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)
     _heaviest(hull, start, 2, points[:, :6], points[:, 6:])
     _largest_fall(np.zeros(2), ids[:2])
-    _within(points[0], points, ids[:2], 1.0, ids[:2].copy(), np.zeros(2))
+    counts = np.zeros(2, dtype=np.int64)
+    _within_rows(points[:2], points, ids[:2], np.ones(2), counts, np.zeros(1, dtype=np.int64), ids[:1].copy(),
+                 np.zeros(1), False)
+    _within_rows(points[:2], points, ids[:2], np.ones(2), counts, np.array([0, 2, 4]), ids[:4].copy(), np.zeros(4),
+                 True)
     sets = AdmissibleSets(2, 12)
     sets.add(np.arange(2), cand[0], np.ones(cand.shape, dtype=bool), points[:2], points)
     sets.nearest(np.arange(2), points[:2], points, np.full(2, np.inf), LISTED_CANDIDATES)
