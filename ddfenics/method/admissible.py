@@ -101,7 +101,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
@@ -238,15 +238,14 @@ class Admissibility:
 
 
 @numba.njit(cache=True, nogil=True)
-def _within_rows(z, points, states, bound, counts, indptr, found, d_found, fill):  # pragma: no cover (compiled)
-    """Per query row of ``z``, the ``states`` whose whitened ``points`` lie within its
-    ``bound``: their number into ``counts`` (``fill`` False), or (``fill`` True) the states and
-    their distances into ``found``/``d_found`` from ``indptr``, each row nearest first."""
+def _within_rows(z, points, states, bound, counts, found, d_found):  # pragma: no cover (compiled)
+    """Per query row q of ``z``, the ``states`` whose whitened ``points`` lie within its
+    ``bound``, nearest first, and their distances: ``found[q, :counts[q]]``,
+    ``d_found[q, :counts[q]]``."""
     dim = z.shape[1]
     for q in range(z.shape[0]):
         limit = bound[q] * bound[q]
         n = 0
-        p = indptr[q] if fill else 0
         for c in range(states.size):
             j = states[c]
             s = 0.0
@@ -256,16 +255,13 @@ def _within_rows(z, points, states, bound, counts, indptr, found, d_found, fill)
                 if s > limit:
                     break
             if s <= limit:
-                if fill:
-                    found[p + n] = j
-                    d_found[p + n] = np.sqrt(s)
+                found[q, n] = j
+                d_found[q, n] = np.sqrt(s)
                 n += 1
-        if fill:
-            order = np.argsort(d_found[p:p + n], kind="mergesort")
-            found[p:p + n] = found[p:p + n][order]
-            d_found[p:p + n] = d_found[p:p + n][order]
-        else:
-            counts[q] = n
+        order = np.argsort(d_found[q, :n], kind="mergesort")
+        found[q, :n] = found[q, :n][order]
+        d_found[q, :n] = d_found[q, :n][order]
+        counts[q] = n
 
 
 @numba.njit(cache=True, nogil=True)
@@ -861,7 +857,7 @@ class AdmissibleProjection(DataProjection):
             # admissible data points as near as round-off (:data:`ROUND_OFF_TIE`; the same strain and
             # stress on two paths of different dissipation, a coarse and a fine step to one state)
             # are equally near, whatever the round-off of the partition's solve (issue 37)
-            z_norm = np.sqrt((z[search] ** 2).sum(axis=1))
+            z_norm = np.sqrt((z_s ** 2).sum(axis=1))
 
             def lowest(adm, d, ic, col, level):
                 """Per row, of the admissible columns as near as column ``col`` to round-off
@@ -961,13 +957,21 @@ class AdmissibleProjection(DataProjection):
         floor = floor - by_d[2]
         return floor, np.argsort(floor, kind="stable")
 
-    def _candidate_states(self, r: int, floor: float) -> np.ndarray:
-        """The distinct states of region ``r`` with D >= ``floor`` (all of them if D is not
-        filtered)."""
+    def _blocks_by_floor(self, r: int, rows: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """The points ``rows`` (positions among the members of region ``r``) in blocks of
+        similar admissible floor (:meth:`_admissible_floor`), each with the distinct states of
+        D at least the lowest floor of its block (all of them if D is not filtered), at most
+        :data:`~ddfenics.method.admissible_sets.LIST_BLOCK` (points x states) a block: (positions
+        in ``rows``, states)."""
         by_d = self._by_dissipation[r]
-        if by_d is None or not np.isfinite(floor):
-            return self._rep[r]
-        return by_d[0][np.searchsorted(by_d[1], floor):]
+        floor, order = self._admissible_floor(r, rows)
+        start = 0
+        while start < rows.size:
+            f = floor[order[start]]
+            states = self._rep[r] if by_d is None or not np.isfinite(f) else by_d[0][np.searchsorted(by_d[1], f):]
+            part = order[start:start + max(1, LIST_BLOCK // max(states.size, 1))]
+            start += part.size
+            yield part, states
 
     def _scan(self, r: int, rows: np.ndarray, z: np.ndarray, bound: np.ndarray,
               take: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> None:
@@ -979,27 +983,19 @@ class AdmissibleProjection(DataProjection):
         nearest :data:`SCAN_CANDIDATES` first, then 4x as many for the points with none
         admissible among them."""
         Z, members = self._z[r], self._members[r]
-        floor, order = self._admissible_floor(r, rows)
-        start = 0
-        while start < rows.size:
-            states = self._candidate_states(r, floor[order[start]])
-            part = order[start:start + max(1, LIST_BLOCK // max(states.size, 1))]
-            start += part.size
-            zp, bp = np.ascontiguousarray(z[part]), np.ascontiguousarray(bound[part], dtype=float)
+        for part, states in self._blocks_by_floor(r, rows):
+            # row q's states within its bound, nearest first, at found[q, :counts[q]]
             counts = np.zeros(part.size, dtype=np.int64)
-            _within_rows(zp, Z, states, bp, counts, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
-                         np.zeros(1), False)
-            indptr = np.concatenate([[0], np.cumsum(counts)])
-            found, d_found = np.empty(indptr[-1], dtype=np.int64), np.empty(indptr[-1])
-            _within_rows(zp, Z, states, bp, counts, indptr, found, d_found, True)
+            found = np.empty((part.size, states.size), dtype=np.int64)
+            d_found = np.empty((part.size, states.size))
+            _within_rows(np.ascontiguousarray(z[part]), Z, states, np.ascontiguousarray(bound[part], dtype=float),
+                         counts, found, d_found)
             todo, k = np.flatnonzero(counts > 0), SCAN_CANDIDATES
             while todo.size:
                 width = int(min(k, counts[todo].max()))
-                col = np.arange(width)
-                valid = col[None, :] < counts[todo, None]
-                at = np.minimum(indptr[todo, None] + col[None, :], max(indptr[-1] - 1, 0))
-                ic = np.where(valid, found[at], states[0])
-                dd = np.where(valid, d_found[at], np.inf)
+                valid = np.arange(width)[None, :] < counts[todo, None]
+                ic = np.where(valid, found[todo, :width], states[0])
+                dd = np.where(valid, d_found[todo, :width], np.inf)
                 adm = self._reachable(r, members[rows[part[todo]]], ic, False) & valid
                 need = take(part[todo], dd, ic, adm)
                 todo = todo[need & (counts[todo] > width)]
@@ -1033,17 +1029,14 @@ class AdmissibleProjection(DataProjection):
         similar D_n, until the lists hold
         :data:`~ddfenics.method.admissible_sets.LIST_ENTRIES`. Returns which rows were listed."""
         sets, members = self._sets[r], self._members[r]
-        floor, order = self._admissible_floor(r, rows)
         done = np.zeros(rows.size, dtype=bool)
-        start = 0
-        while start < rows.size and not sets.full:
-            states = self._candidate_states(r, floor[order[start]])
-            part = order[start:start + max(1, LIST_BLOCK // max(states.size, 1))]
+        for part, states in self._blocks_by_floor(r, rows):
+            if sets.full:
+                break
             cand = np.broadcast_to(states, (part.size, states.size)).copy()
             sets.add(rows[part], states, self._reachable(r, members[rows[part]], cand, False), anchors[part],
                      self._z[r])
             done[part] = True
-            start += part.size
         return done
 
     # ------------------------------------------------------------------ nearest admissible combination
@@ -1274,11 +1267,8 @@ def compile_loops() -> None:
     hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)
     _heaviest(hull, start, 2, points[:, :6], points[:, 6:])
     _largest_fall(np.zeros(2), ids[:2])
-    counts = np.zeros(2, dtype=np.int64)
-    _within_rows(points[:2], points, ids[:2], np.ones(2), counts, np.zeros(1, dtype=np.int64), ids[:1].copy(),
-                 np.zeros(1), False)
-    _within_rows(points[:2], points, ids[:2], np.ones(2), counts, np.array([0, 2, 4]), ids[:4].copy(), np.zeros(4),
-                 True)
+    _within_rows(points[:2], points, ids[:2], np.ones(2), np.zeros(2, dtype=np.int64), np.zeros((2, 2), dtype=np.int64),
+                 np.zeros((2, 2)))
     sets = AdmissibleSets(2, 12)
     sets.add(np.arange(2), cand[0], np.ones(cand.shape, dtype=bool), points[:2], points)
     sets.nearest(np.arange(2), points[:2], points, np.full(2, np.inf), LISTED_CANDIDATES)
