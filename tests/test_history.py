@@ -73,6 +73,12 @@ def test_admissible_candidates_match_the_broadcasting_rule(mode, scale):
     got = rule.admissible_candidates(e_n, s_n, A_n, D_n, ds, cand, 1e-9)
     assert 0.2 < want.mean() < 0.8
     assert np.array_equal(got, want)
+    # a block of candidates shared by every row (the listing of admissible sets)
+    block = rng.choice(N, size=500, replace=False)
+    want = rule.admissible(e_n[:, None], s_n[:, None], A_n[:, None], D_n[:, None], ds.strain[block][None],
+                           ds.stress[block][None], ds.free_energy[block][None], ds.dissipation[block][None], 1e-9)
+    assert 0.2 < want.mean() < 0.8
+    assert np.array_equal(rule.admissible_block(e_n, s_n, A_n, D_n, ds, block, 1e-9), want)
     with pytest.raises(ValueError, match="must index the 2000 data points"):
         rule.admissible_candidates(e_n, s_n, A_n, D_n, ds, cand - 1, 1e-9)
 
@@ -336,6 +342,38 @@ def test_shift_factor_defaults_and_bounds():
             DDSolver(pb, update="accelerated", shift=bad)
     elastic = _triaxial_problem(_data(), np.arange(1, 4) * 1e-3, False)
     assert DDSolver(elastic, update="accelerated").shift == SHIFT == 0.5
+
+
+def test_screened_points_keep_the_answer_of_the_search():
+    """Queries that move a little from one call to the next (the iterations of a load step):
+    the nearest admissible search with screening returns, at every call, exactly the states of
+    a search without it (a brute force over the admissible set), and proves a part of the points
+    without searching them; a new committed state forgets what it learnt."""
+    rng = np.random.default_rng(5)
+    N, M = 3000, 400
+    strain = rng.normal(scale=1e-2, size=(N, 6))
+    stress = strain @ METRIC.C.T + rng.normal(scale=20.0, size=(N, 6))
+    A, D = rng.normal(size=N), np.abs(rng.normal(size=N))
+    ds = MaterialDataSet(strain, stress, free_energy=A, dissipation=D)
+    rule = Admissibility(energy_tolerance=0.5, follow_paths=False)
+    cur = rng.integers(0, N, size=M)
+    screened, plain = (AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, rule, screening=on)
+                       for on in (True, False))
+    eps = strain[cur] + rng.normal(scale=3e-3, size=(M, 6))
+    sig = stress[cur] + rng.normal(scale=20.0, size=(M, 6))
+    proven, states = [], None
+    for it in range(6):
+        eps = eps + rng.normal(scale=2e-4, size=(M, 6))
+        sig = sig + rng.normal(scale=1.0, size=(M, 6))
+        states, d, _ = screened.project(eps, sig, states)
+        want, d_want, _ = plain.project(eps, sig, states)
+        assert np.array_equal(states.neighbours[:, 0], want.neighbours[:, 0]) and np.array_equal(d, d_want), it
+        proven.append(screened.stats["proven"])
+    # the first call learns the step, the second the gaps that the next ones prove with
+    assert proven[0] == 0 and min(proven[2:]) > M // 4, proven
+    screened.advance(states)
+    screened.project(eps, sig, states)
+    assert screened.stats["proven"] == 0
 
 
 @pytest.mark.parametrize("lists", ["listed", "full"])

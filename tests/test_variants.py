@@ -144,7 +144,7 @@ def test_accelerated_update_falls_back_to_plain_when_it_cycles(box, monkeypatch)
     u_plain = box.errors(pb, s)[0]
     pb, s, acc = _run(box, data, stiff, update="accelerated")
     assert acc.iterations <= 80 and box.errors(pb, s)[0] <= 0.5 * u_plain
-    monkeypatch.setattr(ddfenics.method.accelerated, "PATIENCE", 10**9)
+    monkeypatch.setattr(ddfenics.method.accelerated, "PATIENCE", ddfenics.method.accelerated.Patience(10**9, 1e-12))
     with pytest.warns(ConvergenceWarning, match="not converged"):
         DDSolver(box.problem(data, stiff), max_iterations=300, update="accelerated").solve_step(1.0)
 
@@ -326,10 +326,10 @@ assert compile_kernels() > 0
 loops = [o for m in ("convex", "candidates", "admissible", "admissible_sets")
          for o in vars(importlib.import_module("ddfenics.method." + m)).values()
          if isinstance(o, numba.core.registry.CPUDispatcher)]
-called = {"_simplex_rows", "_recall_rows", "_keep_rows", "_admissible_rows", "_path_followers",
+called = {"_simplex_rows", "_recall_rows", "_keep_rows", "_admissible_rows", "_admissible_block", "_path_followers",
           "_first_admissible", "_hull_candidates", "_heaviest", "_within_rows", "_largest_fall",
           "_append", "_nearest_listed"}                                              # from Python
-inner = {"_cholesky", "_solve"}                                                           # from those only
+inner = {"_cholesky", "_solve", "_transition"}                                                         # from those only
 assert {o.__name__ for o in loops} == called | inner, [o.__name__ for o in loops]  # new loop: add it
 missed = [o.__name__ for o in loops if o.__name__ in called and not o.signatures]
 assert not missed, missed

@@ -69,7 +69,14 @@ Two projections onto the admissible set (:class:`AdmissibleProjection`):
   of the paths, 3-20 % of the data are admissible from a point; the widening tree search that
   this replaces (x4 candidates per round, up to ``k_max``) spent 40 % of the DD time in its
   wider rounds, proving the nearest admissible state among inadmissible ones, and left 1 043
-  point-searches capped, unproven.
+  point-searches capped, unproven. The admissible set of a point does not change within a
+  load step, so a point whose last search of the step found its nearest admissible state at
+  d1 and the next one at least d2 away keeps it, untied, while its query moves by less than
+  about (d2 - d1) / 2 (the screening of :class:`~ddfenics.method.projection.DataProjection`,
+  ``stats["proven"]``: a third of the point-searches of the band at 30 % on the paper mesh).
+  The sets are listed by one compiled loop over blocks of points and states
+  (:func:`_admissible_block`: 2 ns a transition, against 21 ns for the gathered candidates of
+  the tree; the listing took 5.4 of the 12.6 s of that case's searches before).
 * the nearest convex combination of admissible data points (``local_convex=LocalConvex(k)``,
   ``DDProblem(..., local_convex=LocalConvex(k))``; with the accelerated update it is the
   configuration whose error falls as the data grow, docs/history.md): the candidates are the k nearest
@@ -113,7 +120,7 @@ from .accelerated import shifted_state
 from .admissible_sets import LIST_BLOCK, AdmissibleSets
 from .candidates import CandidateLists
 from .convex import LocalConvex, moved_beyond, simplex_combination
-from .projection import ROUND_OFF_TIE, DataProjection, Region
+from .projection import GAP_REACH, GAP_REACH_CAP, ROUND_OFF_TIE, DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates, StateKey, same_state_radius
 
@@ -221,6 +228,22 @@ class Admissibility:
         return self._decide(eps_n, sig_n, A_n, D_n, dataset.strain, dataset.stress, dataset.free_energy,
                             dataset.dissipation, cand, s0, combined=combined)
 
+    def admissible_block(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
+                         dataset, states: np.ndarray, s0: float) -> np.ndarray:
+        """(n, m) :meth:`admissible` of every data point ``states`` (m,) of ``dataset`` from
+        every current state (eps_n, sig_n (n, ncomp); A_n, D_n (n,)): the candidates shared by
+        all rows, as when an admissible set is listed (one compiled loop over the block,
+        :func:`_admissible_block`; the same rule as :meth:`admissible_candidates`)."""
+        states = np.asarray(states, dtype=np.int64)
+        out = np.empty((len(A_n), states.size), dtype=bool)
+        if out.size:
+            c = (np.ascontiguousarray(x, dtype=float) for x in (eps_n, sig_n, A_n, D_n))
+            _admissible_block(*c, np.ascontiguousarray(dataset.strain[states].T), np.ascontiguousarray(
+                dataset.stress[states].T), dataset.free_energy[states], dataset.dissipation[states], float(s0),
+                self.energy_tolerance, self.dissipation_tolerance, self.mode == "balance",
+                ENERGY_SCALES.index(self.scale or DEFAULT_SCALES["nearest"]), out)
+        return out
+
     def _decide(self, eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand: np.ndarray, s0: float,
                 residual: np.ndarray | None = None, *, combined: bool = False) -> np.ndarray:
         """(n, k): the rule for the transitions from row i of the current states to the
@@ -277,16 +300,31 @@ def _largest_fall(D, path):  # pragma: no cover (compiled)
     return fall
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _transition(W, dA, dD, A_n, D_n, s0, tau_E, tau_D, balance, scale):  # pragma: no cover (compiled)
+    """The rule of :class:`Admissibility` for one transition, from the terms of eq. (16): the
+    mid-point stress power W, dA and dD, and the energy scale s (``scale``: its index in
+    ENERGY_SCALES; module docstring). Returns (admissible, r / s = (dD - (W - dA)) / s)."""
+    if scale == 2:     # "dissipation"
+        s = abs(W - dA) + abs(dD) + s0
+    else:              # "transition", "state"
+        s = abs(W) + abs(dA) + abs(dD) + s0
+        if scale == 1:
+            s = s + abs(A_n) + abs(D_n)
+    ok = dD >= -tau_D * s - s0   # a D lower by round-off (s0) is not a decrease
+    if balance:
+        ok = ok and abs(dD - (W - dA)) <= tau_E * s
+    else:
+        ok = ok and W - dA >= -tau_E * s
+    return ok, (dD - (W - dA)) / s
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau_E, tau_D, balance, scale,
                      out, residual):  # pragma: no cover (compiled)
-    """The rule of :class:`Admissibility`, transition by transition from current state ``row``
-    to data row ``j``: the terms of eq. (16) (the mid-point stress power W, dA, dD and the
-    energy scale s: ``scale`` the index in ENERGY_SCALES; module docstring), then the mode's inequalities into ``out``, and, if
-    ``residual`` is not empty, r / s = (dD - (W - dA)) / s into it
-    (:meth:`Admissibility.balance_residual`; nan where s = 0). One loop for both, so the terms
-    have one definition (a compiled helper taking the arrays costs 2x here: numba counts the
-    references of array arguments at every call)."""
+    """The rule (:func:`_transition`), transition by transition from current state ``row``
+    to data row ``j = cand[row, c]`` into ``out``, and, if ``residual`` is not empty, r / s
+    into it (:meth:`Admissibility.balance_residual`; nan where s = 0)."""
     n, k = cand.shape
     ncomp = eps_n.shape[1]
     want_residual = residual.size > 0
@@ -296,22 +334,34 @@ def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau
             W = 0.0
             for t in range(ncomp):
                 W += (sig_n[row, t] + stress[j, t]) * (strain[j, t] - eps_n[row, t])
-            W *= 0.5
-            dA = A[j] - A_n[row]
-            dD = D[j] - D_n[row]
-            if scale == 2:     # "dissipation"
-                s = abs(W - dA) + abs(dD) + s0
-            else:              # "transition", "state"
-                s = abs(W) + abs(dA) + abs(dD) + s0
-                if scale == 1:
-                    s = s + abs(A_n[row]) + abs(D_n[row])
+            ok, rs = _transition(0.5 * W, A[j] - A_n[row], D[j] - D_n[row], A_n[row], D_n[row], s0, tau_E, tau_D,
+                                 balance, scale)
+            out[row, c] = ok
             if want_residual:
-                residual[row, c] = (dD - (W - dA)) / s
-            ok = dD >= -tau_D * s - s0   # a D lower by round-off (s0) is not a decrease
-            if balance:
-                out[row, c] = ok and abs(dD - (W - dA)) <= tau_E * s
-            else:
-                out[row, c] = ok and W - dA >= -tau_E * s
+                residual[row, c] = rs
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _admissible_block(eps_n, sig_n, A_n, D_n, strain_t, stress_t, A, D, s0, tau_E, tau_D, balance, scale, out
+                      ):  # pragma: no cover (compiled)
+    """The rule (:func:`_transition`) from every current state ``row`` to every one of a block
+    of candidates, given by columns (``strain_t``, ``stress_t``: (ncomp, m); ``A``, ``D``: (m,)),
+    into ``out`` (n, m): the stress power accumulated component by component over the
+    contiguous columns, so that the loops run on vector registers (the listing of admissible
+    sets, :meth:`Admissibility.admissible_block`)."""
+    n, m = out.shape
+    ncomp = strain_t.shape[0]
+    W = np.empty(m)
+    for row in range(n):
+        W[:] = 0.0
+        for t in range(ncomp):
+            e, sg = eps_n[row, t], sig_n[row, t]
+            for c in range(m):
+                W[c] += (sg + stress_t[t, c]) * (strain_t[t, c] - e)
+        a_n, d_n = A_n[row], D_n[row]
+        for c in range(m):
+            out[row, c] = _transition(0.5 * W[c], A[c] - a_n, D[c] - d_n, a_n, d_n, s0, tau_E, tau_D, balance,
+                                      scale)[0]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -503,9 +553,12 @@ class AdmissibleProjection(DataProjection):
     k_max : the widest candidate list of the widening search of interpolated states.
     lookahead : the next ``lookahead`` states of the own path are tried first (nearest-point
         search); the nearest of them (or staying) bounds the tree search.
-    screening : with interpolation, keep every point's admissible candidates between the
-        iterations of a load step and search only the points whose list does not prove their
-        k nearest admissible data points (:mod:`ddfenics.method.candidates`; exact, the same states).
+    screening : search only the points whose last search of the load step does not prove the
+        answer (exact, the same states). Nearest admissible point: the gap to the
+        second-nearest admissible state and the triangle inequality, as
+        :meth:`DataProjection._proven`; with interpolation, every point keeps its admissible
+        candidates between the iterations of a load step and is searched when its list no
+        longer proves its k nearest admissible data points (:mod:`ddfenics.method.candidates`).
     comm : the communicator of the material points (an mpi4py communicator; None: one
         process). The prediction at shared states (:meth:`predict`) takes its means over all
         ranks, so that the answer does not depend on the partition.
@@ -616,7 +669,9 @@ class AdmissibleProjection(DataProjection):
         (:func:`_path_followers`)."""
         ds = self.regions[r].dataset
         keys, first_step, last_step, n_paths, shared = self._entries[r]
-        _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights), np.ascontiguousarray(cand),
+        # a block shared by all rows stays a broadcast view (read through its strides)
+        cand = cand if cand.dtype == np.int64 and cand.strides[0] == 0 else np.ascontiguousarray(cand, dtype=np.int64)
+        _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights), cand,
                         ds.path_id, ds.step, self._window[r], self._group[r], shared, keys, first_step, last_step,
                         n_paths, out)
 
@@ -630,6 +685,17 @@ class AdmissibleProjection(DataProjection):
                                              self.regions[r].dataset, cand, self._s0[r], combined=combined)
         if self.rule.follow_paths:
             self._on_paths_of_support(r, committed.neighbours[sel], committed.weights[sel], cand, ok)
+        return ok
+
+    def _reachable_block(self, r: int, sel: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """(n, m) :meth:`_reachable` of every one of the data points ``states`` (m,) from every
+        committed state of the points ``sel`` (:meth:`Admissibility.admissible_block`)."""
+        committed, (A, D) = self.current, self._current_energies
+        ok = self.rule.admissible_block(committed.eps[sel], committed.sig[sel], A[sel], D[sel], self.regions[r].dataset,
+                                        states, self._s0[r])
+        if self.rule.follow_paths:
+            self._on_paths_of_support(r, committed.neighbours[sel], committed.weights[sel],
+                                      np.broadcast_to(states, ok.shape), ok)
         return ok
 
     # ------------------------------------------------------------------ the interface
@@ -678,6 +744,7 @@ class AdmissibleProjection(DataProjection):
         #: the committed material states (the initial state until the first advance)
         self.current = states
         self._current_energies = self.energies(states)
+        self._d2[:] = 0.0   # the admissible sets change: nothing the screening learnt holds
 
     def successor(self, index: np.ndarray) -> np.ndarray:
         """The next state on each point's own data path (the same state at a path's end)."""
@@ -824,7 +891,7 @@ class AdmissibleProjection(DataProjection):
         idx = cur_all.copy()
         dist = np.empty(M)
         tie_move = np.zeros(M, dtype=bool)
-        counts = np.zeros(5, dtype=np.int64)
+        counts = np.zeros(6, dtype=np.int64)
         for r, (reg, sel) in enumerate(zip(self.regions, self._members)):
             if sel.size == 0:
                 continue
@@ -849,10 +916,26 @@ class AdmissibleProjection(DataProjection):
             # can be nearer, and the tree search is skipped (the steps where the data hold the
             # solution: one iteration each, the search its whole cost)
             search = d_best > 1e-3 * self._same[r]
+            if self.screening:
+                # the points whose last search of the step proves the answer (triangle
+                # inequality, DataProjection._proven; the admissible set is the step's): not searched
+                proven = np.flatnonzero(search)
+                proven = proven[self._proven(r, sel[proven], z[proven])]
+                idx[sel[proven]] = self._first[sel[proven]]
+                search[proven] = False
+                counts[5] += proven.size
             sel_s, pos = sel[search], np.flatnonzero(search)
             prev = (cur if previous is None else previous[sel])[search]
             bound = d_best[search] * (1.0 + 1e-9) + 1e-300
             z_s = z[search]
+            # the search reaches a little past the bound (GAP_REACH times the query's last step):
+            # far enough to see the second-nearest admissible state of a point about to settle
+            # (own[.] at the bound is admissible: the answer is the same)
+            horizon = bound
+            gap = np.zeros(sel_s.size)   # a lower bound of the second-nearest admissible state's distance
+            if self.screening:
+                step_z = np.nan_to_num(np.sqrt(((z_s - self._seen[sel_s]) ** 2).sum(axis=1)), nan=0.0)
+                horizon = bound + np.minimum(GAP_REACH * step_z, GAP_REACH_CAP * bound)
 
             # admissible data points as near as round-off (:data:`ROUND_OFF_TIE`; the same strain and
             # stress on two paths of different dissipation, a coarse and a fine step to one state)
@@ -866,9 +949,11 @@ class AdmissibleProjection(DataProjection):
                 alike = adm & (d <= (d[at, col] + level)[:, None])
                 return np.argmin(np.where(alike, ic, np.iinfo(np.int64).max), axis=1)
 
-            def take(todo, d, ic, adm):
+            def take(todo, d, ic, adm, unseen=None):
                 """The nearest admissible candidate (of candidates as near as round-off, the lowest
-                data index; ties: not the previous one); more where none."""
+                data index; ties: not the previous one); more where none. ``unseen``: per row, a
+                lower bound of the distance of the states not among the candidates (the gap to
+                the second-nearest admissible state is kept for the screening)."""
                 has = adm.any(axis=1)
                 rows = np.flatnonzero(has)
                 nearest = np.argmax(adm, axis=1)[rows]
@@ -895,6 +980,10 @@ class AdmissibleProjection(DataProjection):
                     tie_move[sel_s[todo[rows]]] = tie
                 idx[sel_s[todo[rows]]] = ic[rows, pick]
                 dist[sel_s[todo[rows]]] = d[rows, pick]
+                if unseen is not None and rows.size:
+                    others = adm[rows].copy()
+                    others[np.arange(rows.size), pick] = False
+                    gap[todo[rows]] = np.minimum(np.where(others, d[rows], np.inf).min(axis=1), unseen[rows])
                 return ~has
 
             # points whose admissible set is listed: searched in the list; the others by the
@@ -907,11 +996,12 @@ class AdmissibleProjection(DataProjection):
 
             def first_round(todo, d, ic, adm):
                 rows = unlisted[todo]
-                more = take(rows, d, ic, adm) & (d[:, -1] <= bound[rows]) & (k0 < n_distinct)
+                more = take(rows, d, ic, adm, np.minimum(d[:, -1], horizon[rows])) & (d[:, -1] <= bound[rows]) \
+                    & (k0 < n_distinct)
                 found.append(rows[more])
                 return np.zeros(todo.size, dtype=bool)
             if unlisted.size:
-                counts[:3] += self._widening_search(r, sel_s[unlisted], z_s[unlisted], k0, first_round, bound[unlisted],
+                counts[:3] += self._widening_search(r, sel_s[unlisted], z_s[unlisted], k0, first_round, horizon[unlisted],
                                                 combined=False)
             new_rows = np.concatenate(found)
             kept = self._list_sets(r, pos[new_rows], z_s[new_rows])
@@ -934,12 +1024,22 @@ class AdmissibleProjection(DataProjection):
                 counts[2] -= scan.size
                 counts[4] += scan.size
                 new_rows = new_rows[kept]
+                gap[rest] = 0.0   # no gap learnt: searched again next time
             for rows in (listed, new_rows):
                 if rows.size:
-                    d, ic = sets.nearest(pos[rows], z_s[rows], self._z[r], bound[rows], LISTED_CANDIDATES)
-                    take(rows, d, np.minimum(ic, len(reg.dataset) - 1), np.isfinite(d))
+                    d, ic = sets.nearest(pos[rows], z_s[rows], self._z[r], horizon[rows], LISTED_CANDIDATES)
+                    take(rows, d, np.minimum(ic, len(reg.dataset) - 1), np.isfinite(d), np.minimum(d[:, -1], horizon[rows]))
             counts[3] += listed.size + new_rows.size
-        self.stats = dict(zip(WIDENING_COUNTERS + ("listed", "scanned"), counts.tolist()))
+            # one formula for every point's distance, whichever search (or proof) found its state
+            dist[sel] = self._distance(r, z, idx[sel])
+            if self.screening:
+                # the own states are admissible: the gap is at most the nearest one of another state
+                win = idx[sel_s]
+                other = self.distinct(r, own[search], win[:, None])
+                gap = np.minimum(gap, np.where(other, d_own[search], np.inf).min(axis=1))
+                self._searched[sel_s], self._first[sel_s], self._d1[sel_s], self._d2[sel_s] = z_s, win, dist[sel_s], gap
+                self._seen[sel] = z
+        self.stats = dict(zip(WIDENING_COUNTERS + ("listed", "scanned", "proven"), counts.tolist()))
         return idx, dist, tie_move
 
     def _admissible_floor(self, r: int, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1033,8 +1133,7 @@ class AdmissibleProjection(DataProjection):
         for part, states in self._blocks_by_floor(r, rows):
             if sets.full:
                 break
-            cand = np.broadcast_to(states, (part.size, states.size)).copy()
-            sets.add(rows[part], states, self._reachable(r, members[rows[part]], cand, False), anchors[part],
+            sets.add(rows[part], states, self._reachable_block(r, members[rows[part]], states), anchors[part],
                      self._z[r])
             done[part] = True
         return done
@@ -1262,6 +1361,11 @@ def compile_loops() -> None:
     ids = np.zeros(6, dtype=np.int64)
     _path_followers(cand, np.ones(cand.shape), cand, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0],
                     ids[:0], 1, out)
+    block = np.broadcast_to(cand[0], cand.shape)   # a listing block (AdmissibleProjection._reachable_block)
+    _path_followers(cand, np.ones(cand.shape), block, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0],
+                    ids[:0], 1, out)
+    for mode in ADMISSIBILITY_MODES:
+        Admissibility(mode).admissible_block(*zeros, data, cand[0], 1e-12)
     chosen = np.full((2, 2), -1, dtype=np.int64)
     _first_admissible(out, cand, chosen, np.arange(2))
     hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)

@@ -58,8 +58,8 @@ import numpy as np
 from dolfinx import fem
 from mpi4py import MPI
 
-from ..method.accelerated import (HISTORY_SHIFT, SHIFT, UPDATES, checked_shift, default_patience, default_update,
-                          shifted_state)
+from ..method.accelerated import (HISTORY_SHIFT, SHIFT, UPDATES, Patience, checked_shift, default_patience,
+                                  default_update, shifted_state)
 from ..method.metric import metric_rows
 from ..method.states import MaterialStates
 from .problem import DDProblem
@@ -155,22 +155,22 @@ class _Pass:
 
 
 class _Safeguard:
-    """Falls back from accelerated to plain updates after ``patience`` iterations without a
-    new smallest step |y_new - y| (ddfenics.method.accelerated, point 4)."""
+    """Falls back from accelerated to plain updates by the :class:`Patience` rule: after
+    ``patience.iterations`` iterations in a row without a new smallest step |y_new - y|
+    (ddfenics.method.accelerated, point 4)."""
 
-    def __init__(self, accelerate: bool, patience: int) -> None:
+    def __init__(self, accelerate: bool, patience: Patience) -> None:
         self.accelerate = accelerate
         self.patience = patience
         self._best = np.inf
         self._stalled = 0
 
     def update(self, step: float) -> None:
-        if step < self._best * (1.0 - 1e-12):
+        if step < self._best * (1.0 - self.patience.progress):
             self._best, self._stalled = step, 0
         else:
             self._stalled += 1
-        self.accelerate = self.accelerate and self._stalled < self.patience
-
+        self.accelerate = self.accelerate and self._stalled < self.patience.iterations
 
 
 class DDSolver:
