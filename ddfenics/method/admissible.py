@@ -669,8 +669,10 @@ class AdmissibleProjection(DataProjection):
         (:func:`_path_followers`)."""
         ds = self.regions[r].dataset
         keys, first_step, last_step, n_paths, shared = self._entries[r]
-        # a block shared by all rows stays a broadcast view (read through its strides)
-        cand = cand if cand.dtype == np.int64 and cand.strides[0] == 0 else np.ascontiguousarray(cand, dtype=np.int64)
+        # a block shared by two rows or more stays a broadcast view (read through its strides; one
+        # compiled variant for it, one for writable C arrays)
+        block = cand.dtype == np.int64 and cand.ndim == 2 and cand.shape[0] > 1 and cand.strides[0] == 0
+        cand = cand if block else np.require(cand, np.int64, ["C", "W"])
         _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights), cand,
                         ds.path_id, ds.step, self._window[r], self._group[r], shared, keys, first_step, last_step,
                         n_paths, out)
