@@ -6,7 +6,7 @@ import pytest
 from support import BOTTOM, LATERAL, TOP, tagged_box, vector_space
 
 from ddfenics.method import admissible_sets
-from ddfenics.method.admissible import Admissibility, AdmissibleProjection
+from ddfenics.method.admissible import Admissibility, AdmissibleProjection, StateColumns
 from ddfenics.fem.bcs import Dirichlet, Pressure
 from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.data.loading_path import LoadingPath
@@ -78,7 +78,9 @@ def test_admissible_candidates_match_the_broadcasting_rule(mode, scale):
     want = rule.admissible(e_n[:, None], s_n[:, None], A_n[:, None], D_n[:, None], ds.strain[block][None],
                            ds.stress[block][None], ds.free_energy[block][None], ds.dissipation[block][None], 1e-9)
     assert 0.2 < want.mean() < 0.8
-    assert np.array_equal(rule.admissible_block(e_n, s_n, A_n, D_n, ds, block, 1e-9), want)
+    columns = StateColumns.of(ds, block)
+    assert np.array_equal(rule.admissible_block(e_n, s_n, A_n, D_n, columns, 1e-9), want)
+    assert np.array_equal(rule.admissible_block(e_n, s_n, A_n, D_n, columns, 1e-9, start=120), want[:, 120:])
     with pytest.raises(ValueError, match="must index the 2000 data points"):
         rule.admissible_candidates(e_n, s_n, A_n, D_n, ds, cand - 1, 1e-9)
 

@@ -229,19 +229,20 @@ class Admissibility:
                             dataset.dissipation, cand, s0, combined=combined)
 
     def admissible_block(self, eps_n: np.ndarray, sig_n: np.ndarray, A_n: np.ndarray, D_n: np.ndarray,
-                         dataset, states: np.ndarray, s0: float) -> np.ndarray:
-        """(n, m) :meth:`admissible` of every data point ``states`` (m,) of ``dataset`` from
-        every current state (eps_n, sig_n (n, ncomp); A_n, D_n (n,)): the candidates shared by
-        all rows, as when an admissible set is listed (one compiled loop over the block,
-        :func:`_admissible_block`; the same rule as :meth:`admissible_candidates`)."""
-        states = np.asarray(states, dtype=np.int64)
-        out = np.empty((len(A_n), states.size), dtype=bool)
+                         columns: "StateColumns", s0: float, start: int = 0) -> np.ndarray:
+        """(n, m - start) :meth:`admissible` of the data states ``start:`` of ``columns``
+        (:class:`StateColumns`, m states) from every current state (eps_n, sig_n (n, ncomp);
+        A_n, D_n (n,)): the candidates shared by all rows, as when an admissible set is listed
+        (one compiled loop over the block, :func:`_admissible_block`; the same rule as
+        :meth:`admissible_candidates`)."""
+        if not 0 <= start <= columns.index.size:
+            raise ValueError(f"admissible_block: start {start} outside the {columns.index.size} states")
+        out = np.empty((len(A_n), columns.index.size - start), dtype=bool)
         if out.size:
             c = (np.ascontiguousarray(x, dtype=float) for x in (eps_n, sig_n, A_n, D_n))
-            _admissible_block(*c, np.ascontiguousarray(dataset.strain[states].T), np.ascontiguousarray(
-                dataset.stress[states].T), dataset.free_energy[states], dataset.dissipation[states], float(s0),
-                self.energy_tolerance, self.dissipation_tolerance, self.mode == "balance",
-                ENERGY_SCALES.index(self.scale or DEFAULT_SCALES["nearest"]), out)
+            _admissible_block(*c, columns.strain_t, columns.stress_t, columns.free_energy, columns.dissipation,
+                              int(start), float(s0), self.energy_tolerance, self.dissipation_tolerance,
+                              self.mode == "balance", ENERGY_SCALES.index(self.scale or DEFAULT_SCALES["nearest"]), out)
         return out
 
     def _decide(self, eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand: np.ndarray, s0: float,
@@ -342,26 +343,26 @@ def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _admissible_block(eps_n, sig_n, A_n, D_n, strain_t, stress_t, A, D, s0, tau_E, tau_D, balance, scale, out
+def _admissible_block(eps_n, sig_n, A_n, D_n, strain_t, stress_t, A, D, start, s0, tau_E, tau_D, balance, scale, out
                       ):  # pragma: no cover (compiled)
-    """The rule (:func:`_transition`) from every current state ``row`` to every one of a block
-    of candidates, given by columns (``strain_t``, ``stress_t``: (ncomp, m); ``A``, ``D``: (m,)),
-    into ``out`` (n, m): the stress power accumulated component by component over the
-    contiguous columns, so that the loops run on vector registers (the listing of admissible
-    sets, :meth:`Admissibility.admissible_block`)."""
-    n, m = out.shape
+    """The rule (:func:`_transition`) from every current state ``row`` to every one of the
+    candidates ``start:`` of a block given by columns (``strain_t``, ``stress_t``: (ncomp, m);
+    ``A``, ``D``: (m,)), into ``out`` (n, m - start): the stress power accumulated component by
+    component over the contiguous columns, so that the loops run on vector registers (the
+    listing of admissible sets, :meth:`Admissibility.admissible_block`)."""
+    n, w = out.shape
     ncomp = strain_t.shape[0]
-    W = np.empty(m)
+    W = np.empty(w)
     for row in range(n):
         W[:] = 0.0
         for t in range(ncomp):
             e, sg = eps_n[row, t], sig_n[row, t]
-            for c in range(m):
-                W[c] += (sg + stress_t[t, c]) * (strain_t[t, c] - e)
+            for c in range(w):
+                W[c] += (sg + stress_t[t, start + c]) * (strain_t[t, start + c] - e)
         a_n, d_n = A_n[row], D_n[row]
-        for c in range(m):
-            out[row, c] = _transition(0.5 * W[c], A[c] - a_n, D[c] - d_n, a_n, d_n, s0, tau_E, tau_D, balance,
-                                      scale)[0]
+        for c in range(w):
+            out[row, c] = _transition(0.5 * W[c], A[start + c] - a_n, D[start + c] - d_n, a_n, d_n, s0, tau_E, tau_D,
+                                      balance, scale)[0]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -492,6 +493,28 @@ def _pairs_by_tree(ds, key, radius: float, rows: np.ndarray) -> np.ndarray:
 
 
 
+class StateColumns(NamedTuple):
+    """Data states ``index`` of a data set as contiguous columns: strain and stress (ncomp, m),
+    free energy and dissipation (m,), for the rule's block loop
+    (:meth:`Admissibility.admissible_block`), and the whitened points (m, 2 ncomp) if given."""
+
+    index: np.ndarray
+    strain_t: np.ndarray
+    stress_t: np.ndarray
+    free_energy: np.ndarray
+    dissipation: np.ndarray
+    z: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, dataset, index: np.ndarray, z: np.ndarray | None = None) -> "StateColumns":
+        """The columns of the data points ``index`` of ``dataset`` (``z``: their whitened points)."""
+        index = np.ascontiguousarray(index, dtype=np.int64)
+        return cls(index, np.ascontiguousarray(dataset.strain[index].T), np.ascontiguousarray(dataset.stress[index].T),
+                   np.ascontiguousarray(dataset.free_energy[index], dtype=float),
+                   np.ascontiguousarray(dataset.dissipation[index], dtype=float),
+                   None if z is None else np.ascontiguousarray(z))
+
+
 class _PathEntries(NamedTuple):
     """Where the paths of a data set pass through states that several data points share."""
 
@@ -605,6 +628,8 @@ class AdmissibleProjection(DataProjection):
         #: per region: the distinct states by increasing D, their D, and the slack below D_n
         #: within which the second law can admit one (None: D falls along a path, no filter)
         self._by_dissipation = [self._dissipation_order(r) for r in range(len(self.regions))]
+        #: per region: the distinct states in that order, as columns (the listing's blocks)
+        self._tables = [self._state_table(r) for r in range(len(self.regions))]
         self._commit(self.from_index(self._checked_index(initial_state)))
         #: counters of the last projection: candidate rounds, widened and capped points
         self.stats = {"rounds": 0, "widened": 0, "capped": 0}
@@ -689,15 +714,17 @@ class AdmissibleProjection(DataProjection):
             self._on_paths_of_support(r, committed.neighbours[sel], committed.weights[sel], cand, ok)
         return ok
 
-    def _reachable_block(self, r: int, sel: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """(n, m) :meth:`_reachable` of every one of the data points ``states`` (m,) from every
-        committed state of the points ``sel`` (:meth:`Admissibility.admissible_block`)."""
+    def _reachable_block(self, r: int, sel: np.ndarray, start: int) -> np.ndarray:
+        """(n, m) :meth:`_reachable` of every one of the states ``start:`` of the region's
+        state table (:meth:`_state_table`, m of them) from every committed state of the points
+        ``sel`` (:meth:`Admissibility.admissible_block`)."""
         committed, (A, D) = self.current, self._current_energies
-        ok = self.rule.admissible_block(committed.eps[sel], committed.sig[sel], A[sel], D[sel], self.regions[r].dataset,
-                                        states, self._s0[r])
+        table = self._tables[r]
+        ok = self.rule.admissible_block(committed.eps[sel], committed.sig[sel], A[sel], D[sel], table, self._s0[r],
+                                        start)
         if self.rule.follow_paths:
             self._on_paths_of_support(r, committed.neighbours[sel], committed.weights[sel],
-                                      np.broadcast_to(states, ok.shape), ok)
+                                      np.broadcast_to(table.index[start:], ok.shape), ok)
         return ok
 
     # ------------------------------------------------------------------ the interface
@@ -1059,21 +1086,22 @@ class AdmissibleProjection(DataProjection):
         floor = floor - by_d[2]
         return floor, np.argsort(floor, kind="stable")
 
-    def _blocks_by_floor(self, r: int, rows: np.ndarray) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    def _blocks_by_floor(self, r: int, rows: np.ndarray) -> Iterator[tuple[np.ndarray, int]]:
         """The points ``rows`` (positions among the members of region ``r``) in blocks of
-        similar admissible floor (:meth:`_admissible_floor`), each with the distinct states of
-        D at least the lowest floor of its block (all of them if D is not filtered), at most
-        :data:`~ddfenics.method.admissible_sets.LIST_BLOCK` (points x states) a block: (positions
-        in ``rows``, states)."""
-        by_d = self._by_dissipation[r]
+        similar admissible floor (:meth:`_admissible_floor`), each with the first of the states
+        of its region's table (:meth:`_state_table`) that its lowest floor admits: the table
+        from there holds every distinct state of D at least that floor (all of them if D is
+        not filtered). At most :data:`~ddfenics.method.admissible_sets.LIST_BLOCK`
+        (points x states) a block: (positions in ``rows``, first state)."""
+        by_d, m = self._by_dissipation[r], self._tables[r].index.size
         floor, order = self._admissible_floor(r, rows)
         start = 0
         while start < rows.size:
             f = floor[order[start]]
-            states = self._rep[r] if by_d is None or not np.isfinite(f) else by_d[0][np.searchsorted(by_d[1], f):]
-            part = order[start:start + max(1, LIST_BLOCK // max(states.size, 1))]
+            first = 0 if by_d is None or not np.isfinite(f) else int(np.searchsorted(by_d[1], f))
+            part = order[start:start + max(1, LIST_BLOCK // max(m - first, 1))]
             start += part.size
-            yield part, states
+            yield part, first
 
     def _scan(self, r: int, rows: np.ndarray, z: np.ndarray, bound: np.ndarray,
               take: Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> None:
@@ -1084,8 +1112,9 @@ class AdmissibleProjection(DataProjection):
         ``take(todo, d, i, adm)`` as the tree's candidates are (``todo`` indexes ``rows``): the
         nearest :data:`SCAN_CANDIDATES` first, then 4x as many for the points with none
         admissible among them."""
-        Z, members = self._z[r], self._members[r]
-        for part, states in self._blocks_by_floor(r, rows):
+        Z, members, table = self._z[r], self._members[r], self._tables[r]
+        for part, first in self._blocks_by_floor(r, rows):
+            states = table.index[first:]
             # row q's states within its bound, nearest first, at found[q, :counts[q]]
             counts = np.zeros(part.size, dtype=np.int64)
             found = np.empty((part.size, states.size), dtype=np.int64)
@@ -1130,15 +1159,23 @@ class AdmissibleProjection(DataProjection):
         does not exclude by its D alone (:meth:`_dissipation_order`), in blocks of points of
         similar D_n, until the lists hold
         :data:`~ddfenics.method.admissible_sets.LIST_ENTRIES`. Returns which rows were listed."""
-        sets, members = self._sets[r], self._members[r]
+        sets, members, table = self._sets[r], self._members[r], self._tables[r]
         done = np.zeros(rows.size, dtype=bool)
-        for part, states in self._blocks_by_floor(r, rows):
+        for part, first in self._blocks_by_floor(r, rows):
             if sets.full:
                 break
-            sets.add(rows[part], states, self._reachable_block(r, members[rows[part]], states), anchors[part],
-                     self._z[r])
+            sets.add(rows[part], table.index[first:], self._reachable_block(r, members[rows[part]], first),
+                     anchors[part], table.z[first:])
             done[part] = True
         return done
+
+    def _state_table(self, r: int) -> StateColumns:
+        """The distinct states of region ``r`` as the listing and the scan read them: by
+        increasing D where D filters them (:meth:`_dissipation_order`, so that the states a
+        floor admits are a tail of the table), with their columns and whitened points."""
+        by_d = self._by_dissipation[r]
+        index = self._rep[r] if by_d is None else by_d[0]
+        return StateColumns.of(self.regions[r].dataset, index, self._z[r][index])
 
     # ------------------------------------------------------------------ nearest admissible combination
     def _nearest_combination(self, eps: np.ndarray, sig: np.ndarray, current: MaterialStates
@@ -1367,7 +1404,7 @@ def compile_loops() -> None:
     _path_followers(cand, np.ones(cand.shape), block, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0],
                     ids[:0], 1, out)
     for mode in ADMISSIBILITY_MODES:
-        Admissibility(mode).admissible_block(*zeros, data, cand[0], 1e-12)
+        Admissibility(mode).admissible_block(*zeros, StateColumns.of(data, cand[0]), 1e-12, 1)
     chosen = np.full((2, 2), -1, dtype=np.int64)
     _first_admissible(out, cand, chosen, np.arange(2))
     hull, valid, start = _hull_candidates(cand, np.ones(cand.shape), cand, np.ones(cand.shape), chosen, ids)
@@ -1376,5 +1413,5 @@ def compile_loops() -> None:
     _within_rows(points[:2], points, ids[:2], np.ones(2), np.zeros(2, dtype=np.int64), np.zeros((2, 2), dtype=np.int64),
                  np.zeros((2, 2)))
     sets = AdmissibleSets(2, 12)
-    sets.add(np.arange(2), cand[0], np.ones(cand.shape, dtype=bool), points[:2], points)
+    sets.add(np.arange(2), cand[0], np.ones(cand.shape, dtype=bool), points[:2], points[cand[0]])
     sets.nearest(np.arange(2), points[:2], points, np.full(2, np.inf), LISTED_CANDIDATES)

@@ -68,7 +68,8 @@ class AdmissibleSets:
     def add(self, rows: np.ndarray, candidates: np.ndarray, admissible: np.ndarray, anchors: np.ndarray,
             points: np.ndarray) -> None:
         """List ``candidates[admissible[i]]`` (data indices) as the admissible set of row
-        ``rows[i]``, with their distances to the anchor ``anchors[i]`` (whitened: ``points``)."""
+        ``rows[i]``, with their distances to the anchor ``anchors[i]`` (whitened, as the
+        candidates' points ``points``, one row per candidate)."""
         need = self._entries + int(np.count_nonzero(admissible))
         if need > self._indices.size:
             size = max(need, 2 * self._indices.size)
@@ -101,19 +102,19 @@ class AdmissibleSets:
 def _append(admissible, candidates, points, anchors, rows, offset, indices, pivot, start, stop
             ):  # pragma: no cover (compiled)
     """Append the admissible candidates of every row to (indices, pivot), with their distances
-    to the row's anchor; returns the new end of the buffer."""
+    to the row's anchor (``points[c]``: candidate c's whitened point); returns the new end of
+    the buffer."""
     dim = points.shape[1]
     p = offset
     for i in range(admissible.shape[0]):
         start[rows[i]] = p
         for c in range(admissible.shape[1]):
             if admissible[i, c]:
-                j = candidates[c]
                 s = 0.0
                 for t in range(dim):
-                    diff = points[j, t] - anchors[i, t]
+                    diff = points[c, t] - anchors[i, t]
                     s += diff * diff
-                indices[p] = j
+                indices[p] = candidates[c]
                 pivot[p] = np.sqrt(s)
                 p += 1
         stop[rows[i]] = p
