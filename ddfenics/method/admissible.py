@@ -342,27 +342,38 @@ def _admissible_rows(eps_n, sig_n, A_n, D_n, strain, stress, A, D, cand, s0, tau
                 residual[row, c] = rs
 
 
+#: columns of a tile of :func:`_admissible_block` (their 2 ncomp + 2 columns fit the L1 cache)
+BLOCK_TILE = 256
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _admissible_block(eps_n, sig_n, A_n, D_n, strain_t, stress_t, A, D, start, s0, tau_E, tau_D, balance, scale, out
                       ):  # pragma: no cover (compiled)
     """The rule (:func:`_transition`) from every current state ``row`` to every one of the
     candidates ``start:`` of a block given by columns (``strain_t``, ``stress_t``: (ncomp, m);
     ``A``, ``D``: (m,)), into ``out`` (n, m - start): the stress power accumulated component by
-    component over the contiguous columns, so that the loops run on vector registers (the
-    listing of admissible sets, :meth:`Admissibility.admissible_block`)."""
+    component over the contiguous columns, so that the loops run on vector registers, a tile of
+    :data:`BLOCK_TILE` columns for all rows at a time, so that the columns are read from the
+    cache (the listing of admissible sets, :meth:`Admissibility.admissible_block`)."""
     n, w = out.shape
     ncomp = strain_t.shape[0]
-    W = np.empty(w)
-    for row in range(n):
-        W[:] = 0.0
-        for t in range(ncomp):
-            e, sg = eps_n[row, t], sig_n[row, t]
-            for c in range(w):
-                W[c] += (sg + stress_t[t, start + c]) * (strain_t[t, start + c] - e)
-        a_n, d_n = A_n[row], D_n[row]
-        for c in range(w):
-            out[row, c] = _transition(0.5 * W[c], A[start + c] - a_n, D[start + c] - d_n, a_n, d_n, s0, tau_E, tau_D,
-                                      balance, scale)[0]
+    W = np.empty(BLOCK_TILE)
+    for c0 in range(0, w, BLOCK_TILE):
+        width = min(BLOCK_TILE, w - c0)
+        first = start + c0
+        A_c, D_c = A[first:first + width], D[first:first + width]
+        for row in range(n):
+            W[:width] = 0.0
+            for t in range(ncomp):
+                e, sg = eps_n[row, t], sig_n[row, t]
+                strain_c, stress_c = strain_t[t, first:first + width], stress_t[t, first:first + width]
+                for c in range(width):
+                    W[c] += (sg + stress_c[c]) * (strain_c[c] - e)
+            a_n, d_n = A_n[row], D_n[row]
+            out_c = out[row, c0:c0 + width]
+            for c in range(width):
+                out_c[c] = _transition(0.5 * W[c], A_c[c] - a_n, D_c[c] - d_n, a_n, d_n, s0, tau_E, tau_D, balance,
+                                       scale)[0]
 
 
 @numba.njit(cache=True, nogil=True)
