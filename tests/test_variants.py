@@ -144,9 +144,37 @@ def test_accelerated_update_falls_back_to_plain_when_it_cycles(box, monkeypatch)
     u_plain = box.errors(pb, s)[0]
     pb, s, acc = _run(box, data, stiff, update="accelerated")
     assert acc.iterations <= 80 and box.errors(pb, s)[0] <= 0.5 * u_plain
-    monkeypatch.setattr(ddfenics.method.accelerated, "PATIENCE", ddfenics.method.accelerated.Patience(10**9, 1e-12))
+    monkeypatch.setattr(ddfenics.method.accelerated, "PATIENCE", ddfenics.method.accelerated.Patience(10**9))
     with pytest.warns(ConvergenceWarning, match="not converged"):
         DDSolver(box.problem(data, stiff), max_iterations=300, update="accelerated").solve_step(1.0)
+
+
+def test_the_safeguard_falls_back_in_a_cycle():
+    """The Patience rule: records of the step keep the accelerated update, unless most of the
+    points that moved are back at their state of two iterations before (a cycle: the step
+    keeps setting records by round-off or a few per cent while the same points alternate);
+    without the cycle test (cycle = 1) only the records count."""
+    from ddfenics.method.accelerated import Patience
+    from ddfenics.solve.solver import _Safeguard
+
+    cycling, records = _Safeguard(True, Patience(3, 0.75)), _Safeguard(True, Patience(3))
+    for guard in (cycling, records):
+        for step in (1.0, 0.9, 0.8, 0.7):    # converging: few points back
+            guard.update(step, 100, 30)
+        assert guard.accelerate and guard.watches_cycles == (guard is cycling)
+    cycling.update(0.69, 100, 90)
+    cycling.update(0.6, 100, 10)             # a record out of the cycle resets the count
+    for step in (0.59, 0.58):
+        cycling.update(step, 100, 90)
+    assert cycling.accelerate
+    cycling.update(0.57, 100, 90)            # three in a row
+    assert not cycling.accelerate and not cycling.watches_cycles
+    for step in (0.69, 0.68, 0.67):
+        records.update(step, 100, 90)
+    assert records.accelerate
+    for step in (0.67, 0.68, 0.67):          # no record for three iterations
+        records.update(step, 100, 10)
+    assert not records.accelerate
 
 
 def test_accelerated_update_on_the_cylinder_triaxial():

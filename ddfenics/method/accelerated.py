@@ -53,8 +53,9 @@ z~ = z + 1/2 J (z - y): "half of the strain/stress-swapped difference".
    plain updates (index and convex searches alike), for the rest of the step, after
    :data:`PATIENCE` (:func:`default_patience`: :data:`HISTORY_PATIENCE` for nearest admissible
    data points) accelerated iterations
-   without a new smallest step |y_new - y| (one below (1 - progress) times the smallest
-   so far, :class:`Patience`); the plain iterations then terminate as usual. In the ideal case an accelerated fixed point is
+   without a new smallest step |y_new - y| (or, :class:`Patience`, with most of the points
+   that moved back at their state of two iterations before: a cycle); the plain iterations
+   then terminate as usual. In the ideal case an accelerated fixed point is
    also a plain one (the empty ball of radius |y - z_s|/2 about z_s + (y - z_s)/2 lies
    inside the one of radius 3|y - z_s|/4 about z_s + (y - z_s)/4), so the fall-back does not
    undo the gain. Progress is the step |y_new - y| (eq. 8 metric), not the global distance:
@@ -121,41 +122,45 @@ def default_update(has_history: bool) -> str:
 
 class Patience(NamedTuple):
     """The safeguard's rule (point 4): plain updates take over after ``iterations`` accelerated
-    iterations in a row whose step |y_new - y| is not below (1 - ``progress``) times the
-    smallest step of the load step so far."""
+    iterations in a row without progress: without a new smallest step |y_new - y| of the load
+    step, or with more than the fraction ``cycle`` of the points that moved back at the state
+    they held two iterations before (1: never by that test)."""
 
     iterations: int
-    progress: float
+    cycle: float = 1.0
 
 
 #: the safeguard's rule without history, and with interpolated history-dependent states
-PATIENCE = Patience(10, 1e-12)
+PATIENCE = Patience(10)
 #: the rule for history-dependent data searched for the nearest admissible data point
 #: (:func:`default_patience`). Near its fixed point the accelerated assignment of sparse data
-#: cycles: most of the points that move return to the state they held two iterations
-#: before, and the step stays within a few per cent of its smallest value, a little below
-#: it now and then (on the cyclic benchmark's band cylinder, coarse mesh, 30 % of the paths:
-#: 200 points moving for 5-8 iterations per step, 85-90 % of them back to their state of two
-#: iterations before, the smallest step falling by 1-2 % per new record), so that a record
-#: by round-off would keep the cycle going. Measured on that benchmark (bench/dd_cyclic.py,
-#: defaults):
+#: cycles: the points that move return to the state they held two iterations before, while
+#: the step stays within a few per cent of its smallest value and now and then sets a new
+#: record by 1-2 % (on the cyclic benchmark's band cylinder, coarse mesh, 30 % of the paths:
+#: 200 points moving for 5-8 iterations per step, 80-93 % of them back to their state of two
+#: iterations before). Where the accelerated iteration still converges, the share is lower
+#: (bench/dd_vs_fe.py, paper mesh, N = 1e5, the first plastic step: 53 iterations to the exact
+#: solution, 3-35 % of the moved points back; records by 1-5 % an iteration, so that a rule
+#: on the size of the record would end it early, 0.136 from FE instead of exact). Measured on
+#: the cyclic benchmark (bench/dd_cyclic.py, defaults):
 #:
 #: * 3 iterations instead of 10 take 36-48 % fewer iterations with 10 % and 30 % of the paths
 #:   (block 240 and 189 against 376 and 306, band 277 and 237 against 456 and 405), final
 #:   stress errors within 10 % of each other, and keep the exact answer with all paths (25 and
 #:   32 iterations either way);
-#: * a record by 5 % (instead of round-off) takes 11-22 % fewer iterations again over the
-#:   eight sparse cases of the coarse meshes (303 -> 244, 239 -> 211, 264 -> 211, 250 -> 196,
-#:   232 -> 186, 189 -> 153, 188 -> 167, 169 -> 143), final errors within 7 % (0.0764 -> 0.0748,
-#:   0.0480 -> 0.0476, 0.3360 -> 0.3319, 0.1964 -> 0.1939, 0.1134 -> 0.1057, 0.0548 -> 0.0577,
-#:   0.3437 -> 0.3662, 0.1726 -> 0.1656), and 267 -> 194 and 330 -> 262 iterations on the paper
-#:   mesh (block and band unload-reload, 30 %; errors 0.0633 -> 0.0538, 0.0571 -> 0.0545);
-#:   2 iterations with it end the block's reversal at 10 % farther from FE (0.49 against 0.37).
-#:
+#: * the cycle test (a cycle: more than 3/4 of the moved points back) takes 16-29 % fewer
+#:   iterations again over the eight sparse cases of the coarse meshes (band unload-reload
+#:   303 -> 256 and 239 -> 191 at 10 % and 30 %, reversal 264 -> 202 and 250 -> 178; block
+#:   232 -> 190, 189 -> 147, 188 -> 155, 169 -> 128) and 13-25 % on the paper mesh (374 -> 322,
+#:   330 -> 282, 373 -> 303, 332 -> 271, 294 -> 249, 267 -> 201, 271 -> 217, 270 -> 199), with
+#:   final errors within 5 % but in the block's reversal (0.34 -> 0.47 and 0.17 -> 0.19 on the
+#:   coarse mesh; 1/2 instead of 3/4: 0.49 and 0.29), and on bench/dd_vs_fe.py (paper mesh,
+#:   nearest points) 243 -> 200 and 257 -> 203 iterations at N = 1e3 and 1e4 (errors 0.144 and
+#:   0.093 against 0.144 and 0.089), 67 and exact at 1e5 as before.
 #: Interpolated states need the longer patience: with 3, bench/dd_vs_fe.py (paper mesh, k = 8)
 #: took 600 and 398 iterations instead of 272 and 224 at N = 1e3 and 1e4, and ended farther
 #: from FE (0.088 and 0.052 against 0.083 and 0.049).
-HISTORY_PATIENCE = Patience(3, 0.05)
+HISTORY_PATIENCE = Patience(3, 0.75)
 
 
 def default_patience(has_history: bool, interpolated: bool) -> Patience:

@@ -504,7 +504,8 @@ def _pairs_by_tree(ds, key, radius: float, rows: np.ndarray) -> np.ndarray:
 
 
 
-class StateColumns(NamedTuple):
+@dataclass(frozen=True)
+class StateColumns:
     """Data states ``index`` of a data set as contiguous columns: strain and stress (ncomp, m),
     free energy and dissipation (m,), for the rule's block loop
     (:meth:`Admissibility.admissible_block`), and the whitened points (m, 2 ncomp) if given."""

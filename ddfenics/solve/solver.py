@@ -156,8 +156,8 @@ class _Pass:
 
 class _Safeguard:
     """Falls back from accelerated to plain updates by the :class:`Patience` rule: after
-    ``patience.iterations`` iterations in a row without a new smallest step |y_new - y|
-    (ddfenics.method.accelerated, point 4)."""
+    ``patience.iterations`` iterations in a row without a new smallest step |y_new - y| or in a
+    cycle (ddfenics.method.accelerated, point 4)."""
 
     def __init__(self, accelerate: bool, patience: Patience) -> None:
         self.accelerate = accelerate
@@ -165,12 +165,20 @@ class _Safeguard:
         self._best = np.inf
         self._stalled = 0
 
-    def update(self, step: float) -> None:
-        if step < self._best * (1.0 - self.patience.progress):
+    def update(self, step: float, moved: int = 0, back: int = 0) -> None:
+        """One accelerated iteration: its step, the points that moved, and of those, the points
+        back at their state of two iterations before."""
+        cycle = back > self.patience.cycle * moved
+        if step < self._best * (1.0 - 1e-12) and not cycle:
             self._best, self._stalled = step, 0
         else:
-            self._stalled += 1
+            self._best, self._stalled = min(self._best, step), self._stalled + 1
         self.accelerate = self.accelerate and self._stalled < self.patience.iterations
+
+    @property
+    def watches_cycles(self) -> bool:
+        """Whether the rule needs the points back at their state of two iterations before."""
+        return self.accelerate and self.patience.cycle < 1.0
 
 
 class DDSolver:
@@ -392,6 +400,7 @@ class DDSolver:
         stalled = 0
         round_off = self._round_off(state)
         guard = _Safeguard(self.update == "accelerated" if accelerate is None else accelerate, self._patience)
+        y_before: MaterialStates | None = None
         for it in range(1, (self.max_iterations if max_iterations is None else max_iterations) + 1):
             y = state
             eps, sig = cs.project(y.eps, y.sig)
@@ -400,10 +409,14 @@ class DDSolver:
             new, dist, tie_move = proj.project(*query, y, self.warm_start)
             t_search += perf_counter() - ts
             # the RMS state norm and the RMS local distance, computed only by projections that use them
-            moved = proj.moved(new, y, lambda: self._rms(y.eps, y.sig, 0.0, 0.0),
-                               lambda: self._rms(eps, sig, y.eps, y.sig))
-            n_changed, n_strict = self.comm.allreduce(
-                np.array([np.count_nonzero(moved), np.count_nonzero(moved & ~tie_move)]), op=MPI.SUM).tolist()
+            scale, distance = lambda: self._rms(y.eps, y.sig, 0.0, 0.0), lambda: self._rms(eps, sig, y.eps, y.sig)
+            moved = proj.moved(new, y, scale, distance)
+            # the points that moved back to their state of two iterations before (a cycle, Patience)
+            back = moved & ~proj.moved(new, y_before, scale, distance) if guard.watches_cycles and y_before is not None \
+                else np.zeros_like(moved)
+            n_changed, n_strict, n_back = self.comm.allreduce(
+                np.array([np.count_nonzero(moved), np.count_nonzero(moved & ~tie_move), np.count_nonzero(back)]),
+                op=MPI.SUM).tolist()
             changed.append(n_changed)
             if n_changed == 0 or (self.moved_fraction and
                                   pts.integral(moved.astype(float)) <= self.moved_fraction * self._volume):
@@ -411,7 +424,8 @@ class DDSolver:
                 break
             if guard.accelerate:   # the search distance is from z~: the true one is d(z, y_new)
                 dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, new.eps, new.sig), 0.0))
-                guard.update(np.sqrt(max(pts.integral(self._local_distance_sq(new.eps, new.sig, y.eps, y.sig)), 0.0)))
+                guard.update(np.sqrt(max(pts.integral(self._local_distance_sq(new.eps, new.sig, y.eps, y.sig)), 0.0)),
+                             n_changed, n_back)
             gd = float(np.sqrt(pts.integral(dist**2)))
             if it == 1 and gd > abandon_above:
                 break
@@ -426,7 +440,7 @@ class DDSolver:
                 converged = True
                 break
             gd_prev = gd
-            state = new
+            y_before, state = y, new
         # the consistent pair: z = P_C(y) with y the state it came from
         dist = np.sqrt(np.maximum(self._local_distance_sq(eps, sig, y.eps, y.sig), 0.0))
         gd = float(np.sqrt(pts.integral(dist**2)))
