@@ -289,6 +289,20 @@ def _within_rows(z, points, states, bound, counts, found, d_found):  # pragma: n
 
 
 @numba.njit(cache=True, nogil=True)
+def _row_distances(z, points, index, out):  # pragma: no cover (compiled)
+    """out[q, c] = |z[q] - points[index[q, c]]| (whitened: eq. 8)."""
+    dim = z.shape[1]
+    for q in range(index.shape[0]):
+        for c in range(index.shape[1]):
+            j = index[q, c]
+            s = 0.0
+            for t in range(dim):
+                diff = z[q, t] - points[j, t]
+                s += diff * diff
+            out[q, c] = np.sqrt(s)
+
+
+@numba.njit(cache=True, nogil=True)
 def _largest_fall(D, path):  # pragma: no cover (compiled)
     """The largest fall of D below its running maximum along a path (data sorted by path and
     step)."""
@@ -948,7 +962,8 @@ class AdmissibleProjection(DataProjection):
                     nxt = self._next[r][own[-1]]
                     own.append(np.where(step[nxt] <= end, nxt, own[-1]))
             own = np.stack(own, axis=1)
-            d_own = np.sqrt(((z[:, None, :] - self._z[r][own]) ** 2).sum(axis=2))
+            d_own = np.empty(own.shape)
+            _row_distances(z, self._z[r], own, d_own)
             j = np.argmin(d_own, axis=1)
             rows_all = np.arange(sel.size)
             idx[sel], dist[sel] = own[rows_all, j], d_own[rows_all, j]
@@ -1076,7 +1091,7 @@ class AdmissibleProjection(DataProjection):
             if self.screening:
                 # the own states are admissible: the gap is at most the nearest one of another state
                 win = idx[sel_s]
-                other = self.distinct(r, own[search], win[:, None])
+                other = own[search] != win[:, None]   # a duplicate of the winner: a gap of 0, safe
                 gap = np.minimum(gap, np.where(other, d_own[search], np.inf).min(axis=1))
                 self._searched[sel_s], self._first[sel_s], self._d1[sel_s], self._d2[sel_s] = z_s, win, dist[sel_s], gap
                 self._seen[sel] = z
@@ -1412,6 +1427,7 @@ def compile_loops() -> None:
     ids = np.zeros(6, dtype=np.int64)
     _path_followers(cand, np.ones(cand.shape), cand, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0],
                     ids[:0], 1, out)
+    _row_distances(points, points, cand, np.empty(cand.shape))
     block = np.broadcast_to(cand[0], cand.shape)   # a listing block (AdmissibleProjection._reachable_block)
     _path_followers(cand, np.ones(cand.shape), block, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0],
                     ids[:0], 1, out)
