@@ -391,30 +391,32 @@ def _admissible_block(eps_n, sig_n, A_n, D_n, strain_t, stress_t, A, D, start, s
 
 
 @numba.njit(cache=True, nogil=True)
-def _path_followers(support, weights, cand, path_id, step, window, group, shared, keys, first_step, last_step,
-                    n_paths, out):  # pragma: no cover (compiled)
-    """:meth:`AdmissibleProjection._on_paths_of_support`, point by point: candidate j follows
-    support point c if it has c's path at a step from c's up to the end of c's window
-    (``window``: :func:`_window_ends`), or, where c's state is shared, if j's path passes
-    through that state (``keys``: sorted group * n_paths + path) at a step no later than j's and
-    j lies within the window of that passage (``first_step`` ... ``last_step``)."""
-    n, k = cand.shape
+def _path_followers(support, weights, cand_path, cand_step, path_id, step, window, group, shared, keys, first_step,
+                    last_step, n_paths, out):  # pragma: no cover (compiled)
+    """:meth:`AdmissibleProjection._on_paths_of_support`, point by point: candidate j (its path
+    and step ``cand_path``, ``cand_step``, (n, k)) follows support point c if it has c's path
+    at a step from c's up to the end of c's window (``window``: :func:`_window_ends`), or,
+    where c's state is shared, if j's path passes through that state (``keys``: sorted
+    group * n_paths + path) at a step no later than j's and j lies within the window of that
+    passage (``first_step`` ... ``last_step``)."""
+    n, k = cand_path.shape
     for row in range(n):
         for col in range(support.shape[1]):
             if weights[row, col] <= 0.0:
                 continue
             c = support[row, col]
+            p_c, s_c, w_c = path_id[c], step[c], window[c]
             through = shared[c] and keys.size > 0
             for t in range(k):
                 if out[row, t]:
                     continue
-                j = cand[row, t]
-                if path_id[j] == path_id[c] and step[c] <= step[j] <= window[c]:
+                p, s = cand_path[row, t], cand_step[row, t]
+                if p == p_c and s_c <= s <= w_c:
                     out[row, t] = True
                 elif through:
-                    key = group[c] * n_paths + path_id[j]
+                    key = group[c] * n_paths + p
                     pos = min(np.searchsorted(keys, key), keys.size - 1)
-                    out[row, t] = keys[pos] == key and first_step[pos] <= step[j] <= last_step[pos]
+                    out[row, t] = keys[pos] == key and first_step[pos] <= s <= last_step[pos]
 
 
 def _successors(ds) -> np.ndarray:
@@ -521,7 +523,7 @@ def _pairs_by_tree(ds, key, radius: float, rows: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class StateColumns:
     """Data states ``index`` of a data set as contiguous columns: strain and stress (ncomp, m),
-    free energy and dissipation (m,), for the rule's block loop
+    free energy, dissipation, path and step (m,), for the block loops of the listing
     (:meth:`Admissibility.admissible_block`), and the whitened points (m, 2 ncomp) if given."""
 
     index: np.ndarray
@@ -529,6 +531,8 @@ class StateColumns:
     stress_t: np.ndarray
     free_energy: np.ndarray
     dissipation: np.ndarray
+    path_id: np.ndarray
+    step: np.ndarray
     z: np.ndarray | None = None
 
     @classmethod
@@ -538,7 +542,8 @@ class StateColumns:
         return cls(index, np.ascontiguousarray(dataset.strain[index].T), np.ascontiguousarray(dataset.stress[index].T),
                    np.ascontiguousarray(dataset.free_energy[index], dtype=float),
                    np.ascontiguousarray(dataset.dissipation[index], dtype=float),
-                   None if z is None else np.ascontiguousarray(z))
+                   np.ascontiguousarray(dataset.path_id[index], dtype=np.int64),
+                   np.ascontiguousarray(dataset.step[index], dtype=np.int64), None if z is None else np.ascontiguousarray(z))
 
 
 class _PathEntries(NamedTuple):
@@ -640,8 +645,10 @@ class AdmissibleProjection(DataProjection):
         self._entries = [_path_entries(r.dataset, g, w) for r, g, w in zip(self.regions, self._group, self._window)]
         self._group_members = [self._members_of_groups(r) for r in range(len(self.regions))]
         #: per region: the revisits of a state by its path (:func:`_revisits`)
-        self._visits = [_revisits(r.dataset, self._keys(i), same_state_radius(self._keys(i), VISIT_TOLERANCE))
-                        for i, r in enumerate(self.regions)]
+        # the state keys made once (the revisits read them for many pairs)
+        keys = [self._keys(i)[0:len(r.dataset)] for i, r in enumerate(self.regions)]
+        self._visits = [_revisits(r.dataset, k, same_state_radius(k, VISIT_TOLERANCE))
+                        for r, k in zip(self.regions, keys)]
         self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), np.abs(r.dataset.dissipation).max(), 1e-300)
                     for r in self.regions]
         # the whitened data points, kept: the search, the candidate lists and the hulls read
@@ -719,14 +726,22 @@ class AdmissibleProjection(DataProjection):
         (e.g. every path starting at the consolidated state). One compiled loop
         (:func:`_path_followers`)."""
         ds = self.regions[r].dataset
+        self._path_followers(r, support, weights, ds.path_id[cand], ds.step[cand], out)
+
+    def _path_followers(self, r: int, support: np.ndarray, weights: np.ndarray, cand_path: np.ndarray,
+                        cand_step: np.ndarray, out: np.ndarray) -> None:
+        """:meth:`_on_paths_of_support` of candidates given by their paths and steps (n, k) (a
+        block shared by two rows or more: broadcast views, read through their strides; one
+        compiled variant for them, one for writable C arrays)."""
+        ds = self.regions[r].dataset
         keys, first_step, last_step, n_paths, shared = self._entries[r]
-        # a block shared by two rows or more stays a broadcast view (read through its strides; one
-        # compiled variant for it, one for writable C arrays)
-        block = cand.dtype == np.int64 and cand.ndim == 2 and cand.shape[0] > 1 and cand.strides[0] == 0
-        cand = cand if block else np.require(cand, np.int64, ["C", "W"])
-        _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights), cand,
-                        ds.path_id, ds.step, self._window[r], self._group[r], shared, keys, first_step, last_step,
-                        n_paths, out)
+
+        def ready(x):
+            block = x.dtype == np.int64 and x.ndim == 2 and x.shape[0] > 1 and x.strides[0] == 0
+            return x if block else np.require(x, np.int64, ["C", "W"])
+        _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights), ready(cand_path),
+                        ready(cand_step), ds.path_id, ds.step, self._window[r], self._group[r], shared, keys,
+                        first_step, last_step, n_paths, out)
 
     def _reachable(self, r: int, sel: np.ndarray, cand: np.ndarray, combined: bool) -> np.ndarray:
         """(n, k) admissibility of candidate data points ``cand`` from the committed states of
@@ -749,8 +764,15 @@ class AdmissibleProjection(DataProjection):
         ok = self.rule.admissible_block(committed.eps[sel], committed.sig[sel], A[sel], D[sel], table, self._s0[r],
                                         start)
         if self.rule.follow_paths:
-            self._on_paths_of_support(r, committed.neighbours[sel], committed.weights[sel],
-                                      np.broadcast_to(table.index[start:], ok.shape), ok)
+            # the paths through a support do not depend on the point: once per distinct support
+            # (at the first steps every point is at the consolidated state, shared by every path)
+            support = np.where(committed.weights[sel] > 0, committed.neighbours[sel], -1)
+            distinct, inverse = np.unique(support, axis=0, return_inverse=True)
+            follows = np.zeros((distinct.shape[0], ok.shape[1]), dtype=bool)
+            self._path_followers(r, np.maximum(distinct, 0), (distinct >= 0).astype(float),
+                                 np.broadcast_to(table.path_id[start:], follows.shape),
+                                 np.broadcast_to(table.step[start:], follows.shape), follows)
+            ok |= follows[inverse.ravel()]
         return ok
 
     # ------------------------------------------------------------------ the interface
@@ -1425,12 +1447,12 @@ def compile_loops() -> None:
     Admissibility().balance_residual(*zeros, points[:2, :6], points[:2, 6:], np.zeros(2), np.zeros(2))
     out = np.zeros(cand.shape, dtype=bool)
     ids = np.zeros(6, dtype=np.int64)
-    _path_followers(cand, np.ones(cand.shape), cand, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0],
-                    ids[:0], 1, out)
+    _path_followers(cand, np.ones(cand.shape), cand, cand, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0],
+                    ids[:0], ids[:0], 1, out)
     _row_distances(points, points, cand, np.empty(cand.shape))
     block = np.broadcast_to(cand[0], cand.shape)   # a listing block (AdmissibleProjection._reachable_block)
-    _path_followers(cand, np.ones(cand.shape), block, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0], ids[:0],
-                    ids[:0], 1, out)
+    _path_followers(cand, np.ones(cand.shape), block, block, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0],
+                    ids[:0], ids[:0], 1, out)
     for mode in ADMISSIBILITY_MODES:
         Admissibility(mode).admissible_block(*zeros, StateColumns.of(data, cand[0]), 1e-12, 1)
     chosen = np.full((2, 2), -1, dtype=np.int64)
