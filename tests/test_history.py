@@ -346,6 +346,26 @@ def test_shift_factor_defaults_and_bounds():
     assert DDSolver(elastic, update="accelerated").shift == SHIFT == 0.5
 
 
+def test_the_listing_block_admits_what_the_candidate_search_admits():
+    """The rule and the paths through each point's support over a block of states shared by
+    all points (the listing, AdmissibleProjection._reachable_block: one pass per distinct
+    support, per-path lookups of a shared state's passages) admit exactly the states the
+    candidate search admits (_reachable, transition by transition), for points at the state
+    every path starts from, at states several paths share, and on their own paths."""
+    ds = _data()
+    rng = np.random.default_rng(3)
+    M = 60
+    cur = np.concatenate([np.zeros(20, dtype=int), rng.integers(0, len(ds), size=M - 20)])
+    proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, Admissibility())
+    assert proj._entries[0].shared[cur[:20]].all()   # the consolidated state: every path's first
+    sel = np.arange(M)
+    for start in (0, len(proj._tables[0].index) // 2):
+        states = proj._tables[0].index[start:]
+        got = proj._reachable_block(0, sel, start)
+        want = proj._reachable(0, sel, np.broadcast_to(states, (M, states.size)).copy(), False)
+        assert 0.05 < want.mean() < 0.95 and np.array_equal(got, want), start
+
+
 def test_screened_points_keep_the_answer_of_the_search():
     """Queries that move a little from one call to the next (the iterations of a load step):
     the nearest admissible search with screening returns, at every call, exactly the states of

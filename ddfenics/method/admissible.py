@@ -419,6 +419,41 @@ def _path_followers(support, weights, cand_path, cand_step, path_id, step, windo
                     out[row, t] = keys[pos] == key and first_step[pos] <= s <= last_step[pos]
 
 
+@numba.njit(cache=True, nogil=True)
+def _block_followers(support, weights, path_t, step_t, path_id, step, window, group, shared, keys, first_step,
+                     last_step, n_paths, out):  # pragma: no cover (compiled)
+    """:func:`_path_followers` for a block of candidates shared by every row (their paths and
+    steps ``path_t``, ``step_t``, (m,)): the passages of the paths through a shared state (the
+    entries of its group in ``keys``) are spread once over per-path arrays (first and last step;
+    empty: first > last), so that each candidate costs a lookup instead of a binary search.
+    Rows sorted by the group of their support fill them once per group."""
+    n, m = out.shape
+    lo = np.ones(n_paths, dtype=np.int64)
+    hi = np.zeros(n_paths, dtype=np.int64)
+    filled, a, b = -1, 0, 0
+    for row in range(n):
+        for col in range(support.shape[1]):
+            if weights[row, col] <= 0.0:
+                continue
+            c = support[row, col]
+            p_c, s_c, w_c = path_id[c], step[c], window[c]
+            if shared[c] and keys.size > 0:
+                g = group[c]
+                if g != filled:
+                    for e in range(a, b):
+                        lo[keys[e] - filled * n_paths], hi[keys[e] - filled * n_paths] = 1, 0
+                    a, b = np.searchsorted(keys, g * n_paths), np.searchsorted(keys, (g + 1) * n_paths)
+                    for e in range(a, b):
+                        lo[keys[e] - g * n_paths], hi[keys[e] - g * n_paths] = first_step[e], last_step[e]
+                    filled = g
+                for t in range(m):
+                    p, s = path_t[t], step_t[t]
+                    out[row, t] |= (p == p_c and s_c <= s <= w_c) or (lo[p] <= s <= hi[p])
+            else:
+                for t in range(m):
+                    out[row, t] |= path_t[t] == p_c and s_c <= step_t[t] <= w_c
+
+
 def _successors(ds) -> np.ndarray:
     """For every data point, the index of the next step of its path (itself at a path's end)."""
     order = np.lexsort((ds.step, ds.path_id))
@@ -726,22 +761,11 @@ class AdmissibleProjection(DataProjection):
         (e.g. every path starting at the consolidated state). One compiled loop
         (:func:`_path_followers`)."""
         ds = self.regions[r].dataset
-        self._path_followers(r, support, weights, ds.path_id[cand], ds.step[cand], out)
-
-    def _path_followers(self, r: int, support: np.ndarray, weights: np.ndarray, cand_path: np.ndarray,
-                        cand_step: np.ndarray, out: np.ndarray) -> None:
-        """:meth:`_on_paths_of_support` of candidates given by their paths and steps (n, k) (a
-        block shared by two rows or more: broadcast views, read through their strides; one
-        compiled variant for them, one for writable C arrays)."""
-        ds = self.regions[r].dataset
         keys, first_step, last_step, n_paths, shared = self._entries[r]
-
-        def ready(x):
-            block = x.dtype == np.int64 and x.ndim == 2 and x.shape[0] > 1 and x.strides[0] == 0
-            return x if block else np.require(x, np.int64, ["C", "W"])
-        _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights), ready(cand_path),
-                        ready(cand_step), ds.path_id, ds.step, self._window[r], self._group[r], shared, keys,
-                        first_step, last_step, n_paths, out)
+        _path_followers(np.ascontiguousarray(support), np.ascontiguousarray(weights),
+                        np.require(ds.path_id[cand], np.int64, ["C", "W"]), np.require(ds.step[cand], np.int64, ["C", "W"]),
+                        ds.path_id, ds.step, self._window[r], self._group[r], shared, keys, first_step, last_step,
+                        n_paths, out)
 
     def _reachable(self, r: int, sel: np.ndarray, cand: np.ndarray, combined: bool) -> np.ndarray:
         """(n, k) admissibility of candidate data points ``cand`` from the committed states of
@@ -768,11 +792,17 @@ class AdmissibleProjection(DataProjection):
             # (at the first steps every point is at the consolidated state, shared by every path)
             support = np.where(committed.weights[sel] > 0, committed.neighbours[sel], -1)
             distinct, inverse = np.unique(support, axis=0, return_inverse=True)
+            order = np.argsort(self._group[r][np.maximum(distinct[:, 0], 0)], kind="stable")   # groups together
             follows = np.zeros((distinct.shape[0], ok.shape[1]), dtype=bool)
-            self._path_followers(r, np.maximum(distinct, 0), (distinct >= 0).astype(float),
-                                 np.broadcast_to(table.path_id[start:], follows.shape),
-                                 np.broadcast_to(table.step[start:], follows.shape), follows)
-            ok |= follows[inverse.ravel()]
+            ds = self.regions[r].dataset
+            keys, first_step, last_step, n_paths, shared = self._entries[r]
+            _block_followers(np.ascontiguousarray(np.maximum(distinct[order], 0)),
+                             np.ascontiguousarray((distinct[order] >= 0).astype(float)), table.path_id[start:],
+                             table.step[start:], ds.path_id, ds.step, self._window[r], self._group[r], shared, keys,
+                             first_step, last_step, n_paths, follows)
+            rows = np.empty_like(order)
+            rows[order] = np.arange(order.size)
+            ok |= follows[rows[inverse.ravel()]]
         return ok
 
     # ------------------------------------------------------------------ the interface
@@ -1450,9 +1480,8 @@ def compile_loops() -> None:
     _path_followers(cand, np.ones(cand.shape), cand, cand, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0],
                     ids[:0], ids[:0], 1, out)
     _row_distances(points, points, cand, np.empty(cand.shape))
-    block = np.broadcast_to(cand[0], cand.shape)   # a listing block (AdmissibleProjection._reachable_block)
-    _path_followers(cand, np.ones(cand.shape), block, block, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0],
-                    ids[:0], ids[:0], 1, out)
+    _block_followers(cand, np.ones(cand.shape), cand[0], cand[0], ids, ids, ids, ids, np.ones(6, dtype=bool), ids[:1],
+                     ids[:1], ids[:1], 1, out)
     for mode in ADMISSIBILITY_MODES:
         Admissibility(mode).admissible_block(*zeros, StateColumns.of(data, cand[0]), 1e-12, 1)
     chosen = np.full((2, 2), -1, dtype=np.int64)
