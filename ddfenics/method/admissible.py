@@ -893,44 +893,86 @@ class AdmissibleProjection(DataProjection):
         if not states.single or mechanical is None:
             return []
         comm = self.comm
-        found = []   # (region, successors, local rows)
+        found = []   # per region with such points: (region, successors, their key, local rows, their key)
         for r, sel in enumerate(self._members):
             ds, g = self.regions[r].dataset, self._group[r]
             committed = states.neighbours[sel, 0]
             # a state whose paths all move on to one state (twin paths, a peak revisited by its
             # own path after a closed loop) leaves no successor to choose
             shared = self._entries[r].shared[committed] & self._group_members[r].choice[committed]
-            keys = np.unique(np.column_stack([g[committed], ds.step[committed]])[shared], axis=0).reshape(-1, 2)
+            # a (state group, step) key as one number, ordered as the pairs are
+            span = int(ds.step.max(initial=0)) + 1
+            codes = g[committed[shared]] * span + ds.step[committed[shared]]
+            keys = np.unique(codes)
             if comm is not None and comm.size > 1:
-                keys = np.unique(np.concatenate([keys, *comm.allgather(keys)]), axis=0).reshape(-1, 2)
-            for grp, step in keys:
-                members = self._group_members[r].of(grp)
-                members = members[ds.step[members] >= step]
-                # per path, the earliest such visit (members are in data order: sort by path, step)
-                members = members[np.lexsort((ds.step[members], ds.path_id[members]))]
-                members = members[np.unique(ds.path_id[members], return_index=True)[1]]
-                succ = np.unique(self._next[r][members])
-                succ = succ[self.distinct(r, succ, np.full(succ.size, grp))]
-                if succ.size >= 2:
-                    found.append((r, succ, sel[shared & (g[committed] == grp) & (ds.step[committed] == step)]))
+                keys = np.unique(np.concatenate([keys, *comm.allgather(keys)]))
+            if keys.size == 0:
+                continue
+            succ, owner = self._successor_sets(r, keys // span, keys % span)
+            choice = np.bincount(owner, minlength=keys.size) >= 2
+            keys, renumber = keys[choice], np.cumsum(choice) - 1
+            if keys.size == 0:
+                continue
+            keep = choice[owner]
+            succ, owner = succ[keep], renumber[owner[keep]]
+            at = np.minimum(np.searchsorted(keys, codes), keys.size - 1)
+            mine = keys[at] == codes
+            found.append((r, succ, owner, sel[shared][mine], at[mine], keys.size))
         if not found:
             return []
         z_mech = mechanical()
-        sums = np.zeros((len(found), 2 * self.ncomp + 1))
-        for f, (r, _, rows) in enumerate(found):
-            sums[f, :-1] = self.regions[r].metric.whiten(z_mech[0][rows], z_mech[1][rows]).sum(axis=0)
-            sums[f, -1] = rows.size
+        sums = np.zeros((sum(f[-1] for f in found), 2 * self.ncomp + 1))
+        offset = 0
+        for r, _, _, rows, key_of_row, n_keys in found:
+            part = sums[offset:offset + n_keys]
+            np.add.at(part[:, :-1], key_of_row, self.regions[r].metric.whiten(z_mech[0][rows], z_mech[1][rows]))
+            part[:, -1] = np.bincount(key_of_row, minlength=n_keys)
+            offset += n_keys
         if comm is not None and comm.size > 1:
             sums = comm.allreduce(sums)
         out = []
-        for (r, succ, rows), row in zip(found, sums):
-            if rows.size:
-                d = np.sqrt(((self._z[r][succ] - row[:-1] / row[-1]) ** 2).sum(axis=1))
-                # ties (within tie_tolerance, e.g. mirror-symmetric successors about a symmetric
-                # mean) go to the lowest data index, not to round-off
-                tied = d <= d.min() * (1.0 + self.tie_tolerance) + 1e-300
-                out.append((rows, int(succ[np.flatnonzero(tied)[0]])))
+        offset = 0
+        for r, succ, owner, rows, key_of_row, n_keys in found:
+            part = sums[offset:offset + n_keys]
+            offset += n_keys
+            mean = part[owner, :-1] / part[owner, -1:]
+            d = np.sqrt(((self._z[r][succ] - mean) ** 2).sum(axis=1))
+            first = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
+            d_min = np.minimum.reduceat(d, first)
+            # ties (within tie_tolerance, e.g. mirror-symmetric successors about a symmetric
+            # mean) go to the lowest data index (successors are sorted per key), not to round-off
+            tied = np.flatnonzero(d <= d_min[owner] * (1.0 + self.tie_tolerance) + 1e-300)
+            chosen = succ[tied[np.unique(owner[tied], return_index=True)[1]]]
+            order = np.argsort(key_of_row, kind="stable")
+            keys_here, starts = np.unique(key_of_row[order], return_index=True)
+            for k, part_rows in zip(keys_here, np.split(rows[order], starts[1:])):
+                out.append((part_rows, int(chosen[k])))
         return out
+
+    def _successor_sets(self, r: int, groups: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For every key (state group ``groups[k]`` at step ``steps[k]``) of region ``r``, the
+        successors of the visits that continue a history there: on every path through the
+        state, its earliest visit at or after the step, moved on by one step, if that is
+        another state. Returns (successors, key) sorted by key and data index."""
+        ds, members_of = self.regions[r].dataset, self._group_members[r]
+        at = np.searchsorted(members_of.groups, groups)
+        lo, size = members_of.start[at], members_of.start[at + 1] - members_of.start[at]
+        owner = np.repeat(np.arange(groups.size), size)
+        members = members_of.order[np.arange(size.sum()) - np.repeat(np.cumsum(size) - size - lo, size)]
+        keep = ds.step[members] >= steps[owner]
+        members, owner = members[keep], owner[keep]
+        # per key and path, the earliest such visit
+        order = np.lexsort((ds.step[members], ds.path_id[members], owner))
+        members, owner = members[order], owner[order]
+        path = ds.path_id[members]
+        first = np.concatenate([[True], (owner[1:] != owner[:-1]) | (path[1:] != path[:-1])])
+        succ, owner = self._next[r][members[first]], owner[first]
+        order = np.lexsort((succ, owner))
+        succ, owner = succ[order], owner[order]
+        unique = np.concatenate([[True], (owner[1:] != owner[:-1]) | (succ[1:] != succ[:-1])])
+        succ, owner = succ[unique], owner[unique]
+        moving = self.distinct(r, succ, groups[owner])
+        return succ[moving], owner[moving]
 
     def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],
               distance: Callable[[], float]) -> np.ndarray:
