@@ -354,8 +354,8 @@ assert compile_kernels() > 0
 loops = [o for m in ("convex", "candidates", "admissible", "admissible_sets")
          for o in vars(importlib.import_module("ddfenics.method." + m)).values()
          if isinstance(o, numba.core.registry.CPUDispatcher)]
-called = {"_simplex_rows", "_recall_rows", "_keep_rows", "_admissible_rows", "_admissible_block", "_row_distances", "_block_followers",
-          "_path_followers",
+called = {"_simplex_rows", "_recall_rows", "_keep_rows", "_admissible_rows", "_admissible_block", "_row_distances",
+          "_block_followers", "_pairs_within", "_path_followers",
           "_first_admissible", "_hull_candidates", "_heaviest", "_within_rows", "_largest_fall",
           "_append", "_nearest_listed"}                                              # from Python
 inner = {"_cholesky", "_solve", "_transition"}                                                         # from those only

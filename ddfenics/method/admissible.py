@@ -303,6 +303,18 @@ def _row_distances(z, points, index, out):  # pragma: no cover (compiled)
 
 
 @numba.njit(cache=True, nogil=True)
+def _pairs_within(key, a, b, limit, out):  # pragma: no cover (compiled)
+    """out[i] = |key[a[i]] - key[b[i]]|^2 <= limit."""
+    dim = key.shape[1]
+    for i in range(a.size):
+        s = 0.0
+        for t in range(dim):
+            diff = key[a[i], t] - key[b[i], t]
+            s += diff * diff
+        out[i] = s <= limit
+
+
+@numba.njit(cache=True, nogil=True)
 def _largest_fall(D, path):  # pragma: no cover (compiled)
     """The largest fall of D below its running maximum along a path (data sorted by path and
     step)."""
@@ -535,7 +547,8 @@ def _revisits(ds, key, radius: float) -> tuple[np.ndarray, np.ndarray]:
     a, b = pairs[:, 0], pairs[:, 1]
     keep = (np.abs(ds.dissipation[a] - ds.dissipation[b]) <= tol) & (ds.path_id[a] == ds.path_id[b])
     a, b = a[keep], b[keep]
-    keep = ((key[a] - key[b]) ** 2).sum(axis=1) <= radius**2
+    keep = np.empty(a.size, dtype=bool)
+    _pairs_within(np.ascontiguousarray(key, dtype=float), a.astype(np.int64), b.astype(np.int64), radius**2, keep)
     a, b = a[keep], b[keep]
     a, b = np.concatenate([a, b]).astype(np.int64), np.concatenate([b, a]).astype(np.int64)
     order = np.lexsort((b, a))
@@ -1522,6 +1535,7 @@ def compile_loops() -> None:
     _path_followers(cand, np.ones(cand.shape), cand, cand, ids, ids, ids, ids, np.zeros(6, dtype=bool), ids[:0],
                     ids[:0], ids[:0], 1, out)
     _row_distances(points, points, cand, np.empty(cand.shape))
+    _pairs_within(points, cand[0], cand[1], 1.0, np.empty(cand.shape[1], dtype=bool))
     _block_followers(cand, np.ones(cand.shape), cand[0], cand[0], ids, ids, ids, ids, np.ones(6, dtype=bool), ids[:1],
                      ids[:1], ids[:1], 1, out)
     for mode in ADMISSIBILITY_MODES:
