@@ -366,6 +366,15 @@ def test_the_listing_block_admits_what_the_candidate_search_admits():
         assert 0.05 < want.mean() < 0.95 and np.array_equal(got, want), start
 
 
+def _scattered_history_data(rng: np.random.Generator, N: int, noise: float) -> MaterialDataSet:
+    """N data points scattered about the elastic law (stress noise ``noise``) with random free
+    energies and dissipations: no paths, most transitions between them inadmissible."""
+    strain = rng.normal(scale=1e-2, size=(N, 6))
+    stress = strain @ METRIC.C.T + rng.normal(scale=noise, size=(N, 6))
+    A, D = rng.normal(size=N), np.abs(rng.normal(size=N))
+    return MaterialDataSet(strain, stress, free_energy=A, dissipation=D)
+
+
 def test_screened_points_keep_the_answer_of_the_search():
     """Queries that move a little from one call to the next (the iterations of a load step):
     the nearest admissible search with screening returns, at every call, exactly the states of
@@ -373,10 +382,8 @@ def test_screened_points_keep_the_answer_of_the_search():
     without searching them; a new committed state forgets what it learnt."""
     rng = np.random.default_rng(5)
     N, M = 3000, 400
-    strain = rng.normal(scale=1e-2, size=(N, 6))
-    stress = strain @ METRIC.C.T + rng.normal(scale=20.0, size=(N, 6))
-    A, D = rng.normal(size=N), np.abs(rng.normal(size=N))
-    ds = MaterialDataSet(strain, stress, free_energy=A, dissipation=D)
+    ds = _scattered_history_data(rng, N, 20.0)
+    strain, stress = ds.strain, ds.stress
     rule = Admissibility(energy_tolerance=0.5, follow_paths=False)
     cur = rng.integers(0, N, size=M)
     screened, plain = (AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, rule, screening=on)
@@ -410,10 +417,8 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
         monkeypatch.setattr(admissible_sets, "LIST_ENTRIES", 500)
     rng = np.random.default_rng(11)
     N, M = 4000, 300
-    strain = rng.normal(scale=1e-2, size=(N, 6))
-    stress = strain @ METRIC.C.T + rng.normal(scale=50.0, size=(N, 6))
-    A, D = rng.normal(size=N), np.abs(rng.normal(size=N))
-    ds = MaterialDataSet(strain, stress, free_energy=A, dissipation=D)
+    ds = _scattered_history_data(rng, N, 50.0)
+    strain, stress, A, D = ds.strain, ds.stress, ds.free_energy, ds.dissipation
     rule = Admissibility(energy_tolerance=0.05, follow_paths=False)
     cur = rng.integers(0, N, size=M)
     proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, rule, k0=8,

@@ -632,10 +632,6 @@ class _GroupMembers(NamedTuple):
     start: np.ndarray
     choice: np.ndarray
 
-    def of(self, group: int) -> np.ndarray:
-        g = int(np.searchsorted(self.groups, group))
-        return self.order[self.start[g]:self.start[g + 1]]
-
 
 class AdmissibleProjection(DataProjection):
     """The projection onto the admissible data set D_{e,k+1} of eq. (17).
@@ -906,7 +902,8 @@ class AdmissibleProjection(DataProjection):
         if not states.single or mechanical is None:
             return []
         comm = self.comm
-        found = []   # per region with such points: (region, successors, their key, local rows, their key)
+        # per region with such points: (region, successors, their key, local rows, their key, keys)
+        found = []
         for r, sel in enumerate(self._members):
             ds, g = self.regions[r].dataset, self._group[r]
             committed = states.neighbours[sel, 0]
@@ -1073,7 +1070,7 @@ class AdmissibleProjection(DataProjection):
             _row_distances(z, self._z[r], own, d_own)
             j = np.argmin(d_own, axis=1)
             rows_all = np.arange(sel.size)
-            idx[sel], dist[sel] = own[rows_all, j], d_own[rows_all, j]
+            idx[sel] = own[rows_all, j]
             d_best = d_own[rows_all, j]
             # an own state at round-off distance (1e-12 of the state norm): no distinct data point
             # can be nearer, and the tree search is skipped (the steps where the data hold the
@@ -1142,7 +1139,6 @@ class AdmissibleProjection(DataProjection):
                         pick[t] = np.where(tie[t], second, first[t])
                     tie_move[sel_s[todo[rows]]] = tie
                 idx[sel_s[todo[rows]]] = ic[rows, pick]
-                dist[sel_s[todo[rows]]] = d[rows, pick]
                 if unseen is not None and rows.size:
                     others = adm[rows].copy()
                     others[np.arange(rows.size), pick] = False
