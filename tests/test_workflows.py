@@ -199,8 +199,9 @@ def test_inelastic_cylinder_localise_records_both_ratios(tmp_path):
     solution of the initial data localises too (measured 2.31; 1.00 without the plane-strain
     history), every record holds the FE and DD band/outside ratios and the response error,
     Fig. 8b for both. After the 6 iterations of --quick (the band's experiments control eps_zz
-    and eps_yy) the DD ratio at the end is within 10 % of FE's (measured 3.21) and the response
-    error at most 0.03 (measured 0.026): the bars of the convergence issue, item 3."""
+    and eps_yy) the DD ratio at the end is within 10 % of FE's (measured 3.38) and the response
+    error at most 0.03 (measured 0.0243; 0.027-0.034 with smaller simplex ridges,
+    docs/history.md): the bars of the convergence issue, item 3."""
     out = tmp_path / "loc"
     _run("inelastic_cylinder.py", "--quick", "--case", "localise", "--out", str(out))
     summary = json.loads((out / "summary.json").read_text())

@@ -55,13 +55,17 @@ from .states import MaterialStates
 
 #: the ridge of the simplex problems, relative to max G_ii (:func:`_simplex_rows`). Where the
 #: candidates are (nearly) affinely dependent the weights along the dependence are set by the
-#: ridge alone, and round-off of the query moves them by about round-off / ridge: with 1e-10
-#: the free energy and dissipation of interpolated states moved by 1e-8 between 1 and 2 ranks
-#: (the parallel solve differs by 1e-15), and the runs parted by 2e-9 in their summaries
-#: (workflows/inelastic_cylinder.py --quick, localise); with 1e-7 the band and localise cases
-#: give the serial summary and results on 2 ranks to 1e-10 (issue 37). The weights are optimal
-#: to 1e-7 of max G_ii.
-RIDGE = 1e-7
+#: ridge alone, and round-off of the query moves them by about round-off / ridge. The parallel
+#: solve differs from the serial one by round-off (1e-15), so the free energy and dissipation
+#: of interpolated states parted between 1 and 2 ranks: by 1e-8 with a ridge of 1e-10, which
+#: parted the inelastic workflows' summaries by 2e-9 (localise); by 1e-11 with 1e-7 and 1e-6,
+#: enough for the response error of the homogeneous case (9e-5, a difference of two
+#: responses) to part by 5e-10 relative and the localise case to take other steps from its
+#: fourth iteration on. With 1e-5 every case of workflows/inelastic_cylinder.py --quick gives
+#: the serial summary and results on 2 ranks over all its iterations (issue 37). The weights
+#: are optimal to 1e-5 of max G_ii: bench/dd_vs_fe.py (k = 8, accelerated) ends at 0.0988,
+#: 0.0451 and 2e-14 at N = 1e3, 1e4, 1e5 against 0.0987, 0.0450 and 2e-14 with 1e-7.
+RIDGE = 1e-5
 
 #: the ``tolerance`` for history-dependent problems (interpolated admissible states). Measured
 #: on the band cylinder (coarse mesh, N = 1e4, accelerated, steps 2-5): 35, 8, 10, 7 DD
