@@ -104,10 +104,15 @@ class YadeUnitCellOracle:
     # ------------------------------------------------------------------ experiments
     def job_files(self, paths: Sequence[LoadingPath]) -> list[Path]:
         """Write one job folder per loading path (the cell must be prepared); the folder of
-        an earlier identical request is reused (its outputs, if any, are kept)."""
+        an earlier identical request is reused (its outputs, if any, are kept).
+
+        Each path is first put on its grid of :data:`~ddfenics.data.loading_path.QUANTUM_DIGITS`
+        significant digits (:meth:`LoadingPath.quantised`): the DEM answers a difference of
+        round-off with another response, and paths taken from DD solutions differ by round-off
+        between runs on other partitions, so on the grid they are the same request."""
         self.prepare()
         files = []
-        for p in paths:
+        for p in (path.quantised() for path in paths):
             folder = self.workdir / "runs" / self.request_key(p)
             files.append(write_job(folder, "run_path", self.cell, self.control,
                                    self.stress_unit, files={"cell": str(self.cell_file)},

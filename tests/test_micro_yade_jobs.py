@@ -182,8 +182,9 @@ def test_good_results_are_appended_with_their_energies(oracle, tmp_path):
 
 
 def test_finished_requests_are_read_back_not_rerun(oracle):
-    """Content-addressed job folders: an identical request (from any oracle of the same cell)
-    returns the earlier response without running YADE; an interrupted one runs again."""
+    """Content-addressed job folders: an identical request (from any oracle of the same cell, or
+    equal on the grid of LoadingPath.quantised) returns the earlier response without running
+    YADE; an interrupted one runs again."""
     path = triaxial(2, de=-0.0015)
     first = oracle.results([path, path])           # a repeated path runs once
     assert first[0].job_file == first[1].job_file and first[0].attempts == 1
@@ -192,6 +193,9 @@ def test_finished_requests_are_read_back_not_rerun(oracle):
     assert np.array_equal(again.response.stress, first[0].response.stress)
     log = (Path(again.job_file).parent / "stderr.log").read_text()
     assert log.count("===== attempt") == 1
+    # a path that differs by round-off (a DD solution on another partition) is the same request
+    noisy = oracle.results([LoadingPath(path.increments * (1 + 3e-15), path.stress_controlled)])[0]
+    assert noisy.ok and noisy.attempts == 0 and noisy.job_file == first[0].job_file
     (Path(again.job_file).parent / "status.json").unlink()      # as after a crash mid-run
     rerun = oracle.results([path])[0]
     assert rerun.ok and rerun.attempts == 1

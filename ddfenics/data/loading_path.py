@@ -35,6 +35,19 @@ from .notation import COMPONENTS
 FORMAT = "ddfenics-loading-path"
 FORMAT_VERSION = 1
 
+#: significant digits of the largest value of each kind that :meth:`LoadingPath.quantised` keeps
+QUANTUM_DIGITS = 8
+
+
+def _on_grid(values: np.ndarray, digits: int) -> np.ndarray:
+    """``values`` rounded to multiples of 10^(e - digits + 1), e the decade of their largest
+    magnitude (all zero: unchanged)."""
+    top = float(np.max(np.abs(values), initial=0.0))
+    if top == 0.0:
+        return values.copy()
+    step = 10.0 ** (np.floor(np.log10(top)) - digits + 1)
+    return np.round(values / step) * step
+
 
 @dataclass(frozen=True)
 class LoadingPath:
@@ -118,6 +131,27 @@ class LoadingPath:
         mask = np.broadcast_to(mask, (eps.shape[0] - 1, eps.shape[1])) if mask.ndim == 1 else mask
         inc = np.where(mask, np.diff(sig, axis=0), np.diff(eps, axis=0))
         return cls(inc, mask, eps[0], sig[0], dict(metadata or {}))
+
+    def quantised(self, digits: int = QUANTUM_DIGITS) -> "LoadingPath":
+        """The path with every value rounded to a grid: ``digits`` significant digits of the
+        largest magnitude of its kind (the strain-controlled increments, the stress-controlled
+        ones, the initial strain, the initial stress), so that values below that grid (the
+        round-off of a component that is zero) become 0.
+
+        Paths made from DD solutions differ in their last bits between runs on other
+        partitions (the parallel solve sums in another order), and an oracle such as the DEM
+        answers a difference of round-off with another response (docs/parallel.md). Two paths
+        that agree to well within the grid round to the same values unless one of their values
+        lies within round-off of a half-step of the grid (for a difference of 1e-14 relative and
+        8 digits, about 1e-6 per value); a grid step is 1e-8 of the path's largest increment,
+        far below what a lower-scale experiment resolves."""
+        if not 1 <= digits <= 15:
+            raise ValueError(f"digits must lie in [1, 15], got {digits}")
+        inc = self.increments.copy()
+        for kind in (self.stress_controlled, ~self.stress_controlled):
+            inc[kind] = _on_grid(inc[kind], digits)
+        initial = [None if v is None else _on_grid(v, digits) for v in (self.initial_strain, self.initial_stress)]
+        return LoadingPath(inc, self.stress_controlled, *initial, metadata=dict(self.metadata))
 
     # ------------------------------------------------------------------ file I/O
     def to_dict(self) -> dict[str, Any]:
