@@ -117,10 +117,13 @@ def test_control_switch_mid_path_uses_the_achieved_state(oracle):
     inc[3:, 4] = 0.001 * SQRT2
     path = LoadingPath(inc, mask)
     r = oracle.run(path)
-    tau = targets(path, r.strain, r.stress)
+    # the oracle runs the path on its grid (LoadingPath.quantised: 8 significant digits)
+    ran = path.quantised()
+    assert np.abs(ran.increments - path.increments).max() <= 1e-10
+    tau = targets(ran, r.strain, r.stress)
     assert np.allclose(r.stress[4:, 2], r.stress[3, 2] + 5.0 * np.arange(1, 4), rtol=0.01)
     assert np.allclose(tau[3:, 2], r.stress[3, 2] + 5.0 * np.arange(1, 4))
-    assert np.allclose(r.strain[4:, 4], r.strain[3, 4] + 0.001 * SQRT2 * np.arange(1, 4),
+    assert np.allclose(r.strain[4:, 4], r.strain[3, 4] + ran.increments[3, 4] * np.arange(1, 4),
                        rtol=0, atol=1e-12)
     p = -r.stress[1:, :3].mean(axis=1)
     assert np.all(np.abs(r.stress[1:, 0] - r.stress[0, 0]) < 0.01 * p)
