@@ -5,7 +5,7 @@ import pytest
 
 from support import BOTTOM, LATERAL, TOP, tagged_box, vector_space
 
-from ddfenics.method import admissible_sets
+from ddfenics.method import admissible, admissible_sets
 from ddfenics.method.admissible import Admissibility, AdmissibleProjection, StateColumns
 from ddfenics.fem.bcs import Dirichlet, Pressure
 from ddfenics.data.dataset import MaterialDataSet
@@ -405,16 +405,20 @@ def test_screened_points_keep_the_answer_of_the_search():
     assert screened.stats["proven"] == 0
 
 
-@pytest.mark.parametrize("lists", ["listed", "full"])
+@pytest.mark.parametrize("lists", ["listed", "full", "large"])
 def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, monkeypatch):
     """Most data points inadmissible: the tree's first candidates hold no admissible one, the
     points' admissible sets are listed (AdmissibleSets), and the search still returns the
     nearest admissible data point of every query, that of a brute-force search over the whole
     set; searched again, the listed points give the same answer from their lists. With the
     lists full after a few points ("full"), the others widen the tree's candidates up to k_max
-    and are then answered by a scan of the data within their bound, with the same answer."""
+    and are then answered by a scan of the data within their bound, with the same answer. With
+    every set counted large ("large", admissible.LARGE_LIST = 0) a second tree round of 4 k0
+    answers some points before any is listed, with the same answer."""
     if lists == "full":
         monkeypatch.setattr(admissible_sets, "LIST_ENTRIES", 500)
+    if lists == "large":
+        monkeypatch.setattr(admissible, "LARGE_LIST", 0)
     rng = np.random.default_rng(11)
     N, M = 4000, 300
     ds = _scattered_history_data(rng, N, 50.0)
@@ -444,7 +448,12 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
         assert 0 < proj.stats["listed"] < M // 4 and proj.stats["widened"] > 0 and proj.stats["scanned"] > 0
         assert proj.stats["capped"] == 0, proj.stats
         return
-    assert proj.stats["listed"] > M // 4 and proj.stats["capped"] == 0, proj.stats
+    if lists == "large":
+        # the second round answered some of the points that its absence lists (> M // 4)
+        assert proj.stats["widened"] > 0 and 0 < proj.stats["listed"] < M // 4, proj.stats
+        assert proj.stats["capped"] == 0 and proj.stats["scanned"] == 0, proj.stats
+        return
+    assert proj.stats["listed"] > M // 4 and proj.stats["widened"] == 0 and proj.stats["capped"] == 0, proj.stats
     again, d_again, _ = proj.project(eps, sig, states)
     assert np.array_equal(again.neighbours[:, 0], states.neighbours[:, 0]) and np.array_equal(d_again, d)
     assert proj.stats["listed"] > M // 4 and proj.stats["rounds"] <= 1, proj.stats

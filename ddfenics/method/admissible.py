@@ -60,7 +60,8 @@ Two projections onto the admissible set (:class:`AdmissibleProjection`):
 * the nearest admissible data point (``local_convex=None``): eq. (14) over eq. (17).
   Staying and the next few states of the own path are tried first (always admissible); the
   ``k0`` nearest candidates nearer than the best of them come from the k-d tree and are
-  filtered by admissibility in one vectorised pass. A point for which none qualified while
+  filtered by admissibility in one vectorised pass (then 4 ``k0`` for the points none of them
+  answered whose admissible sets are large, :data:`LARGE_LIST`). A point for which none qualified while
   nearer data may remain has its admissible set listed for the rest of the step, and is
   searched in its list (:mod:`ddfenics.method.admissible_sets`): exact, with no cap
   (``stats["listed"]`` counts the points searched so; where the lists are full, the tree's
@@ -127,6 +128,14 @@ from .states import MaterialStates, StateKey, same_state_radius
 #: The counters of the widening candidate search (``stats`` of the projections): search rounds,
 #: rows searched again with more candidates, rows left at ``k_max``.
 WIDENING_COUNTERS = ("rounds", "widened", "capped")
+#: the listing size above which a point the tree's ``k0`` candidates do not answer is searched
+#: by a second round of 4 ``k0`` first (and listed only if that does not answer it either):
+#: the states its admissible set would list (those of D at least its floor). A listed set is
+#: listed once a step, but searched at every iteration in time that grows with its size: on the
+#: cyclic benchmark's band with perturbed copies of every path (x4, 311 296 data points, the
+#: floors near 0 at the first steps) the second round halves the DD time (DD/FE 3.1 -> 1.7); at
+#: 30 % of the paths (22 000 states), where every point is listed, it took 18-24 % longer
+LARGE_LIST = 1 << 16
 #: candidates a listed admissible set answers with (the nearest and its ties, :class:`AdmissibleSets`)
 LISTED_CANDIDATES = 4
 #: the nearest of a scanned point's data within its bound the rule decides first (then 4x as
@@ -646,8 +655,9 @@ class AdmissibleProjection(DataProjection):
         :class:`~ddfenics.method.convex.LocalConvex` (the nearest convex combination of admissible
         data points; module docstring).
     backend, workers, tie_tolerance : as :class:`DataProjection`.
-    k0 : candidates of the k-d tree's round of the nearest-point search (a point none of them
-        answers has its admissible set listed).
+    k0 : candidates of the k-d tree's first round of the nearest-point search (a point none of
+        them answers has its admissible set listed, after a second round of 4 k0 where that
+        set is large: :data:`LARGE_LIST`).
     k_max : the widest candidate list of the widening search of interpolated states.
     lookahead : the next ``lookahead`` states of the own path are tried first (nearest-point
         search); the nearest of them (or staying) bounds the tree search.
@@ -1153,15 +1163,18 @@ class AdmissibleProjection(DataProjection):
             unlisted = np.flatnonzero(~sets.listed[pos])
             found = [np.zeros(0, dtype=np.int64)]
 
-            def first_round(todo, d, ic, adm):
+            def tree_round(todo, d, ic, adm):
                 rows = unlisted[todo]
                 more = take(rows, d, ic, adm, np.minimum(d[:, -1], horizon[rows])) & (d[:, -1] <= bound[rows]) \
-                    & (k0 < n_distinct)
-                found.append(rows[more])
-                return np.zeros(todo.size, dtype=bool)
+                    & (d.shape[1] < n_distinct)
+                again = np.zeros(todo.size, dtype=bool)
+                if d.shape[1] == k0:     # the points of large lists: a second round first
+                    again[more] = self._list_size(r, pos[rows[more]]) > LARGE_LIST
+                found.append(rows[more & ~again])
+                return again
             if unlisted.size:
-                counts[:3] += self._widening_search(r, sel_s[unlisted], z_s[unlisted], k0, first_round, horizon[unlisted],
-                                                combined=False)
+                counts[:3] += self._widening_search(r, sel_s[unlisted], z_s[unlisted], k0, tree_round, horizon[unlisted],
+                                                    combined=False)
             new_rows = np.concatenate(found)
             kept = self._list_sets(r, pos[new_rows], z_s[new_rows])
             if not kept.all():
@@ -1215,6 +1228,15 @@ class AdmissibleProjection(DataProjection):
         floor = np.minimum(self._current_energies[1][members[rows]], np.where(w > 0, D[nb], np.inf).min(axis=1))
         floor = floor - by_d[2]
         return floor, np.argsort(floor, kind="stable")
+
+    def _list_size(self, r: int, rows: np.ndarray) -> np.ndarray:
+        """The number of states the admissible set of each of the points ``rows`` (positions
+        among the members of region ``r``) would list: those of D at least its floor."""
+        by_d = self._by_dissipation[r]
+        if by_d is None:
+            return np.full(rows.size, self._tables[r].index.size)
+        floor = self._admissible_floor(r, rows)[0]
+        return by_d[1].size - np.searchsorted(by_d[1], floor)
 
     def _blocks_by_floor(self, r: int, rows: np.ndarray) -> Iterator[tuple[np.ndarray, int]]:
         """The points ``rows`` (positions among the members of region ``r``) in blocks of
