@@ -520,3 +520,39 @@ def test_data_points_as_near_as_round_off_go_to_the_lowest_index():
     for query in (s1, s1 * (1.0 - 1e-16), s1 * (1.0 + 1e-16)):
         assert nearest(1.0 - 2e-16, query) == 1                  # row 2 nearer by round-off
     assert nearest(1.0 - 1e-6, s1 * (1.0 - 1e-6)) == 2           # nearer beyond round-off
+
+
+@pytest.mark.parametrize("allowance", ["default", "none"])
+def test_the_second_law_of_a_combination_survives_the_round_off_of_its_floor(allowance, monkeypatch):
+    """An interpolated committed state on two data points of equal D = 0.1 (weights 0.18, 1 - 0.18:
+    their combined D_n is 0.1 + 1 ulp): every candidate's D lies below D_n by round-off or more,
+    and a third, nearer one (D = 0.09) is admissible. Without the round-off allowance of the
+    floor (COMBINED_D_ROUND_OFF = 0) the simplex drops the constraint as infeasible and D falls
+    (to 0.0966); with it, D stays at D_n to 1e-12 of the largest D."""
+    from ddfenics.method.convex import LocalConvex
+    from ddfenics.method.states import MaterialStates
+    if allowance == "none":
+        monkeypatch.setattr(admissible, "COMBINED_D_ROUND_OFF", 0.0)
+    e = np.zeros((6, 6))
+    s = np.zeros((6, 6))
+    e[1, 2], e[3, 2], e[5, 2] = -0.10, -0.11, -0.105       # a, b, c at step 1 of paths 0, 1, 2
+    s[1, 2], s[3, 2], s[5, 2] = -1.00, -1.05, -1.02
+    s[1, 0] = s[3, 1] = -0.2
+    D = np.array([0.0, 0.1, 0.0, 0.1, 0.0, 0.09])
+    data = MaterialDataSet(e, s, free_energy=np.zeros(6), dissipation=D, path_id=np.repeat([0, 1, 2], 2),
+                           step=np.tile([0, 1], 3))
+    # a loose rule, so that the three data points are admissible candidates of the combination
+    rule = Admissibility(mode="second_law", energy_tolerance=2.0, follow_paths=False)
+    proj = AdmissibleProjection([Region(data, METRIC)], np.zeros(1, dtype=int), np.zeros(1, dtype=int), rule,
+                                local_convex=LocalConvex(2, tolerance=1e-3))
+    w = np.array([[0.18, 1 - 0.18]])                          # summing to 1 within round-off
+    committed = MaterialStates(np.array([[1, 3]]), w, w @ e[[1, 3]], w @ s[[1, 3]])
+    proj.advance(committed)
+    D_n = proj.energies(committed)[1][0]
+    assert D_n > 0.1                                           # the round-off of the combination
+    states, _, _ = proj.project(e[[5]] * 1.001, s[[5]] * 1.001, committed)
+    fall = D_n - proj.energies(states)[1][0]
+    if allowance == "none":
+        assert fall > 1e-3, fall
+    else:
+        assert fall <= 1e-12 * D.max(), fall

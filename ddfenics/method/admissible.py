@@ -136,6 +136,13 @@ WIDENING_COUNTERS = ("rounds", "widened", "capped")
 #: floors near 0 at the first steps) the second round halves the DD time (DD/FE 3.1 -> 1.7); at
 #: 30 % of the paths (22 000 states), where every point is listed, it took 18-24 % longer
 LARGE_LIST = 1 << 16
+#: the round-off of the dissipation of an interpolated state, relative to the largest |D| of its
+#: region's data, that the second law of the next combination allows it (D >= D_n - this). D_n
+#: is a combination itself: where every candidate has the D of the committed support (an
+#: elastic step), round-off put all of them below D_n, the constraint was dropped as infeasible
+#: and D fell (a 2-rank cyclic run: by 1e-4 of the largest D). Below the 1e-12 within which
+#: the polish and the benchmarks count no decrease (:meth:`VertexProjection.keeps_second_law`)
+COMBINED_D_ROUND_OFF = 1e-13
 #: candidates a listed admissible set answers with (the nearest and its ties, :class:`AdmissibleSets`)
 LISTED_CANDIDATES = 4
 #: the nearest of a scanned point's data within its bound the rule decides first (then 4x as
@@ -1383,8 +1390,10 @@ class AdmissibleProjection(DataProjection):
             cand, valid, start = _hull_candidates(current.neighbours[sel], current.weights[sel],
                                                   self._next[r][committed.neighbours[sel]], committed.weights[sel],
                                                   chosen, self._group[r])
-            # the second law of the combination itself: sum_i w_i D_i >= D_n (eq. 17)
-            floor = np.where(valid, ds.dissipation[cand] - self._current_energies[1][sel, None], 0.0)
+            # the second law of the combination itself: sum_i w_i D_i >= D_n (eq. 17), D_n less its
+            # round-off (COMBINED_D_ROUND_OFF)
+            slack = COMBINED_D_ROUND_OFF * max(float(np.abs(ds.dissipation).max(initial=0.0)), 1e-300)
+            floor = np.where(valid, ds.dissipation[cand] - self._current_energies[1][sel, None] + slack, 0.0)
             w, cut = simplex_combination(self._z[r], cand, z, valid, start, self.local_convex.max_rounds,
                                          floor=floor)
             unfinished += int(cut.sum())
