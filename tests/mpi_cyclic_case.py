@@ -1,7 +1,9 @@
 """The cyclic cases of tests/test_cyclic.py with 30 % of the paths and the solver's defaults,
-for the MPI agreement test: ``mpiexec -n K python mpi_cyclic_case.py OUT.h5 [block|band]``.
+for the MPI agreement test: ``mpiexec -n K python mpi_cyclic_case.py OUT.h5 [block|band|block-interpolated]``.
 ``block`` (default): the J2 block; ``band``: the band cylinder loaded and reversed
-(``test_cyclic._band_reversal``, the first 10 steps of bench/dd_cyclic.py's band reversal)."""
+(``test_cyclic._band_reversal``, the first 10 steps of bench/dd_cyclic.py's band reversal);
+``block-interpolated``: the J2 block with interpolated states of 8 data points and the
+accelerated update (bench/dd_cyclic.py's ``interpolated`` configuration)."""
 
 import sys
 
@@ -15,12 +17,12 @@ from ddfenics.materials.ideal_data import global_strain_paths, strain_path_data
 from ddfenics.output.results_writer import ResultsWriter
 
 
-def _block() -> tuple[dd.DDProblem, np.ndarray]:
+def _block(**kw) -> tuple[dd.DDProblem, np.ndarray]:
     V, ft, ct, paths, _, region = case._block()
     sets = [strain_path_data(case.MODELS[r], paths[region == r], np.zeros(6),
                              max(1, round(0.3 * int((region == r).sum()))) * (len(case.TIMES) + 1), seed=r)
             for r in (0, 1)]
-    return case._problem(V, ft, ct, sets), case.TIMES
+    return case._problem(V, ft, ct, sets, **kw), case.TIMES
 
 
 def _band() -> tuple[dd.DDProblem, np.ndarray]:
@@ -40,7 +42,12 @@ def _band() -> tuple[dd.DDProblem, np.ndarray]:
     return problem(sets), times
 
 
-pb, times = {"block": _block, "band": _band}[sys.argv[2] if len(sys.argv) > 2 else "block"]()
-solver = dd.DDSolver(pb)
+kind = sys.argv[2] if len(sys.argv) > 2 else "block"
+if kind == "block-interpolated":
+    pb, times = _block(local_convex=dd.history_interpolation(8))
+    solver = dd.DDSolver(pb, update="accelerated")
+else:
+    pb, times = {"block": _block, "band": _band}[kind]()
+    solver = dd.DDSolver(pb)
 with ResultsWriter(sys.argv[1], pb) as w:
     solver.run(times, writers=[w])

@@ -208,7 +208,7 @@ def test_the_error_falls_as_the_data_grow(block):
 
 @pytest.mark.mpi
 @pytest.mark.slow   # 8 s each (make test-all); tests/test_mpi.py and test_variants.py run MPI agreement in make test
-@pytest.mark.parametrize("geometry", ["block", "band"])
+@pytest.mark.parametrize("geometry", ["block", "band", "block-interpolated"])
 def test_two_ranks_give_the_serial_answer(tmp_path, geometry):
     """Issue 37: the defaults under mpiexec -n 2, 30 % of the paths (the data drawn from all
     ranks' paths in the global order; the shared-state prediction from global means, ties to
@@ -216,7 +216,10 @@ def test_two_ranks_give_the_serial_answer(tmp_path, geometry):
     global distances and reactions to 1e-10 (1e-9). The J2 block, and the band cylinder loaded and
     reversed, whose data (from the FE paths of each partition) differ by round-off: a
     transition whose D falls by round-off was admissible on one partition and not on the
-    other (iterations 12 against 13 at step 7) until the second law allowed round-off."""
+    other (iterations 12 against 13 at step 7) until the second law allowed round-off. And the
+    block with interpolated states (k = 8, accelerated), whose combinations' second law
+    dropped its constraint where round-off put every candidate below D_n, on one partition
+    and not on the other, until the floor allowed D_n its round-off."""
     import os
     import subprocess
     import sys
