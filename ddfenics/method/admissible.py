@@ -710,8 +710,9 @@ class AdmissibleProjection(DataProjection):
         keys = [self._keys(i)[0:len(r.dataset)] for i, r in enumerate(self.regions)]
         self._visits = [_revisits(r.dataset, k, same_state_radius(k, VISIT_TOLERANCE))
                         for r, k in zip(self.regions, keys)]
-        self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), np.abs(r.dataset.dissipation).max(), 1e-300)
-                    for r in self.regions]
+        #: per region: the largest |D| of its data (the scale of the round-off of D)
+        self._d_max = [max(float(np.abs(r.dataset.dissipation).max(initial=0.0)), 1e-300) for r in self.regions]
+        self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), d_max) for r, d_max in zip(self.regions, self._d_max)]
         # the whitened data points, kept: the search, the candidate lists and the hulls read
         # them many times per iteration (made on demand they cost a tenth of the DD time);
         # 8 x 2 ncomp bytes per data point, 9.6 MB for 1e5 points in 3D (history data sets are
@@ -1236,28 +1237,31 @@ class AdmissibleProjection(DataProjection):
         floor = floor - by_d[2]
         return floor, np.argsort(floor, kind="stable")
 
+    def _first_admitted(self, r: int, floor: np.ndarray) -> np.ndarray:
+        """Per admissible floor (:meth:`_admissible_floor`), the first of the states of region
+        ``r``'s table (:meth:`_state_table`) it admits: the table from there holds every
+        distinct state of D at least that floor (all of them if D is not filtered)."""
+        by_d = self._by_dissipation[r]
+        if by_d is None:
+            return np.zeros(np.shape(floor), dtype=np.int64)
+        return np.where(np.isfinite(floor), np.searchsorted(by_d[1], floor), 0)
+
     def _list_size(self, r: int, rows: np.ndarray) -> np.ndarray:
         """The number of states the admissible set of each of the points ``rows`` (positions
         among the members of region ``r``) would list: those of D at least its floor."""
-        by_d = self._by_dissipation[r]
-        if by_d is None:
-            return np.full(rows.size, self._tables[r].index.size)
-        floor = self._admissible_floor(r, rows)[0]
-        return by_d[1].size - np.searchsorted(by_d[1], floor)
+        return self._tables[r].index.size - self._first_admitted(r, self._admissible_floor(r, rows)[0])
 
     def _blocks_by_floor(self, r: int, rows: np.ndarray) -> Iterator[tuple[np.ndarray, int]]:
         """The points ``rows`` (positions among the members of region ``r``) in blocks of
         similar admissible floor (:meth:`_admissible_floor`), each with the first of the states
-        of its region's table (:meth:`_state_table`) that its lowest floor admits: the table
-        from there holds every distinct state of D at least that floor (all of them if D is
-        not filtered). At most :data:`~ddfenics.method.admissible_sets.LIST_BLOCK`
-        (points x states) a block: (positions in ``rows``, first state)."""
-        by_d, m = self._by_dissipation[r], self._tables[r].index.size
+        of its region's table that its lowest floor admits (:meth:`_first_admitted`). At most
+        :data:`~ddfenics.method.admissible_sets.LIST_BLOCK` (points x states) a block:
+        (positions in ``rows``, first state)."""
+        m = self._tables[r].index.size
         floor, order = self._admissible_floor(r, rows)
         start = 0
         while start < rows.size:
-            f = floor[order[start]]
-            first = 0 if by_d is None or not np.isfinite(f) else int(np.searchsorted(by_d[1], f))
+            first = int(self._first_admitted(r, floor[order[start]]))
             part = order[start:start + max(1, LIST_BLOCK // max(m - first, 1))]
             start += part.size
             yield part, first
@@ -1392,8 +1396,8 @@ class AdmissibleProjection(DataProjection):
                                                   chosen, self._group[r])
             # the second law of the combination itself: sum_i w_i D_i >= D_n (eq. 17), D_n less its
             # round-off (COMBINED_D_ROUND_OFF)
-            slack = COMBINED_D_ROUND_OFF * max(float(np.abs(ds.dissipation).max(initial=0.0)), 1e-300)
-            floor = np.where(valid, ds.dissipation[cand] - self._current_energies[1][sel, None] + slack, 0.0)
+            floor = np.where(valid, ds.dissipation[cand] - self._current_energies[1][sel, None]
+                             + COMBINED_D_ROUND_OFF * self._d_max[r], 0.0)
             w, cut = simplex_combination(self._z[r], cand, z, valid, start, self.local_convex.max_rounds,
                                          floor=floor)
             unfinished += int(cut.sum())
@@ -1443,8 +1447,8 @@ class VertexProjection:
         owner = self._owner
         D = owner.energies(states)[1]
         floor = owner._current_energies[1].copy()
-        for r, sel in zip(owner.regions, owner._members):
-            floor[sel] -= 1e-12 * max(float(np.abs(r.dataset.dissipation).max(initial=0.0)), 1e-300)
+        for d_max, sel in zip(owner._d_max, owner._members):
+            floor[sel] -= 1e-12 * d_max
         return D >= floor
 
 
