@@ -23,10 +23,16 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import time
 import traceback
 from collections.abc import Iterator
 from types import TracebackType
 from typing import NoReturn
+
+#: seconds between the failing rank's message and MPI_Abort: the launcher forwards a rank's
+#: stderr asynchronously and drops what it has not read when the abort kills the job (the
+#: message went missing now and then in tests/test_abort.py, run_cli mode)
+ABORT_GRACE = 0.2
 
 
 def world_size() -> int:
@@ -59,6 +65,7 @@ def abort_job(exc: BaseException, tb: TracebackType | None = None) -> NoReturn:
     sys.stdout.flush()
     sys.stderr.write(f"ddfenics: rank {world.Get_rank()} of {world.Get_size()} failed; aborting all ranks\n{text}")
     sys.stderr.flush()
+    time.sleep(ABORT_GRACE)
     status = max(exit_status(exc), 1)
     world.Abort(status)
     os._exit(status)   # MPICH's Abort may return once it has told the launcher: end this rank anyway
