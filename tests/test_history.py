@@ -134,6 +134,31 @@ def test_balance_residual_is_the_quantity_tau_e_bounds(scale, ratio):
                                                                              1e-12 * A0))
 
 
+
+@pytest.mark.parametrize("mode", ["balance", "second_law"])
+def test_an_elastic_transition_stays_admissible_whatever_the_round_off_of_its_data(mode):
+    """An elastic transition balances exactly (the mid-point rule is exact for a quadratic A),
+    so its residual is the data's round-off. A peak state revisited after an elastic loop
+    carries its first visit's A, off by 2.5e-13 of A (issue 37); from it, the elastic state of
+    another path (dD = 0, dissipation scale: s = |W - dA| + s_0) was held to tau_E s_0 and
+    rejected when the residual fell on the wrong side of it. Off by 1e-12 of A it is admitted
+    (before the allowance e_0 = BALANCE_ROUND_OFF (|A_n| + |A| + |W|) it was not: r = 1e-13 of
+    A against tau_E s_0 = 5e-14 of A); off by 1e-6 it is a real imbalance and stays rejected
+    (by the balance; the second law's relaxation admits any W - dA >= 0)."""
+    rng = np.random.default_rng(3)
+    C = METRIC.C
+    eps_n, eps = 1e-3 * rng.standard_normal(6), 1e-3 * rng.standard_normal(6)
+    sig_n, sig = C @ eps_n, C @ eps
+    A_n, A = 0.5 * eps_n @ sig_n, 0.5 * eps @ sig
+    s0 = 1e-12 * max(A_n, A)
+    rule = Admissibility(mode, scale="dissipation")
+    assert abs(rule.balance_residual(eps_n, sig_n, A_n, 0.0, eps, sig, A, 0.0, s0)) < 1e-2   # elastic: W = dA
+    for off in (1e-12, -1e-12):   # the revisit's A, either side
+        assert bool(rule.admissible(eps_n, sig_n, A_n * (1 + off), 0.0, eps, sig, A, 0.0, s0)), off
+    # a real imbalance: the candidate holds 1e-6 of A more than the transition supplies
+    assert bool(rule.admissible(eps_n, sig_n, A_n, 0.0, eps, sig, A * (1 + 1e-6), 0.0, s0)) is False
+    assert admissible.BALANCE_ROUND_OFF <= 1e-9
+
 def _triaxial_problem(ds: MaterialDataSet, ea: np.ndarray, history: bool, **options) -> DDProblem:
     """The box under lateral pressure P0, its top displaced to axial strain ``ea[t - 1]`` at
     step t; history-dependent (from data point 0) or not; ``options`` for DDProblem."""

@@ -10,12 +10,12 @@ from y_n are admissible (eq. 17). With
 
 and an energy scale s (below), the rules implemented (:class:`Admissibility`) are
 
-* ``mode="balance"`` (default): dD >= -tau_D s - s_0  and  |r| <= tau_E s. The second law
+* ``mode="balance"`` (default): dD >= -tau_D s - s_0  and  |r| <= tau_E s + e_0. The second law
   (dissipation never decreases) and the discrete energy balance of eq. (16): the data
   point's own dissipation increment must be the one the transition would dissipate. This is
   what tells loading, unloading and reloading apart: unloading along a loading path would
   lower D; a jump to another path with a different history breaks the balance.
-* ``mode="second_law"`` (the relaxation of Fig. 2): dD >= -tau_D s - s_0  and  W - dA >= -tau_E s.
+* ``mode="second_law"`` (the relaxation of Fig. 2): dD >= -tau_D s - s_0  and  W - dA >= -tau_E s - e_0.
 
 The energy scale. ``scale="transition"``: s = |W| + |dA| + |dD| + s_0, the energy the
 transition moves; ``scale="state"``: s also includes |A_n| + |D_n|, the energy the current
@@ -46,7 +46,11 @@ s_0 = 1e-12 x the energy scale of the data set keeps the test meaningful for tra
 that do not move. In the second law it stands for the round-off of D: data made from the FE
 paths of another partition differ by 1e-15 relative, which puts a data point of the current
 state's D (a mirror-symmetric path) on either side of D_n, and tau_D s (1e-21 there) decided
-whether it was admissible (issue 37). Staying at the current state (d_eps = dA = dD = 0) is always admissible.
+whether it was admissible (issue 37). e_0 = 1e-10 (|A_n| + |A'| + |W|)
+(:data:`BALANCE_ROUND_OFF`) is the round-off of the balance: an elastic transition balances
+exactly, so its residual is the data's round-off, which the dissipation scale alone held to
+tau_E s_0 and the partition's round-off decided. Staying at the current state
+(d_eps = dA = dD = 0) is always admissible.
 
 Paths. With ``follow_paths=True`` (default) the states further along a path through the
 current state (the same path id at a later step, or any path through a state equal to it:
@@ -143,6 +147,17 @@ LARGE_LIST = 1 << 16
 #: and D fell (a 2-rank cyclic run: by 1e-4 of the largest D). Below the 1e-12 within which
 #: the polish and the benchmarks count no decrease (:meth:`VertexProjection.keeps_second_law`)
 COMBINED_D_ROUND_OFF = 1e-13
+#: the round-off of the energy balance of a transition, relative to the free energies of its
+#: two states and its stress power (|A_n| + |A| + |W|), that the rule allows the balance on top
+#: of tau_E s. An elastic transition balances exactly in exact arithmetic (the mid-point rule is
+#: exact for a quadratic A), so its residual is the round-off of the data, and with the
+#: dissipation scale s = |W - dA| + |dD| + s_0 it was held to tau_E s_0, 3e-14 on the cyclic
+#: benchmark's block: a committed peak state revisited after an elastic loop carries its first
+#: visit's values, 2.5e-13 of A from the revisit (FE round-off), and the transition from it to an
+#: elastic state of another path had a residual of -3.147e-14 against a bound of 3.160e-14, which
+#: the data of a 2-rank run put on the other side (issue 37: the run parted at step 13). Far above
+#: the data's round-off (1e-15 to 1e-12 relative), far below any balance tau_E judges
+BALANCE_ROUND_OFF = 1e-10
 #: candidates a listed admissible set answers with (the nearest and its ties, :class:`AdmissibleSets`)
 LISTED_CANDIDATES = 4
 #: the nearest of a scanned point's data within its bound the rule decides first (then 4x as
@@ -355,10 +370,11 @@ def _transition(W, dA, dD, A_n, D_n, s0, tau_E, tau_D, balance, scale):  # pragm
         if scale == 1:
             s = s + abs(A_n) + abs(D_n)
     ok = dD >= -tau_D * s - s0   # a D lower by round-off (s0) is not a decrease
+    e0 = BALANCE_ROUND_OFF * (abs(A_n) + abs(A_n + dA) + abs(W))   # the balance's round-off
     if balance:
-        ok = ok and abs(dD - (W - dA)) <= tau_E * s
+        ok = ok and abs(dD - (W - dA)) <= tau_E * s + e0
     else:
-        ok = ok and W - dA >= -tau_E * s
+        ok = ok and W - dA >= -tau_E * s - e0
     return ok, (dD - (W - dA)) / s
 
 
