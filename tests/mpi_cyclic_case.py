@@ -42,12 +42,12 @@ def _band() -> tuple[dd.DDProblem, np.ndarray]:
     return problem(sets), times
 
 
-kind = sys.argv[2] if len(sys.argv) > 2 else "block"
-if kind == "block-interpolated":
-    pb, times = _block(local_convex=dd.history_interpolation(8))
-    solver = dd.DDSolver(pb, update="accelerated")
-else:
-    pb, times = {"block": _block, "band": _band}[kind]()
-    solver = dd.DDSolver(pb)
+#: per case: (problem, load times, DDSolver options)
+CASES = {"block": lambda: (*_block(), {}),
+         "band": lambda: (*_band(), {}),
+         "block-interpolated": lambda: (*_block(local_convex=dd.history_interpolation(8)), {"update": "accelerated"})}
+
+pb, times, options = CASES[sys.argv[2] if len(sys.argv) > 2 else "block"]()
+solver = dd.DDSolver(pb, **options)
 with ResultsWriter(sys.argv[1], pb) as w:
     solver.run(times, writers=[w])

@@ -134,7 +134,6 @@ def test_balance_residual_is_the_quantity_tau_e_bounds(scale, ratio):
                                                                              1e-12 * A0))
 
 
-
 @pytest.mark.parametrize("mode", ["balance", "second_law"])
 def test_an_elastic_transition_stays_admissible_whatever_the_round_off_of_its_data(mode):
     """An elastic transition balances exactly (the mid-point rule is exact for a quadratic A),
@@ -143,8 +142,8 @@ def test_an_elastic_transition_stays_admissible_whatever_the_round_off_of_its_da
     another path (dD = 0, dissipation scale: s = |W - dA| + s_0) was held to tau_E s_0 and
     rejected when the residual fell on the wrong side of it. Off by 1e-12 of A it is admitted
     (before the allowance e_0 = BALANCE_ROUND_OFF (|A_n| + |A| + |W|) it was not: r = 1e-13 of
-    A against tau_E s_0 = 5e-14 of A); off by 1e-6 it is a real imbalance and stays rejected
-    (by the balance; the second law's relaxation admits any W - dA >= 0)."""
+    A against tau_E s_0 = 5e-14 of A); a candidate holding 1e-6 of A more than the transition
+    supplies creates energy, a real imbalance that both modes still reject."""
     rng = np.random.default_rng(3)
     C = METRIC.C
     eps_n, eps = 1e-3 * rng.standard_normal(6), 1e-3 * rng.standard_normal(6)
@@ -158,6 +157,7 @@ def test_an_elastic_transition_stays_admissible_whatever_the_round_off_of_its_da
     # a real imbalance: the candidate holds 1e-6 of A more than the transition supplies
     assert bool(rule.admissible(eps_n, sig_n, A_n, 0.0, eps, sig, A * (1 + 1e-6), 0.0, s0)) is False
     assert admissible.BALANCE_ROUND_OFF <= 1e-9
+
 
 def _triaxial_problem(ds: MaterialDataSet, ea: np.ndarray, history: bool, **options) -> DDProblem:
     """The box under lateral pressure P0, its top displaced to axial strain ``ea[t - 1]`` at
