@@ -430,6 +430,32 @@ def test_screened_points_keep_the_answer_of_the_search():
     assert screened.stats["proven"] == 0
 
 
+def test_screened_points_alternating_between_two_queries_are_proven():
+    """Queries that alternate between two places within a load step (the accelerated
+    iteration's cycles near its fixed point): the screened nearest admissible search returns
+    the unscreened one's states at every call, and from the fourth call on proves most points
+    by the search of two calls before (ddfenics.method.screening; the first search, with no
+    last step of the query to reach past its bound by, learns no useful gap)."""
+    rng = np.random.default_rng(8)
+    N, M = 3000, 400
+    ds = _scattered_history_data(rng, N, 20.0)
+    rule = Admissibility(energy_tolerance=0.5, follow_paths=False)
+    cur = rng.integers(0, N, size=M)
+    screened, plain = (AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, rule, screening=on)
+                       for on in (True, False))
+    ends = [(ds.strain[cur] + rng.normal(scale=3e-3, size=(M, 6)), ds.stress[cur] + rng.normal(scale=20.0, size=(M, 6)))
+            for _ in range(2)]
+    proven, states = [], None
+    for it in range(7):
+        eps, sig = ends[it % 2]
+        eps, sig = eps + 1e-9 * rng.normal(size=(M, 6)), sig + 1e-6 * rng.normal(size=(M, 6))
+        states, d, _ = screened.project(eps, sig, states)
+        want, d_want, _ = plain.project(eps, sig, states)
+        assert np.array_equal(states.neighbours[:, 0], want.neighbours[:, 0]) and np.array_equal(d, d_want), it
+        proven.append(screened.stats["proven"])
+    assert proven[:2] == [0, 0] and min(proven[3:]) > M // 2, proven
+
+
 @pytest.mark.parametrize("lists", ["listed", "full", "large"])
 def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, monkeypatch):
     """Most data points inadmissible: the tree's first candidates hold no admissible one, the

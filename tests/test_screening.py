@@ -15,6 +15,7 @@ from support import tagged_box, triaxial_bcs, triaxial_exact, vector_space
 from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.method.metric import Metric
 from ddfenics.solve.problem import DDProblem
+from ddfenics.method import screening
 from ddfenics.method.projection import DataProjection, Region
 from ddfenics.solve.solver import DDSolver
 
@@ -63,6 +64,38 @@ def test_screening_gives_the_plain_search_on_random_data(warm_start):
         state_plain, state_fast = a, b
         searched.append(fast.searched)
     assert searched[0] == M and min(searched[1:]) < M // 3, searched     # the screening did skip points
+
+
+@pytest.mark.parametrize("slots", [1, 2])
+def test_screening_remembers_the_search_of_two_iterations_before(slots, monkeypatch):
+    """Queries that alternate between two places (the accelerated iteration near a fixed point
+    of sparse data, ddfenics.method.screening): every answer is the plain search's, and with
+    the last two searches remembered (SLOTS = 2, the default) each query from the fourth on is
+    proven by the search of two calls before (the first call, without a current assignment,
+    learns nothing), while one slot proves almost none."""
+    monkeypatch.setattr(screening, "SLOTS", slots)
+    rng = np.random.default_rng(3)
+    regions = _random_regions(rng)
+    M = 2000
+    point_region = rng.integers(0, 2, M)
+    plain = DataProjection(regions, point_region, screening=False)
+    fast = DataProjection(regions, point_region, screening=True)
+    ends = [(rng.uniform(-1, 1, size=(M, 6)), rng.uniform(-100, 100, size=(M, 6))) for _ in range(2)]
+    state_plain = state_fast = None
+    searched = []
+    for it in range(8):
+        e, s = ends[it % 2]
+        eps, sig = e + 1e-9 * rng.normal(size=(M, 6)), s + 1e-7 * rng.normal(size=(M, 6))
+        a, da, ta = plain.project(eps, sig, state_plain)
+        b, db, tb = fast.project(eps, sig, state_fast)
+        assert np.array_equal(a.index, b.index) and np.array_equal(ta, tb), it
+        assert np.allclose(da, db, rtol=1e-13, atol=0.0), it
+        state_plain, state_fast = a, b
+        searched.append(fast.searched)
+    if slots == 2:
+        assert searched[:3] == [M] * 3 and max(searched[3:]) < M // 10, searched
+    else:
+        assert min(searched) > M // 2, searched
 
 
 def _ddsolve(screening, data, times, seed):

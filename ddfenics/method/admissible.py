@@ -75,10 +75,13 @@ Two projections onto the admissible set (:class:`AdmissibleProjection`):
   this replaces (x4 candidates per round, up to ``k_max``) spent 40 % of the DD time in its
   wider rounds, proving the nearest admissible state among inadmissible ones, and left 1 043
   point-searches capped, unproven. The admissible set of a point does not change within a
-  load step, so a point whose last search of the step found its nearest admissible state at
-  d1 and the next one at least d2 away keeps it, untied, while its query moves by less than
-  about (d2 - d1) / 2 (the screening of :class:`~ddfenics.method.projection.DataProjection`,
-  ``stats["proven"]``: a third of the point-searches of the band at 30 % on the paper mesh).
+  load step, so a point whose search from q0 in this step found its nearest admissible state
+  at d1 and the next one at least d2 away keeps it, untied, while its query stays within
+  about (d2 - d1) / 2 of q0 (the screening of :class:`~ddfenics.method.projection.DataProjection`,
+  ``stats["proven"]``, from either of the point's last two searches,
+  :mod:`ddfenics.method.screening`: a third of the point-searches of the band at 30 % on the
+  paper mesh with the last search alone; the block's unload-reload at 30 % has 10 % fewer
+  tree queries with two, the same iterates).
   The sets are listed by one compiled loop over blocks of points and states
   (:func:`_admissible_block`: 2 ns a transition, against 21 ns for the gathered candidates of
   the tree; the listing took 5.4 of the 12.6 s of that case's searches before).
@@ -894,7 +897,7 @@ class AdmissibleProjection(DataProjection):
         #: the committed material states (the initial state until the first advance)
         self.current = states
         self._current_energies = self.energies(states)
-        self._d2[:] = 0.0   # the admissible sets change: nothing the screening learnt holds
+        self._screen.forget()   # the admissible sets change: nothing the screening learnt holds
 
     def successor(self, index: np.ndarray) -> np.ndarray:
         """The next state on each point's own data path (the same state at a path's end)."""
@@ -1114,8 +1117,9 @@ class AdmissibleProjection(DataProjection):
                 # the points whose last search of the step proves the answer (triangle
                 # inequality, DataProjection._proven; the admissible set is the step's): not searched
                 proven = np.flatnonzero(search)
-                proven = proven[self._proven(r, sel[proven], z[proven])]
-                idx[sel[proven]] = self._first[sel[proven]]
+                keep, first = self._proven(r, sel[proven], z[proven])
+                proven = proven[keep]
+                idx[sel[proven]] = first
                 search[proven] = False
                 counts[5] += proven.size
             sel_s, pos = sel[search], np.flatnonzero(search)
@@ -1233,7 +1237,7 @@ class AdmissibleProjection(DataProjection):
                 win = idx[sel_s]
                 other = own[search] != win[:, None]   # a duplicate of the winner: a gap of 0, safe
                 gap = np.minimum(gap, np.where(other, d_own[search], np.inf).min(axis=1))
-                self._searched[sel_s], self._first[sel_s], self._d1[sel_s], self._d2[sel_s] = z_s, win, dist[sel_s], gap
+                self._screen.record(sel_s, z_s, win, dist[sel_s], gap)
                 self._seen[sel] = z
         self.stats = dict(zip(WIDENING_COUNTERS + ("listed", "scanned", "proven"), counts.tolist()))
         return idx, dist, tie_move

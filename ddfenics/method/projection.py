@@ -22,11 +22,13 @@ differ by round-off (:data:`ROUND_OFF_TIE` of the query's norm and distance) the
 nearest: the partition of an MPI run changes the round-off, and it chose among the points of a
 grid equally near the exact solution (issue 37).
 
-Screening (``screening=True``, the default). A point whose last search, from q0, found the
+Screening (``screening=True``, the default). A point whose search from q0 found the
 nearest distinct state a at d1 and every other state at least d2 away keeps a, untied, as
 long as its query z satisfies (2 + tol) |z - q0| < d2 - (1 + tol) d1 (triangle inequality,
 :meth:`DataProjection._proven`): such points are not searched, and get exactly the result the
-search would give. The second distance comes with the k = 2 query the ties need anyway; a
+search would give. The proof may come from either of the point's last two searches
+(:mod:`ddfenics.method.screening`): the queries of points that cycle between two states
+come back to where they were two iterations before. The second distance comes with the k = 2 query the ties need anyway; a
 search bounded by the distance to the current assignment may not reach the second state, so
 the bound is extended by a few times the point's last step (:data:`GAP_REACH`), enough to
 learn the gap of a point about to settle. In a DD step the points settle one by one and the
@@ -67,6 +69,7 @@ import numpy as np
 
 from ..data.dataset import MaterialDataSet
 from .metric import Metric, metric_rows
+from .screening import ScreeningMemory
 from .search import BLOCK_ROWS, DEFAULT_BACKEND, build_index, nearest
 from .states import MaterialStates, StateKey, same_state_radius
 
@@ -211,12 +214,10 @@ class DataProjection:
         #: points searched by the last :meth:`project` (the others were proven unchanged)
         self.searched = 0
         M, dim = self.point_region.shape[0], 2 * self.ncomp
-        #: per point, for the screening: the last query searched, the nearest data point
-        #: found, its distance, a lower bound of the distance to the second-nearest distinct
-        #: state, and the query of the last call
-        self._searched, self._seen = np.zeros((M, dim)), np.full((M, dim), np.nan)
-        self._first = np.zeros(M, dtype=np.int64)
-        self._d1, self._d2 = np.full(M, np.inf), np.zeros(M)
+        #: per point, for the screening: what its last searches proved
+        #: (:class:`~ddfenics.method.screening.ScreeningMemory`), and the query of the last call
+        self._screen = ScreeningMemory(M, dim)
+        self._seen = np.full((M, dim), np.nan)
         self._index = [build_index(RowView(self._whitener(reg), rep.size, 2 * self.ncomp, rep), backend, workers,
                                    single=single) for reg, rep in zip(self.regions, self._rep)]
 
@@ -332,8 +333,7 @@ class DataProjection:
                 continue
             rows = np.arange(sel.size)
             if self.screening:
-                keep = self._proven(r, sel, z)
-                first = self._first[sel[keep]]
+                keep, first = self._proven(r, sel, z)
                 idx[sel[keep]], dist[sel[keep]] = first, self._distance(r, z[keep], first)
                 rows = rows[~keep]
                 self.searched -= int(keep.sum())
@@ -358,8 +358,8 @@ class DataProjection:
             dist[pts], idx[pts] = d[at, col], i[at, col]
             tie_move[pts] = pick_second
             if self.screening:
-                self._searched[pts], self._first[pts], self._d1[pts] = zs, first, d[:, 0]
-                self._d2[pts] = d[:, 1] if bound is None else np.where(i[:, 1] < n, d[:, 1], bound)
+                self._screen.record(pts, zs, first, d[:, 0],
+                                    d[:, 1] if bound is None else np.where(i[:, 1] < n, d[:, 1], bound))
             self._seen[sel] = z
         return self.from_index(idx), dist, tie_move
 
@@ -377,28 +377,26 @@ class DataProjection:
             d, i = self._nearest(r, z, d_cur * (1.0 + 1e-9) + 1e-300, eps=self.approximate)
             better = d < d_cur * (1.0 - 1e-12)
             idx[sel], dist[sel] = np.where(better, i, current[sel]), np.where(better, d, d_cur)
-            self._d1[sel], self._seen[sel] = np.inf, z
+            self._screen.forget(sel)
+            self._seen[sel] = z
         return self.from_index(idx), dist
 
     def _distance(self, r: int, z: np.ndarray, index: np.ndarray) -> np.ndarray:
         """Distances (eq. 8) of whitened states ``z`` of region ``r`` to data points ``index``."""
         return np.sqrt(((z - self._z[r][index]) ** 2).sum(axis=1))
 
-    def _proven(self, r: int, sel: np.ndarray, z: np.ndarray) -> np.ndarray:
+    def _proven(self, r: int, sel: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Which points ``sel`` of region ``r`` (whitened queries ``z``) provably keep the
-        nearest data point of their last search, with no tie: exact, by the triangle inequality.
+        nearest data point of one of their last searches, with no tie (exact, by the triangle
+        inequality: :mod:`ddfenics.method.screening`), and that data point for each of them.
 
-        At the last search, from q0, the nearest distinct state a was at d1 and every other
-        at least d2 away. From z, |z - q0| = delta: |z - a| <= d1 + delta and every other b
-        has |z - b| >= d2 - delta. So if (2 + tol) delta < d2 - (1 + tol) d1, every other
-        state is farther than (1 + tol) |z - a|: a is the nearest, and untied (tol: the tie
-        tolerance), whatever the current assignment; the search of z would return a. A
-        margin covers the round-off of the distances."""
-        delta = np.sqrt(((z - self._searched[sel]) ** 2).sum(axis=1))
-        d1, d2 = self._d1[sel], self._d2[sel]
-        tol = self.tie_tolerance
-        margin = 1e-10 * (np.sqrt((z**2).sum(axis=1)) + d2) + self._same[r]
-        return (2.0 + tol) * delta + margin < d2 - (1.0 + tol) * d1
+        At a search from q0, the nearest distinct state a was at d1 and every other at least
+        d2 away. From z, |z - q0| = delta: |z - a| <= d1 + delta and every other b has
+        |z - b| >= d2 - delta. So if (2 + tol) delta < d2 - (1 + tol) d1, every other state is
+        farther than (1 + tol) |z - a|: a is the nearest, and untied (tol: the tie tolerance),
+        whatever the current assignment; the search of z would return a. A margin covers the
+        round-off of the distances."""
+        return self._screen.proven(sel, z, self.tie_tolerance, self._same[r])
 
     def moved(self, new: MaterialStates, old: MaterialStates, scale: Callable[[], float],
               distance: Callable[[], float]) -> np.ndarray:
