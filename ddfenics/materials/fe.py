@@ -31,7 +31,7 @@ is halved up to ``max_halvings`` times, then :class:`NewtonConvergenceError` nam
 converged (sub)steps.
 
 Outputs per step: material strain, stress, free energy A and dissipation D at the points
-((M, 6) / (M,)), the displacement, the reaction of every Dirichlet condition (the residual
+((M, ncomp) / (M,)), the displacement, the reaction of every Dirichlet condition (the residual
 summed over its dofs, :meth:`ddfenics.fem.boundary.BoundaryData.reactions`), Newton iterations,
 residual history and timings; and the external work, cumulated by the trapezoidal rule
 
@@ -70,6 +70,7 @@ from ..fem.boundary import BoundaryData
 from ..fem.fem_utils import mandel_strain, quadrature_space
 from ..solve.problem import DDProblem, cell_regions, default_quadrature_degree
 from .driver import MaterialModel
+from .mandel_points import PLANE
 
 TIMERS = ("evaluate", "constitutive", "assemble", "factorise", "solve")
 
@@ -89,7 +90,7 @@ class NewtonStep:
     """Summary of one converged call of :meth:`ConstitutiveFE.solve`.
 
     ``times`` are the end times of the converged sub-steps (``[t]`` without halving),
-    ``strains`` the material strains (M, 6) at their ends (the points' strain paths through
+    ``strains`` the material strains (M, ncomp) at their ends (the points' strain paths through
     the step, e.g. for ideal data along them) and ``residuals`` the relative residual after
     each Newton iteration of each of them;
     ``iterations`` counts all iterations (linear solves) of the step, failed attempts
@@ -132,14 +133,15 @@ class ConstitutiveFE:
 
     Parameters
     ----------
-    V : vector Lagrange displacement space of a 3D mesh.
+    V : vector Lagrange displacement space of a 3D mesh, or of a 2D mesh (plane strain: the
+        points carry the 3 in-plane Mandel components, the models' states stay 3D).
     models : one model for all cells, or one per region (``update(eps, state) -> (sigma,
         tangent, new_state)`` and ``initial_state(n, stress)``, the driver's protocol).
     dirichlet, loads : :mod:`ddfenics.fem.bcs` specifications (platens in displacement mode only).
     facet_tags, cell_tags : mesh tags that integer ``where`` / region tags refer to.
     region_tags : cell tag of each region (``(None,)``: one region, all cells). Not with
         ``points``, whose regions index ``models``.
-    initial_stress : None, a 3D Mandel stress (6,) for all regions, or one per region (an
+    initial_stress : None, a 3D Mandel stress (6,) (also in plane strain) for all regions, or one per region (an
         (n_regions, 6) array or a list of (6,)/None): the stress at u = 0, which the loads and
         supports of the first step must equilibrate (e.g. ``-p0 I`` with a lateral pressure p0).
     points : material points to use (e.g. a DD problem's); default: built on ``V`` with
@@ -160,8 +162,10 @@ class ConstitutiveFE:
                  rtol: float = 1e-10, max_iterations: int = 25, max_halvings: int = 0,
                  line_search: int = 4) -> None:
         msh = V.mesh
-        if msh.geometry.dim != 3 or V.ufl_element().reference_value_shape != (3,):
-            raise ValueError("ConstitutiveFE needs a vector displacement space on a 3D mesh")
+        gdim = msh.geometry.dim
+        if gdim not in (2, 3) or V.ufl_element().reference_value_shape != (gdim,):
+            raise ValueError(f"ConstitutiveFE needs a vector displacement space of the mesh's dimension (2 or 3), "
+                             f"got shape {V.ufl_element().reference_value_shape} on a {gdim}D mesh")
         self.models = list(models) if isinstance(models, Sequence) else [models]
         n_regions = len(self.models)
         if not 0 < rtol < 1e-3:
@@ -202,20 +206,23 @@ class ConstitutiveFE:
                 self.states.append(model.initial_state(len(idx), stresses[r]) if len(idx) else None)
             except ValueError as exc:
                 raise ValueError(f"region {r}: {exc}") from None
-        M = points.M
-        self.initial_strain = self._gather("strain", (M, 6))
-        self._sig_n = self._gather("stress", (M, 6))
-        self._C_n = np.zeros((M, 6, 6))
+        M, nc = points.M, points.ncomp
+        #: the components of the models' 3D Mandel states the points carry: all (3D), or the
+        #: in-plane ones of plane strain (2D; the models hold the out-of-plane strain)
+        self._components = slice(None) if nc == 6 else PLANE
+        self.initial_strain = self.strain
+        self._sig_n = self.stress
+        self._C_n = np.zeros((M, nc, nc))
         for model, idx, st in zip(self.models, self._index, self.states):
             if st is not None:
-                self._C_n[idx] = model.update(st.strain, st)[1]
+                self._C_n[idx] = model.update(st.strain[:, self._components], st)[1]
         self._A0 = points.integral(self._gather("free_energy", (M,)))
 
         # compiled once: strain expression, residual and tangent forms
         self.u = fem.Function(V, name="displacement")
         self._du = fem.Function(V)
         self._sig_q = points.function()
-        self._C_q = fem.Function(quadrature_space(msh, points.degree, (6, 6)))
+        self._C_q = fem.Function(quadrature_space(msh, points.degree, (nc, nc)))
         self._eps_expr = points.strain_expression(self.u)
         v, w = ufl.TestFunction(V), ufl.TrialFunction(V)
         self._L = fem.form(ufl.inner(self._sig_q, mandel_strain(v)) * points.dx)
@@ -254,12 +261,14 @@ class ConstitutiveFE:
     # ------------------------------------------------------------------ committed state
     @property
     def strain(self) -> np.ndarray:
-        """Material strain ε⁰ + B u at the points, (M, 6)."""
-        return self._gather("strain", (self.points.M, 6))
+        """Material strain ε⁰ + B u at the points, (M, ncomp): 6 Mandel components in 3D, the 3
+        in-plane ones in plane strain (2D)."""
+        return self._gather("strain", (self.points.M, 6))[:, self._components]
 
     @property
     def stress(self) -> np.ndarray:
-        return self._gather("stress", (self.points.M, 6))
+        """Material stress at the points, (M, ncomp) (as :attr:`strain`)."""
+        return self._gather("stress", (self.points.M, 6))[:, self._components]
 
     @property
     def free_energy(self) -> np.ndarray:
@@ -444,7 +453,7 @@ class ConstitutiveFE:
     # ------------------------------------------------------------------ helpers
     def _assign_quadrature(self, sig: np.ndarray, C: np.ndarray) -> None:
         self.points.assign(self._sig_q, sig)
-        self.points.assign(self._C_q, C.reshape(-1, 36))
+        self.points.assign(self._C_q, C.reshape(C.shape[0], -1))
 
     def _assemble_internal(self) -> None:
         """F_int = Σ_e w_e B_eᵀ σ_e from the stress quadrature function (all dofs)."""

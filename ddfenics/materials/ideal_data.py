@@ -14,6 +14,7 @@ import numpy.typing as npt
 
 from ..data.dataset import MaterialDataSet
 from .driver import MaterialModel
+from .mandel_points import PLANE
 
 #: relative amplitude of the perturbed copies that complete a data set beyond the given paths
 PERTURBATION = 0.1
@@ -46,8 +47,11 @@ def strain_path_data(model: MaterialModel, strain_paths: npt.ArrayLike, initial_
         :class:`~ddfenics.materials.j2.J2Plasticity`) whose states carry strain, stress,
         free_energy and dissipation; all paths are updated together, one point per path.
     strain_paths : (paths, steps, ncomp) strain histories relative to the initial state
-        (Mandel notation); step 0 of every response is the initial state itself.
-    initial_stress : the stress of the initial (consolidated) state.
+        (Mandel notation: 6 components in 3D, the 3 in-plane ones in plane strain, where the
+        model holds the out-of-plane strain and the data carry the in-plane components); step 0
+        of every response is the initial state itself.
+    initial_stress : the 3D Mandel stress (6,) of the initial (consolidated) state, also in
+        plane strain.
     n_target : about this many data points: ``n_target // (steps + 1)`` paths, a random
         subset of the given ones, or all of them and copies scaled componentwise by factors
         in [1 - PERTURBATION, 1 + PERTURBATION].
@@ -60,6 +64,9 @@ def strain_path_data(model: MaterialModel, strain_paths: npt.ArrayLike, initial_
         raise ValueError(f"n_target must be >= 1, got {n_target}")
     rng = np.random.default_rng(seed)
     n_paths, steps, ncomp = paths_in.shape
+    if ncomp not in (3, 6):
+        raise ValueError(f"strain_paths must have 6 (3D) or 3 (plane strain) Mandel components, got {ncomp}")
+    comp = slice(None) if ncomp == 6 else PLANE
     want = max(1, n_target // (steps + 1))
     if want <= n_paths:
         paths = paths_in[rng.choice(n_paths, want, replace=False)]
@@ -68,11 +75,11 @@ def strain_path_data(model: MaterialModel, strain_paths: npt.ArrayLike, initial_
         scale = rng.uniform(1 - PERTURBATION, 1 + PERTURBATION, (want - n_paths, 1, ncomp))
         paths = np.concatenate([paths_in, extra * scale])
     state = model.initial_state(len(paths), initial_stress)
-    eps0 = state.strain.copy()
-    rows = [(np.zeros_like(eps0), state.stress, state.free_energy, state.dissipation)]
+    eps0 = state.strain[:, comp].copy()
+    rows = [(np.zeros_like(eps0), state.stress[:, comp], state.free_energy, state.dissipation)]
     for k in range(steps):
         _, _, state = model.update(eps0 + paths[:, k], state)
-        rows.append((state.strain - eps0, state.stress, state.free_energy, state.dissipation))
+        rows.append((state.strain[:, comp] - eps0, state.stress[:, comp], state.free_energy, state.dissipation))
     eps, sig, A, D = (np.concatenate([r[i] for r in rows]) for i in range(4))
     pid = np.tile(np.arange(len(paths)), steps + 1)
     step = np.repeat(np.arange(steps + 1), len(paths))
