@@ -1,9 +1,10 @@
 """The cyclic cases of tests/test_cyclic.py with 30 % of the paths and the solver's defaults,
-for the MPI agreement test: ``mpiexec -n K python mpi_cyclic_case.py OUT.h5 [block|band|block-interpolated]``.
+for the MPI agreement test: ``mpiexec -n K python mpi_cyclic_case.py OUT.h5 [block|band|block-interpolated|plate]``.
 ``block`` (default): the J2 block; ``band``: the band cylinder loaded and reversed
 (``test_cyclic._band_reversal``, the first 10 steps of bench/dd_cyclic.py's band reversal);
 ``block-interpolated``: the J2 block with interpolated states of 8 data points and the
-accelerated update (bench/dd_cyclic.py's ``interpolated`` configuration)."""
+accelerated update (bench/dd_cyclic.py's ``interpolated`` configuration); ``plate``: the
+plane-strain plate of tests/test_plane_strain_history.py."""
 
 import sys
 
@@ -42,10 +43,21 @@ def _band() -> tuple[dd.DDProblem, np.ndarray]:
     return problem(sets), times
 
 
+def _plate() -> tuple[dd.DDProblem, np.ndarray]:
+    from test_plane_strain_history import plate, plate_problem
+
+    V, facets, cells, dirichlet, models, times, paths, region, _, _ = plate()
+    sets = [strain_path_data(m, paths[region == r], np.zeros(6),
+                             max(1, round(0.3 * int((region == r).sum()))) * (len(times) + 1), seed=r)
+            for r, m in enumerate(models)]
+    return plate_problem(V, facets, cells, dirichlet, sets), times
+
+
 #: per case: (problem, load times, DDSolver options)
 CASES = {"block": lambda: (*_block(), {}),
          "band": lambda: (*_band(), {}),
-         "block-interpolated": lambda: (*_block(local_convex=dd.history_interpolation(8)), {"update": "accelerated"})}
+         "block-interpolated": lambda: (*_block(local_convex=dd.history_interpolation(8)), {"update": "accelerated"}),
+         "plate": lambda: (*_plate(), {})}
 
 pb, times, options = CASES[sys.argv[2] if len(sys.argv) > 2 else "block"]()
 solver = dd.DDSolver(pb, **options)

@@ -208,7 +208,7 @@ def test_the_error_falls_as_the_data_grow(block):
 
 @pytest.mark.mpi
 @pytest.mark.slow   # 8 s each (make test-all); tests/test_mpi.py and test_variants.py run MPI agreement in make test
-@pytest.mark.parametrize("geometry", ["block", "band", "block-interpolated"])
+@pytest.mark.parametrize("geometry", ["block", "band", "block-interpolated", "plate"])
 def test_two_ranks_give_the_serial_answer(tmp_path, geometry):
     """Issue 37: the defaults under mpiexec -n 2, 30 % of the paths (the data drawn from all
     ranks' paths in the global order; the shared-state prediction from global means, ties to
@@ -219,7 +219,8 @@ def test_two_ranks_give_the_serial_answer(tmp_path, geometry):
     other (iterations 12 against 13 at step 7) until the second law allowed round-off. And the
     block with interpolated states (k = 8, accelerated), whose combinations' second law
     dropped its constraint where round-off put every candidate below D_n, on one partition
-    and not on the other, until the floor allowed D_n its round-off."""
+    and not on the other, until the floor allowed D_n its round-off. And the plane-strain
+    plate (tests/test_plane_strain_history.py)."""
     import os
     import subprocess
     import sys

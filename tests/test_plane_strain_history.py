@@ -17,7 +17,7 @@ import pytest
 from dolfinx import fem, mesh
 from mpi4py import MPI
 
-from support import BOTTOM, LATERAL, TOP, tagged_rectangle, vector_space
+from support import BOTTOM, TOP, tagged_rectangle, vector_space
 
 import ddfenics as dd
 from ddfenics.data.loading_path import LoadingPath
@@ -70,10 +70,11 @@ def test_strain_path_data_refuses_other_components():
         strain_path_data(MODEL, np.zeros((2, 3, 4)), np.zeros(6), 10)
 
 
-def test_plane_strain_history_dd_with_every_path_is_exact():
-    """A plate with a stiffer, weaker inclusion pulled, unloaded and pulled on (plane strain,
-    quadrilaterals): the ideal data of every Gauss point's own path hold the FE states, and
-    history DD with the defaults gives the FE stresses at every step, D never falling."""
+def plate():
+    """A plate with a stiffer, weaker inclusion (plane strain, quadrilaterals), pulled,
+    unloaded and pulled on, and its Newton FE solution: (V, facet tags, cell tags, Dirichlet
+    conditions, models, load times, all ranks' strain paths in global order, their regions,
+    the FE stresses and dissipations per step)."""
     msh = mesh.create_rectangle(MPI.COMM_WORLD, [[0.0, 0.0], [2.0, 1.0]], [8, 4], mesh.CellType.quadrilateral)
     msh.topology.create_connectivity(1, 2)
     idx, val = [], []
@@ -99,20 +100,33 @@ def test_plane_strain_history_dd_with_every_path_is_exact():
         strain.append(fe.strain.copy())
         stress.append(fe.stress.copy())
         D_fe.append(fe.dissipation.copy())
+    paths, region = global_strain_paths(fe.points, strain)   # all ranks' points, global order
+    return V, facets, cells, dirichlet, models, times, paths, region, stress, D_fe
+
+
+def plate_problem(V, facets, cells, dirichlet, sets) -> dd.DDProblem:
+    """The plate's history DD problem with data ``sets`` (outside, inclusion)."""
+    metric = dd.Metric(MODEL.elastic_stiffness(3))
+    regions = [dd.Region(ds, metric, tag=tag) for ds, tag in zip(sets, (1, 2))]
+    return dd.DDProblem(V, regions, dirichlet, facet_tags=facets, cell_tags=cells, history=dd.Admissibility(),
+                        initial_state=[0, 0])
+
+
+def test_plane_strain_history_dd_with_every_path_is_exact():
+    """The plate (:func:`plate`): the ideal data of every Gauss point's own path hold the FE
+    states, and history DD with the defaults gives the FE stresses at every step, D never
+    falling."""
+    V, facets, cells, dirichlet, models, times, paths, region, stress, D_fe = plate()
     assert max(D.max() for D in D_fe) > 0          # the inclusion yields
-    paths, region = global_strain_paths(fe.points, strain)
     sets = [strain_path_data(m, paths[region == r], np.zeros(6), int((region == r).sum()) * (times.size + 1), seed=r)
             for r, m in enumerate(models)]
+    problem = plate_problem(V, facets, cells, dirichlet, sets)
     # (b) every FE state of the last step is a data state of the last step, to round-off
     for r, ds in enumerate(sets):
-        mine = np.flatnonzero(fe.points.region == r)
+        mine = np.flatnonzero(problem.points.region == r)
         last = ds.step == times.size
         d = np.abs(stress[-1][mine][:, None] - ds.stress[last][None]).max(axis=2)
         assert d.min(axis=1).max() <= 1e-10 * np.abs(ds.stress).max()
-    metric = dd.Metric(MODEL.elastic_stiffness(3))
-    regions = [dd.Region(ds, metric, tag=tag) for ds, tag in zip(sets, (1, 2))]
-    problem = dd.DDProblem(V, regions, dirichlet, facet_tags=facets, cell_tags=cells, history=dd.Admissibility(),
-                           initial_state=[0, 0])
     solver = dd.DDSolver(problem)
     D_prev = np.zeros(problem.points.M)
     for t, ref in zip(times, stress):
