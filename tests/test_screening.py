@@ -35,14 +35,20 @@ def _random_regions(rng):
     return out
 
 
+def _plain_and_screened(seed: int, M: int = 2000):
+    """Random two-region data, a region per point, and the projections without and with
+    screening over them: (rng, regions, point_region, plain, screened)."""
+    rng = np.random.default_rng(seed)
+    regions = _random_regions(rng)
+    point_region = rng.integers(0, 2, M)
+    return (rng, regions, point_region, DataProjection(regions, point_region, screening=False),
+            DataProjection(regions, point_region, screening=True))
+
+
 @pytest.mark.parametrize("warm_start", [True, False])
 def test_screening_gives_the_plain_search_on_random_data(warm_start):
-    rng = np.random.default_rng(7)
-    regions = _random_regions(rng)
-    M = 2000
-    point_region = rng.integers(0, 2, M)
-    plain = DataProjection(regions, point_region, screening=False)
-    fast = DataProjection(regions, point_region, screening=True)
+    rng, regions, point_region, plain, fast = _plain_and_screened(7)
+    M = point_region.size
     # queries converging geometrically to a limit, some of them exactly on data points
     # and on midpoints between two data points (ties)
     limit_e, limit_s = rng.uniform(-1, 1, size=(M, 6)), rng.uniform(-100, 100, size=(M, 6))
@@ -74,12 +80,8 @@ def test_screening_remembers_the_search_of_two_iterations_before(slots, monkeypa
     proven by the search of two calls before (the first call, without a current assignment,
     learns nothing), while one slot proves almost none."""
     monkeypatch.setattr(screening, "SLOTS", slots)
-    rng = np.random.default_rng(3)
-    regions = _random_regions(rng)
-    M = 2000
-    point_region = rng.integers(0, 2, M)
-    plain = DataProjection(regions, point_region, screening=False)
-    fast = DataProjection(regions, point_region, screening=True)
+    rng, regions, point_region, plain, fast = _plain_and_screened(3)
+    M = point_region.size
     ends = [(rng.uniform(-1, 1, size=(M, 6)), rng.uniform(-100, 100, size=(M, 6))) for _ in range(2)]
     state_plain = state_fast = None
     searched = []
