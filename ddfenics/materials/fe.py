@@ -5,8 +5,9 @@ constitutive model (e.g. :class:`~ddfenics.materials.drucker_prager.DruckerPrage
 of the data: the answer a history-dependent DD solution must approach (issue 4, "Validation
 2"), and the conventional solve it is timed against (issue 7).
 
-Discretisation. Displacement u in a vector Lagrange space (P1 on hexahedra or tetrahedra),
-material points e with volume weights w_e at the Gauss points of the DD problem
+Discretisation. Displacement u in a vector Lagrange space (P1 or P2 on hexahedra or tetrahedra;
+in plane strain on quadrilaterals or triangles, the points carrying the in-plane Mandel
+components and the models' states the 3D ones), material points e with volume weights w_e at the Gauss points of the DD problem
 (:class:`~ddfenics.fem.material_points.MaterialPoints`, same quadrature), Mandel strain
 ``ε_e = ε⁰_e + B_e u`` where ``ε⁰`` is the strain of the initial material state (zero, or
 ``C⁻¹σ⁰`` under an initial stress σ⁰: the body starts at σ⁰ with u = 0). Each region r has
