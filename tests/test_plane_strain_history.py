@@ -76,14 +76,7 @@ def plate():
     conditions, models, load times, all ranks' strain paths in global order, their regions,
     the FE stresses and dissipations per step)."""
     msh = mesh.create_rectangle(MPI.COMM_WORLD, [[0.0, 0.0], [2.0, 1.0]], [8, 4], mesh.CellType.quadrilateral)
-    msh.topology.create_connectivity(1, 2)
-    idx, val = [], []
-    for tag, where in [(1, lambda x: np.isclose(x[0], 0.0)), (2, lambda x: np.isclose(x[0], 2.0))]:
-        f = mesh.locate_entities_boundary(msh, 1, where)
-        idx.append(f)
-        val.append(np.full(f.size, tag, dtype=np.int32))
-    order = np.argsort(np.concatenate(idx))
-    facets = mesh.meshtags(msh, 1, np.concatenate(idx)[order], np.concatenate(val)[order])
+    facets = dd.tag_facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 2.0)})
     cells = dd.tag_cells(msh, {2: lambda x: (x[0] - 1.0) ** 2 + (x[1] - 0.5) ** 2 < 0.1}, default=1)
     V = vector_space(msh)
     programme = np.array([0.5, 1.0, 0.6, 0.3, 1.0, 1.3]) * 6e-3

@@ -38,7 +38,7 @@ import numpy.typing as npt
 
 from ..data.loading_path import LoadingPath
 from ..data.response import ResponsePath
-from .mandel_points import DISSIPATION_ROUND_OFF, dissipation_scale
+from .mandel_points import DISSIPATION_ROUND_OFF, carried_components, dissipation_scale
 
 
 class DriverConvergenceError(RuntimeError):
@@ -82,7 +82,7 @@ def isotropic_stress(p: float, ncomp: int = 6) -> np.ndarray:
 
 def _components(state: MaterialState, ncomp: int) -> tuple[np.ndarray, np.ndarray]:
     """Strain and stress of a one-point state in the path's components."""
-    idx = slice(None) if ncomp == 6 else [0, 1, 5]
+    idx = carried_components(ncomp)
     return state.strain[0, idx], state.stress[0, idx]
 
 

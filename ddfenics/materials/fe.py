@@ -7,7 +7,8 @@ of the data: the answer a history-dependent DD solution must approach (issue 4, 
 
 Discretisation. Displacement u in a vector Lagrange space (P1 or P2 on hexahedra or tetrahedra;
 in plane strain on quadrilaterals or triangles, the points carrying the in-plane Mandel
-components and the models' states the 3D ones), material points e with volume weights w_e at the Gauss points of the DD problem
+components and the models' states the 3D ones), material points e with volume weights w_e
+at the Gauss points of the DD problem
 (:class:`~ddfenics.fem.material_points.MaterialPoints`, same quadrature), Mandel strain
 ``ε_e = ε⁰_e + B_e u`` where ``ε⁰`` is the strain of the initial material state (zero, or
 ``C⁻¹σ⁰`` under an initial stress σ⁰: the body starts at σ⁰ with u = 0). Each region r has
@@ -71,7 +72,7 @@ from ..fem.boundary import BoundaryData
 from ..fem.fem_utils import mandel_strain, quadrature_space
 from ..solve.problem import DDProblem, cell_regions, default_quadrature_degree
 from .driver import MaterialModel
-from .mandel_points import PLANE
+from .mandel_points import carried_components
 
 TIMERS = ("evaluate", "constitutive", "assemble", "factorise", "solve")
 
@@ -142,9 +143,10 @@ class ConstitutiveFE:
     facet_tags, cell_tags : mesh tags that integer ``where`` / region tags refer to.
     region_tags : cell tag of each region (``(None,)``: one region, all cells). Not with
         ``points``, whose regions index ``models``.
-    initial_stress : None, a 3D Mandel stress (6,) (also in plane strain) for all regions, or one per region (an
-        (n_regions, 6) array or a list of (6,)/None): the stress at u = 0, which the loads and
-        supports of the first step must equilibrate (e.g. ``-p0 I`` with a lateral pressure p0).
+    initial_stress : None, a 3D Mandel stress (6,) (also in plane strain) for all regions, or
+        one per region (an (n_regions, 6) array or a list of (6,)/None): the stress at u = 0,
+        which the loads and supports of the first step must equilibrate (e.g. ``-p0 I`` with a
+        lateral pressure p0).
     points : material points to use (e.g. a DD problem's); default: built on ``V`` with
         ``quadrature_degree`` (default :func:`ddfenics.solve.problem.default_quadrature_degree`).
     rtol : relative residual tolerance; max_iterations : Newton iterations per attempt;
@@ -210,7 +212,7 @@ class ConstitutiveFE:
         M, nc = points.M, points.ncomp
         #: the components of the models' 3D Mandel states the points carry: all (3D), or the
         #: in-plane ones of plane strain (2D; the models hold the out-of-plane strain)
-        self._components = slice(None) if nc == 6 else PLANE
+        self._components = carried_components(nc)
         self.initial_strain = self.strain
         self._sig_n = self.stress
         self._C_n = np.zeros((M, nc, nc))

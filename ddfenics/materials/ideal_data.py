@@ -14,7 +14,7 @@ import numpy.typing as npt
 
 from ..data.dataset import MaterialDataSet
 from .driver import MaterialModel
-from .mandel_points import PLANE
+from .mandel_points import carried_components
 
 #: relative amplitude of the perturbed copies that complete a data set beyond the given paths
 PERTURBATION = 0.1
@@ -64,9 +64,10 @@ def strain_path_data(model: MaterialModel, strain_paths: npt.ArrayLike, initial_
         raise ValueError(f"n_target must be >= 1, got {n_target}")
     rng = np.random.default_rng(seed)
     n_paths, steps, ncomp = paths_in.shape
-    if ncomp not in (3, 6):
-        raise ValueError(f"strain_paths must have 6 (3D) or 3 (plane strain) Mandel components, got {ncomp}")
-    comp = slice(None) if ncomp == 6 else PLANE
+    try:
+        comp = carried_components(ncomp)
+    except ValueError as exc:
+        raise ValueError(f"strain_paths: {exc}") from None
     want = max(1, n_target // (steps + 1))
     if want <= n_paths:
         paths = paths_in[rng.choice(n_paths, want, replace=False)]

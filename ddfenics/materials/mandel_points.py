@@ -24,6 +24,17 @@ P_DEV = np.eye(6) - np.outer(IDENTITY, IDENTITY) / 3.0
 PLANE = np.array([0, 1, 5])
 
 
+def carried_components(ncomp: int) -> slice | np.ndarray:
+    """The components of the models' 3D Mandel states that strains and stresses of ``ncomp``
+    components carry: all of them (6, 3D) or the in-plane ones :data:`PLANE` (3, plane strain).
+    A ValueError for any other count."""
+    if ncomp == 6:
+        return slice(None)
+    if ncomp == 3:
+        return PLANE
+    raise ValueError(f"need 6 (3D) or 3 (plane strain) Mandel components, got {ncomp}")
+
+
 def deviator(a: np.ndarray) -> np.ndarray:
     """The deviatoric part of Mandel vectors (last axis)."""
     return a - (a[..., :3].sum(axis=-1, keepdims=True) / 3.0) * IDENTITY
