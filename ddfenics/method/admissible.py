@@ -1130,15 +1130,14 @@ class AdmissibleProjection(DataProjection):
             # the point's last answer of the step is admissible too (the same admissible set): it
             # bounds the search where it is nearer than the own states (the bound is wider by
             # twice the tie tolerance, so that the states tied with it are seen as before)
-            bound = d_best[search].copy()
+            d_own_best = d_best[search]
             last = self._answer[sel_s]
             on = np.flatnonzero(last >= 0)
             d_last = np.full(sel_s.size, np.inf)
             d_last[on] = self._distance(r, z_s[on], last[on])
-            bound = np.minimum(bound, d_last * (1.0 + 2.0 * self.tie_tolerance))
-            nearer = on[d_last[on] < d_best[search][on]]
+            nearer = on[d_last[on] < d_own_best[on]]
             idx[sel_s[nearer]] = last[nearer]
-            bound = bound * (1.0 + 1e-9) + 1e-300
+            bound = np.minimum(d_own_best, d_last * (1.0 + 2.0 * self.tie_tolerance)) * (1.0 + 1e-9) + 1e-300
             # the search reaches a little past the bound (GAP_REACH times the query's last step):
             # far enough to see the second-nearest admissible state of a point about to settle
             # (own[.] at the bound is admissible: the answer is the same)
