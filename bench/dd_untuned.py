@@ -78,19 +78,6 @@ def _ramp(times: np.ndarray, programme: np.ndarray, scale: float = 1.0) -> Calla
     return value
 
 
-def _facets(msh, marks: dict[int, Callable]) -> dmesh.MeshTags:
-    fdim = msh.topology.dim - 1
-    idx, val = [], []
-    for tag, where in marks.items():
-        f = dmesh.locate_entities_boundary(msh, fdim, where)
-        idx.append(f)
-        val.append(np.full(f.size, tag, dtype=np.int32))
-    idx, val = np.concatenate(idx), np.concatenate(val)
-    order = np.argsort(idx, kind="stable")
-    idx, first = np.unique(idx[order], return_index=True)
-    return dmesh.meshtags(msh, fdim, idx, val[order][first])
-
-
 def _j2(weak_E: float = 2.0e5) -> list:
     return [J2Plasticity(yield_stress=250.0, isotropic_hardening=3e3, kinematic_hardening=3e3),
             J2Plasticity(E=weak_E, yield_stress=150.0, isotropic_hardening=3e3, kinematic_hardening=3e3)]
@@ -99,7 +86,8 @@ def _j2(weak_E: float = 2.0e5) -> list:
 def cantilever(force: bool) -> Case:
     comm = MPI.COMM_WORLD
     msh = dmesh.create_box(comm, [np.zeros(3), np.array([4.0, 1.0, 1.0])], [12, 3, 3], dmesh.CellType.tetrahedron)
-    facets = _facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 4.0)})
+    facets = dd.tag_facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 4.0)},
+                           overlap="first")
     cells = dd.tag_cells(msh, {2: lambda x: x[0] < 1.0}, default=1)
     programme = np.array([0.25, 0.5, 0.75, 1.0, 0.5, 0.0, -0.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.2])
     times = np.arange(1.0, programme.size + 1)
@@ -116,8 +104,8 @@ def cantilever(force: bool) -> Case:
 
 def bar(cell: dmesh.CellType) -> Case:
     msh = dmesh.create_box(MPI.COMM_WORLD, [np.zeros(3), np.array([2.0, 1.0, 1.0])], [8, 4, 4], cell)
-    facets = _facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 2.0),
-                           3: lambda x: np.isclose(x[1], 0.0), 4: lambda x: np.isclose(x[2], 0.0)})
+    facets = dd.tag_facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 2.0),
+                           3: lambda x: np.isclose(x[1], 0.0), 4: lambda x: np.isclose(x[2], 0.0)}, overlap="first")
     cells = dd.tag_cells(msh, {2: lambda x: (x[0] - 1.0) ** 2 + (x[1] - 0.5) ** 2 + (x[2] - 0.5) ** 2 < 0.12}, default=1)
     programme = np.array([0.25, 0.5, 0.75, 1.0, 0.6, 0.3, 0.6, 1.0, 1.3])
     times = np.arange(1.0, programme.size + 1)
@@ -129,7 +117,8 @@ def bar(cell: dmesh.CellType) -> Case:
 def plate(cell: dmesh.CellType, diagonal: dmesh.DiagonalType = dmesh.DiagonalType.right, weak_E: float = 2.0e5) -> Case:
     kw = {"diagonal": diagonal} if cell == dmesh.CellType.triangle else {}
     msh = dmesh.create_rectangle(MPI.COMM_WORLD, [np.zeros(2), np.array([2.0, 1.0])], [20, 10], cell, **kw)
-    facets = _facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 2.0)})
+    facets = dd.tag_facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 2.0)},
+                           overlap="first")
     cells = dd.tag_cells(msh, {2: lambda x: (x[0] - 1.0) ** 2 + (x[1] - 0.5) ** 2 < 0.09}, default=1)
     programme = np.array([0.25, 0.5, 0.75, 1.0, 0.5, 0.0, -0.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.3])
     times = np.arange(1.0, programme.size + 1)
@@ -141,8 +130,8 @@ def plate(cell: dmesh.CellType, diagonal: dmesh.DiagonalType = dmesh.DiagonalTyp
 
 def plate_dp(cell: dmesh.CellType) -> Case:
     msh = dmesh.create_rectangle(MPI.COMM_WORLD, [np.zeros(2), np.array([1.0, 2.0])], [8, 16], cell)
-    facets = _facets(msh, {1: lambda x: np.isclose(x[1], 0.0), 2: lambda x: np.isclose(x[1], 2.0),
-                           3: lambda x: np.isclose(x[0], 0.0) | np.isclose(x[0], 1.0)})
+    facets = dd.tag_facets(msh, {1: lambda x: np.isclose(x[1], 0.0), 2: lambda x: np.isclose(x[1], 2.0),
+                           3: lambda x: np.isclose(x[0], 0.0) | np.isclose(x[0], 1.0)}, overlap="first")
     cells = dd.tag_cells(msh, {2: lambda x: np.abs(x[1] - 1.0 - 0.8 * (x[0] - 0.5)) < 0.15}, default=1)
     programme = np.array([0.1, 0.2, 0.35, 0.5, 0.4, 0.3, 0.5, 0.7, 1.0])
     times = np.arange(1.0, programme.size + 1)
