@@ -898,8 +898,6 @@ class AdmissibleProjection(DataProjection):
         self.current = states
         self._current_energies = self.energies(states)
         self._screen.forget()   # the admissible sets change: nothing the screening learnt holds
-        #: per point, its last nearest admissible data point of this load step (-1: none yet)
-        self._answer = np.full(self.point_region.shape[0], -1, dtype=np.int64)
 
     def successor(self, index: np.ndarray) -> np.ndarray:
         """The next state on each point's own data path (the same state at a path's end)."""
@@ -1126,18 +1124,8 @@ class AdmissibleProjection(DataProjection):
                 counts[5] += proven.size
             sel_s, pos = sel[search], np.flatnonzero(search)
             prev = (cur if previous is None else previous[sel])[search]
+            bound = d_best[search] * (1.0 + 1e-9) + 1e-300
             z_s = z[search]
-            # the point's last answer of the step is admissible too (the same admissible set): it
-            # bounds the search where it is nearer than the own states (the bound is wider by
-            # twice the tie tolerance, so that the states tied with it are seen as before)
-            d_own_best = d_best[search]
-            last = self._answer[sel_s]
-            on = np.flatnonzero(last >= 0)
-            d_last = np.full(sel_s.size, np.inf)
-            d_last[on] = self._distance(r, z_s[on], last[on])
-            nearer = on[d_last[on] < d_own_best[on]]
-            idx[sel_s[nearer]] = last[nearer]
-            bound = np.minimum(d_own_best, d_last * (1.0 + 2.0 * self.tie_tolerance)) * (1.0 + 1e-9) + 1e-300
             # the search reaches a little past the bound (GAP_REACH times the query's last step):
             # far enough to see the second-nearest admissible state of a point about to settle
             # (own[.] at the bound is admissible: the answer is the same)
@@ -1249,10 +1237,8 @@ class AdmissibleProjection(DataProjection):
                 win = idx[sel_s]
                 other = own[search] != win[:, None]   # a duplicate of the winner: a gap of 0, safe
                 gap = np.minimum(gap, np.where(other, d_own[search], np.inf).min(axis=1))
-                gap = np.where(last != win, np.minimum(gap, d_last), gap)
                 self._screen.record(sel_s, z_s, win, dist[sel_s], gap)
                 self._seen[sel] = z
-            self._answer[sel] = idx[sel]
         self.stats = dict(zip(WIDENING_COUNTERS + ("listed", "scanned", "proven"), counts.tolist()))
         return idx, dist, tie_move
 
