@@ -19,6 +19,9 @@ Cases (``--cases``):
   reversed into compression and pulled again (13 steps), a weaker disc of the same elasticity;
   quadrilaterals, triangles with one diagonal, crossed diagonals;
 * ``plate-tri-soft``: the triangle plate with a softer disc (E 1.5e5 against 2e5);
+* ``plate-tri-deep``, ``plate-crossed-deep``: the triangle plates pulled 8 times as far, so
+  that the first step goes deep into plasticity from the virgin state (which every path
+  shares: a crowded step, ddfenics.solve.solver);
 * ``plate-dp-quad``, ``plate-dp-tri``: Drucker-Prager plate 1 x 2 in plane strain consolidated
   at 100 kPa, compressed under a lateral pressure, unloaded and compressed on (9 steps), a
   weaker inclined band.
@@ -114,7 +117,8 @@ def bar(cell: dmesh.CellType) -> Case:
     return Case(fem.functionspace(msh, ("Lagrange", 1, (3,))), facets, cells, _j2(), times, dirichlet, [])
 
 
-def plate(cell: dmesh.CellType, diagonal: dmesh.DiagonalType = dmesh.DiagonalType.right, weak_E: float = 2.0e5) -> Case:
+def plate(cell: dmesh.CellType, diagonal: dmesh.DiagonalType = dmesh.DiagonalType.right, weak_E: float = 2.0e5,
+          pull: float = 6e-3) -> Case:
     kw = {"diagonal": diagonal} if cell == dmesh.CellType.triangle else {}
     msh = dmesh.create_rectangle(MPI.COMM_WORLD, [np.zeros(2), np.array([2.0, 1.0])], [20, 10], cell, **kw)
     facets = dd.tag_facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 2.0)},
@@ -124,7 +128,7 @@ def plate(cell: dmesh.CellType, diagonal: dmesh.DiagonalType = dmesh.DiagonalTyp
     times = np.arange(1.0, programme.size + 1)
     dirichlet = [dd.Dirichlet(1, 0.0, component=0),
                  dd.Dirichlet(lambda x: np.isclose(x[0], 0.0) & np.isclose(x[1], 0.0), 0.0, component=1),
-                 dd.Dirichlet(2, _ramp(times, programme, 6e-3), component=0)]
+                 dd.Dirichlet(2, _ramp(times, programme, pull), component=0)]
     return Case(fem.functionspace(msh, ("Lagrange", 1, (2,))), facets, cells, _j2(weak_E), times, dirichlet, [])
 
 
@@ -152,6 +156,8 @@ CASES: dict[str, Callable[[], Case]] = {
     "plate-tri": lambda: plate(dmesh.CellType.triangle),
     "plate-crossed": lambda: plate(dmesh.CellType.triangle, dmesh.DiagonalType.crossed),
     "plate-tri-soft": lambda: plate(dmesh.CellType.triangle, weak_E=1.5e5),
+    "plate-tri-deep": lambda: plate(dmesh.CellType.triangle, pull=4.8e-2),
+    "plate-crossed-deep": lambda: plate(dmesh.CellType.triangle, dmesh.DiagonalType.crossed, pull=4.8e-2),
     "plate-dp-quad": lambda: plate_dp(dmesh.CellType.quadrilateral),
     "plate-dp-tri": lambda: plate_dp(dmesh.CellType.triangle),
 }

@@ -177,7 +177,10 @@ def test_steps_end_when_only_near_ties_move(block, monkeypatch):
     step hit the cap, 20 to 330 points hopping between the copies while the global distance
     stayed constant to 11 digits. (With the transition scale of eq. 16: with the dissipation
     scale, the nearest-point default, these copies do not hop.)"""
-    plain, transition = {"update": "plain"}, {"history": dd.Admissibility(scale="transition")}
+    # one pass a step (crowded_metric_scale=1): the rule under test ends a pass, and a capped
+    # crowded step would spend its cap over two passes
+    plain = {"update": "plain", "crowded_metric_scale": 1.0}
+    transition = {"history": dd.Admissibility(scale="transition")}
     errors, infos, _, caught = _run(block, 0.3, transition, plain, near_copies=3, n_steps=4)
     assert all(i.converged for i in infos) and not [w for w in caught if w.category is ConvergenceWarning]
     assert max(i.iterations for i in infos) <= 30, [i.iterations for i in infos]

@@ -607,3 +607,40 @@ def test_the_second_law_of_a_combination_survives_the_round_off_of_its_floor(all
         assert fall > 1e-3, fall
     else:
         assert fall <= 1e-12 * D.max(), fall
+
+
+def test_the_softened_projection_searches_the_same_admissible_sets_under_the_scaled_metric():
+    """AdmissibleProjection.softened(a): the nearest admissible data point under the metric
+    a C (a brute force over the admissible set with d^2 = 1/2 (a de.C de + ds.C^-1 ds / a)),
+    from the committed states of the projection it was made from, after each advance of that
+    projection; other answers than under C (the scale matters); a scale out of range refused."""
+    rng = np.random.default_rng(3)
+    N, M, a = 2000, 200, 0.35
+    ds = _scattered_history_data(rng, N, 20.0)
+    strain, stress, A, D = ds.strain, ds.stress, ds.free_energy, ds.dissipation
+    rule = Admissibility(energy_tolerance=0.5, follow_paths=False)
+    proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), rng.integers(0, N, size=M), rule)
+    s0 = 1e-12 * max(np.abs(A).max(), D.max())
+    soft_metric = Metric(a * METRIC.C)
+    differ = 0
+    for step in range(2):
+        cur = proj.current.index
+        adm = rule.admissible(strain[cur][:, None], stress[cur][:, None], A[cur][:, None], D[cur][:, None],
+                              strain[None], stress[None], A[None], D[None], s0)
+        adm[np.arange(M), cur] = True
+        eps = strain[cur] + rng.normal(scale=1e-2, size=(M, 6))
+        sig = stress[cur] + rng.normal(scale=200.0, size=(M, 6))
+        soft = proj.softened(a)
+        assert soft is proj.softened(a)   # made once per scale
+        assert np.array_equal(soft.current.index, cur)
+        dist = ((soft_metric.whiten(eps, sig)[:, None] - soft_metric.whiten(strain, stress)[None]) ** 2).sum(axis=2)
+        dist[~adm] = np.inf
+        states, d, _ = soft.project(eps, sig)
+        assert np.array_equal(states.index, dist.argmin(axis=1)), step
+        assert np.allclose(d, np.sqrt(dist.min(axis=1)), rtol=1e-12)
+        differ += int(np.count_nonzero(states.index != proj.project(eps, sig)[0].index))
+        proj.advance(states)
+    assert differ > 0
+    for bad in (0.0, -1.0, np.inf):
+        with pytest.raises(ValueError, match="metric scale must be a positive number"):
+            proj.softened(bad)

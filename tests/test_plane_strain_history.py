@@ -129,3 +129,74 @@ def test_plane_strain_history_dd_with_every_path_is_exact():
         D = problem.projection.energies(solver.state)[1]
         assert np.all(D >= D_prev - 1e-12 * max(np.abs(D).max(), 1e-300)), t
         D_prev = D
+
+
+def cst_plate(pull: float = 1.5e-3):
+    """A J2 plate with a weaker disc of the same elasticity on constant-strain triangles (one
+    diagonal), its right edge pulled by ``pull`` a step in four steps, and its Newton FE
+    solution: (V, facet tags, cell tags, Dirichlet conditions, models, load times, all ranks'
+    strain paths, their regions, the FE stresses per step). With the default pull step 1 is
+    elastic and homogeneous: every point ends at one state, which all the data paths share,
+    and step 2, the first plastic one, starts from it; with 1.2e-2 step 1 goes deep into
+    plasticity from the virgin state, which the paths share too."""
+    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[0.0, 0.0], [2.0, 1.0]], [20, 10], mesh.CellType.triangle,
+                                diagonal=mesh.DiagonalType.right)
+    facets = dd.tag_facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 2.0)})
+    cells = dd.tag_cells(msh, {2: lambda x: (x[0] - 1.0) ** 2 + (x[1] - 0.5) ** 2 < 0.09}, default=1)
+    V = vector_space(msh)
+    times = np.arange(1.0, 5.0)
+    dirichlet = [dd.Dirichlet(1, 0.0, component=0),
+                 dd.Dirichlet(lambda x: np.isclose(x[0], 0.0) & np.isclose(x[1], 0.0), 0.0, component=1),
+                 dd.Dirichlet(2, lambda t: pull * float(t), component=0)]
+    models = [MODEL, J2Plasticity(yield_stress=150.0, isotropic_hardening=3e3, kinematic_hardening=3e3)]
+    fe = ConstitutiveFE(V, models, dirichlet, facet_tags=facets, cell_tags=cells, region_tags=[1, 2])
+    strain, stress = [], []
+    for t in times:
+        fe.solve(t)
+        strain.append(fe.strain.copy())
+        stress.append(fe.stress.copy())
+    paths, region = global_strain_paths(fe.points, strain)
+    return V, facets, cells, dirichlet, models, times, paths, region, stress
+
+
+@pytest.mark.parametrize("pull, scale, exact", [(1.5e-3, None, True), (1.5e-3, 1.0, False), (1.2e-2, None, True),
+                                                 (1.2e-2, 0.5, False)])
+def test_a_crowded_first_plastic_step_on_triangles_is_exact(pull, scale, exact):
+    """The CST plate (:func:`cst_plate`) with every point's own path in the data: its first
+    plastic step starts the whole body from a shared state (the homogeneous elastic state of
+    step 1, or with the larger pull the virgin state). In one pass under C
+    (``crowded_metric_scale=1``) the accelerated iteration stops at a spurious fixed point
+    (measured: global distance 0.015 where the data hold one of 0, stress error 1.3e-2), and
+    the deep first step does so under 0.5 C too (2e-2); the default two passes, the first
+    under 0.25 C (ddfenics.solve.solver, crowded steps), give the FE stresses at every step (c)."""
+    V, facets, cells, dirichlet, models, times, paths, region, stress = cst_plate(pull)
+    sets = [strain_path_data(m, paths[region == r], np.zeros(6), int((region == r).sum()) * (times.size + 1), seed=r)
+            for r, m in enumerate(models)]
+    problem = plate_problem(V, facets, cells, dirichlet, sets)
+    solver = dd.DDSolver(problem) if scale is None else dd.DDSolver(problem, crowded_metric_scale=scale)
+    errors, softened = [], []
+    for t, ref in zip(times, stress):
+        info = solver.solve_step(t)
+        assert info.converged
+        errors.append(dd.relative_l2_point_error(problem, solver.sig, ref))
+        softened.append(info.softened)
+    crowded = 0 if pull > 2e-3 else 1   # the first plastic step
+    if exact:
+        assert max(errors) <= 1e-8, errors
+        assert softened[crowded] > 0 and not any(softened[crowded + 1:]), softened
+    else:
+        assert max(errors) > 1e-3, errors
+        assert (softened[crowded] > 0) == (scale < 1.0)
+
+
+def test_crowded_metric_scale_is_validated():
+    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[0.0, 0.0], [1.0, 1.0]], [2, 2], mesh.CellType.quadrilateral)
+    ds = strain_path_data(MODEL, np.zeros((1, 2, 3)), np.zeros(6), 3)
+    problem = dd.DDProblem(vector_space(msh), [dd.Region(ds, dd.Metric(MODEL.elastic_stiffness(3)))],
+                           [dd.Dirichlet(lambda x: np.isclose(x[0], 0.0), 0.0)], history=dd.Admissibility(),
+                           initial_state=[0])
+    for bad in (0.0, -0.5, 1.5):
+        with pytest.raises(ValueError, match="crowded_metric_scale must lie in"):
+            dd.DDSolver(problem, crowded_metric_scale=bad)
+    with pytest.raises(ValueError, match="crowded_metric_scale=0.5 is an option of history problems"):
+        dd.DDSolver(problem, crowded_metric_scale=0.5, predictor="none")

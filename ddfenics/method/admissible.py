@@ -128,6 +128,7 @@ from .accelerated import shifted_state
 from .admissible_sets import LIST_BLOCK, AdmissibleSets
 from .candidates import CandidateLists
 from .convex import LocalConvex, moved_beyond, simplex_combination
+from .metric import Metric
 from .projection import GAP_REACH, GAP_REACH_CAP, ROUND_OFF_TIE, DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates, StateKey, same_state_radius
@@ -749,6 +750,13 @@ class AdmissibleProjection(DataProjection):
         self.stats = {"rounds": 0, "widened": 0, "capped": 0}
         #: per (region, query): the candidate lists of the interpolated search (screening)
         self._lists: dict[tuple[int, int], CandidateLists] = {}
+        #: the share of all material points (all ranks) that the last :meth:`predict` started
+        #: from a state several paths share (0 with interpolated states: they start from their support)
+        self.shared_start = 0.0
+        self._options = {"backend": backend, "workers": workers, "tie_tolerance": tie_tolerance, "k0": k0,
+                         "k_max": k_max, "lookahead": lookahead, "screening": screening, "comm": comm}
+        #: per metric scale, this projection under the scaled metric (:meth:`softened`)
+        self._softened: dict[float, AdmissibleProjection] = {}
 
     # ------------------------------------------------------------------ states and paths
     def _members_of_groups(self, r: int) -> _GroupMembers:
@@ -859,10 +867,37 @@ class AdmissibleProjection(DataProjection):
         labelled with the visit that continues the committed history (:meth:`_continued`)."""
         self._commit(MaterialStates(self._continued(states.neighbours, states.weights), states.weights.copy(),
                                     states.eps.copy(), states.sig.copy()))
+        self._forget_lists()
+
+    def _forget_lists(self) -> None:
+        """Drop the candidate lists and the listed admissible sets (the admissible sets changed)."""
         for lists in self._lists.values():
             lists.clear()
         for sets in self._sets:
             sets.clear()
+
+    def softened(self, scale: float) -> "AdmissibleProjection":
+        """This projection under the metric ``scale`` C of every region (eq. 8; the same data,
+        rule and options), committed to this one's current states: the admissible sets are
+        the same (eq. 16-17 do not involve C), the nearest admissible state is that of the
+        scaled distance d^2 = 1/2 (scale de.C de + ds.C^-1 ds / scale). C is a numerical
+        parameter of the method (paper §2.1): where the data hold the solution it is a fixed
+        point under every C, but the staggered iteration takes another way to it, and stops at
+        other spurious fixed points (:class:`~ddfenics.solve.solver.DDSolver`, crowded steps).
+        Made at the first call for a scale (its own search trees: as much memory again as this
+        projection's) and kept. Collective."""
+        scale = float(scale)
+        if not (scale > 0.0 and np.isfinite(scale)):
+            raise ValueError(f"the metric scale must be a positive number, got {scale}")
+        twin = self._softened.get(scale)
+        if twin is None:
+            regions = [replace(r, metric=Metric(scale * r.metric.C)) for r in self.regions]
+            twin = AdmissibleProjection(regions, self.point_region, self.current.index, self.rule, self.local_convex,
+                                        **self._options)
+            self._softened[scale] = twin
+        twin._commit(self.current)
+        twin._forget_lists()
+        return twin
 
     def _continued(self, neighbours: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """``neighbours`` with every data point that has other visits on its path (the same
@@ -912,13 +947,17 @@ class AdmissibleProjection(DataProjection):
         on to the next state of its path, with the same weights (the interpolated path). With
         the nearest-point projection, points at a state that several paths share start, per
         region, from the successor nearest to their mean mechanical state ``mechanical()``
-        (module docstring)."""
+        (module docstring); :attr:`shared_start` is then their share of all points. Collective."""
         nb = states.neighbours.copy()
         for r, sel in enumerate(self._members):
             nb[sel] = self._next[r][nb[sel]]
         shared = self._shared_starts(states, mechanical) if self.local_convex is None else []
         for rows, j in shared:
             nb[rows] = j
+        counts = np.array([sum(rows.size for rows, _ in shared), self.point_region.shape[0]], dtype=float)
+        if self.comm is not None and self.comm.size > 1:
+            counts = self.comm.allreduce(counts)
+        self.shared_start = float(counts[0] / max(counts[1], 1.0))
         eps = np.empty_like(states.eps)
         sig = np.empty_like(states.sig)
         out = MaterialStates(nb, states.weights.copy(), eps, sig)

@@ -28,6 +28,22 @@ update (``DDProblem(local_convex=None)``, ``DDSolver(update=None)``, which is
 docs/history.md) it is exact with every point's path in the data, never lowers D, and costs a
 fraction of the interpolated states' iterations.
 
+* ``crowded_metric_scale=alpha`` (history problems with the nearest admissible data point;
+  default :data:`CROWDED_METRIC_SCALE`): a *crowded* step, whose prediction starts at least
+  :data:`CROWDED_START` of the material points from a state that several data paths share
+  (the consolidated or virgin state before the first step, a homogeneous elastic step before
+  the first plastic one), is solved in two passes: first under the metric alpha C, then under
+  C from where that pass ended. Such points carry no history to choose among the paths
+  through their state: the prediction starts them all from one successor
+  (:meth:`~ddfenics.method.admissible.AdmissibleProjection.predict`), and the iteration must
+  sort the crowd out over the paths, a first step from scratch. Under C (the elasticity, the
+  usual choice) the accelerated iteration does so slowly where the data are soft (plastic),
+  and on constant-strain triangles it stopped at a spurious fixed point (global distance
+  0.015 where the data hold the solution, stress error 1.3e-2); under a softer metric it
+  reaches the solution, and the pass under C then ends at a fixed point of the problem's own
+  metric (docs/history.md, "Crowded steps"). ``StepInfo.softened`` counts the first pass's
+  iterations; alpha = 1 solves every step in one pass.
+
 A step of plain updates also ends when its global distance (eq. 7) has not fallen by more
 than :data:`STALL_DECREASE` (relative) for :data:`STALL` iterations: the points still moving
 then hop between data points that are as near as round-off.
@@ -73,6 +89,20 @@ PREDICTORS = ("path", "none")
 #: points that are equally near to round-off (measured: stresses 1e-8 to 1e-7 apart, the
 #: global distance constant to 11 digits, for 200 iterations)
 STALL, STALL_DECREASE = 5, 1e-10
+#: a step is crowded when its prediction starts at least this share of all material points from a
+#: state several data paths share (module docstring: the homogeneous states before the first
+#: plastic step; on the cyclic benchmark's block at 30 % of the paths, twin points of mirror-
+#: symmetric paths make 2-720 of the 4 096 points start so at every step, where a second pass
+#: doubles the iterations and gains nothing)
+CROWDED_START = 0.5
+#: the metric scale alpha of the first pass of a crowded step (module docstring). Measured with
+#: 0.1, 0.25, 0.35, 0.5 and 0.7 on bench/dd_vs_fe.py, bench/dd_cyclic.py and bench/dd_untuned.py
+#: (docs/history.md, "Crowded steps"): the triangle plates whose first plastic step starts from
+#: a homogeneous elastic state are exact with any of them; those whose first step goes deep into
+#: plasticity from the virgin state only with 0.25 and below (2e-2 to 7e-2 with 0.5); the band
+#: cylinder's first step takes the fewest iterations with 0.25-0.35 in one benchmark and 0.5 in
+#: the other (49 and 64 with 0.25, 44 and 56 with 0.5, 53 and 69 in one pass)
+CROWDED_METRIC_SCALE = 0.25
 #: iterations of the polish of a step with interpolated states (:meth:`DDSolver._polish`)
 POLISH_ITERATIONS = 10
 #: global distances that differ by less than this fraction of the global norm of the material
@@ -119,7 +149,9 @@ class StepInfo:
     step's stress sigma = z (all ranks; a condition on one component gives that component's
     force, one on all components the sum of all three). ``platens``: the displacement of
     every platen. ``restarts``: (iterations, global distance) of every start of a first step solved with
-    ``restarts > 1`` (empty otherwise); the step reports the one kept. ``polished``: the
+    ``restarts > 1`` (empty otherwise); the step reports the one kept. ``softened``: the
+    iterations of the first pass of a crowded step, under the softened metric
+    (``DDSolver(crowded_metric_scale=)``, included in ``iterations``; 0: one pass). ``polished``: the
     step ended on single data points (:meth:`DDSolver._polish`; interpolated history states
     only); its ``iterations`` and ``changed`` include the polish.
     """
@@ -135,6 +167,7 @@ class StepInfo:
     timings: dict[str, float] = field(default_factory=dict)
     restarts: list[tuple[int, float]] = field(default_factory=list)
     polished: bool = False
+    softened: int = 0
 
 
 @dataclass
@@ -152,6 +185,7 @@ class _Pass:
     state: MaterialStates
     global_distance: float
     search_time: float
+    softened: int = 0   #: iterations of a crowded step's first pass (DDSolver._crowded_pass)
 
 
 class _Safeguard:
@@ -211,6 +245,10 @@ class DDSolver:
     moved_fraction : phi in [0, 1): a step ends when the points whose state moved hold at most
         this fraction of the volume (0, the default: when no state moves). The step ends on
         the consistent pair of the last iterate, z = P_C(y), as always.
+    crowded_metric_scale : alpha in (0, 1]: the metric scale of the first of the two passes of
+        a crowded step (module docstring); 1: one pass. Default :data:`CROWDED_METRIC_SCALE`
+        for history problems with the nearest admissible data point and the path predictor;
+        other problems have no crowded steps and take no value.
 
     After a step: ``steps`` (the :class:`StepInfo` of every solved step), ``eps, sig`` (mechanical states), ``eps_star, sig_star`` (material states),
     ``distance`` (d_e), ``state`` (the :class:`~ddfenics.method.states.MaterialStates`) and ``index``
@@ -226,7 +264,8 @@ class DDSolver:
 
     def __init__(self, problem: DDProblem, *, max_iterations: int = 200, seed: int = 0, warm_start: bool = True,
                  initial: str | np.ndarray | None = None, update: str | None = None, restarts: int = 1,
-                 predictor: str = "path", shift: float | None = None, moved_fraction: float = 0.0) -> None:
+                 predictor: str = "path", shift: float | None = None, moved_fraction: float = 0.0,
+                 crowded_metric_scale: float | None = None) -> None:
         if max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {max_iterations}")
         if predictor not in PREDICTORS:
@@ -243,6 +282,15 @@ class DDSolver:
         if shift is not None and update != "accelerated":
             raise ValueError(f"shift={shift} is the factor of the accelerated update; the {update!r} update searches "
                              "from z itself: leave shift unset or use update='accelerated'")
+        crowds = problem.history is not None and lc is None and predictor == "path"
+        if crowded_metric_scale is not None and not crowds:
+            raise ValueError(f"crowded_metric_scale={crowded_metric_scale} is an option of history problems with "
+                             "the nearest admissible data point (local_convex=None) and predictor='path', whose "
+                             "steps can start crowds of points at shared states: leave it unset")
+        if crowded_metric_scale is None:
+            crowded_metric_scale = CROWDED_METRIC_SCALE if crowds else 1.0
+        if not 0.0 < float(crowded_metric_scale) <= 1.0:
+            raise ValueError(f"crowded_metric_scale must lie in (0, 1], got {crowded_metric_scale}")
         if int(restarts) != restarts or restarts < 1:
             raise ValueError(f"restarts must be an integer >= 1, got {restarts}")
         self.problem = problem
@@ -253,6 +301,7 @@ class DDSolver:
         self.restarts = int(restarts)
         self.predictor = predictor
         self.moved_fraction = checked_moved_fraction(moved_fraction)
+        self.crowded_metric_scale = float(crowded_metric_scale)
         pts = problem.points
         self.comm: MPI.Comm = pts.comm
         self.state: MaterialStates | None = None
@@ -308,7 +357,8 @@ class DDSolver:
         cs, proj = pb.constraint, pb.projection
         cs.set_time(t)
         tm0 = dict(cs.timings)
-        passes = [self._iterate(start) for start in self._starts()]
+        starts, crowded = self._starts()
+        passes = [self._crowded_pass(start) if crowded else self._iterate(start) for start in starts]
         best = self.comm.bcast(int(np.argmin([p.global_distance for p in passes])) if self.comm.rank == 0 else None,
                                root=0)
         p = passes[best]
@@ -327,7 +377,8 @@ class DDSolver:
         timings = {k: cs.timings[k] - tm0[k] for k in cs.timings} | {"search": sum(q.search_time for q in passes)}
         info = StepInfo(len(self.steps), float(t), p.iterations, p.converged, p.global_distance, p.changed,
                         cs.reactions(p.sig).tolist(), [pl.delta for pl in cs.boundary.platens], timings,
-                        [(q.iterations, q.global_distance) for q in passes] if len(passes) > 1 else [], polished)
+                        [(q.iterations, q.global_distance) for q in passes] if len(passes) > 1 else [], polished,
+                        p.softened)
         self.steps.append(info)
         return info
 
@@ -357,40 +408,58 @@ class DDSolver:
         self.problem.constraint.project(p.eps_star, p.sig_star)   # u and eta of the step's pair
         return p, False
 
-    def _starts(self) -> list[MaterialStates]:
-        """The material states the step's iteration(s) start from."""
+    def _starts(self) -> tuple[list[MaterialStates], bool]:
+        """The material states the step's iteration(s) start from, and whether the step is
+        crowded (module docstring)."""
         pts, cs, proj = self.problem.points, self.problem.constraint, self.problem.projection
         if self.state is None:
             if self.initial == "given":
-                return [proj.from_index(self._given)]
+                return [proj.from_index(self._given)], False
             if self.initial == "random":
                 return [proj.from_index(proj.random_assignment(pts.global_index, pts.n_global, self.seed + i))
-                        for i in range(self.restarts)]
+                        for i in range(self.restarts)], False
             if self.initial == "elastic":
-                return [proj.project(*cs.elastic_state())[0]]
+                return [proj.project(*cs.elastic_state())[0]], False
             current = proj.current
         else:
             current = self.state
         if self.predictor == "none":
-            return [current]
-        return [proj.predict(current, lambda: cs.project(current.eps, current.sig))]
+            return [current], False
+        start = proj.predict(current, lambda: cs.project(current.eps, current.sig))
+        return [start], self.crowded_metric_scale < 1.0 and proj.shared_start >= CROWDED_START
+
+    def _crowded_pass(self, start: MaterialStates) -> _Pass:
+        """A crowded step (module docstring): the iteration from ``start`` under the metric
+        alpha C (the projection's :meth:`~ddfenics.method.admissible.AdmissibleProjection.softened`,
+        with the accelerated update's shift under alpha C too; at most half the step's
+        iterations), then under C from its end. Collective."""
+        soft = self.problem.projection.softened(self.crowded_metric_scale)
+        first = self._iterate(start, soft, max_iterations=max(1, self.max_iterations // 2),
+                              shift_metrics=[r.metric for r in soft.regions])
+        p = self._iterate(first.state, max_iterations=max(1, self.max_iterations - first.iterations))
+        return replace(p, iterations=first.iterations + p.iterations, changed=first.changed + p.changed,
+                       search_time=first.search_time + p.search_time, softened=first.iterations)
 
     def _query(self, eps: np.ndarray, sig: np.ndarray, eps_star: np.ndarray, sig_star: np.ndarray,
-               accelerate: bool) -> tuple[np.ndarray, np.ndarray]:
-        """The point the data set is searched from: z (plain) or the shifted z~ (accelerated)."""
+               accelerate: bool, metrics: Sequence | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The point the data set is searched from: z (plain) or the shifted z~ (accelerated,
+        under the regions' ``metrics``, default the problem's)."""
         if not accelerate:
             return eps, sig
-        return shifted_state(eps, sig, eps_star, sig_star, [r.metric for r in self.problem.regions],
-                             self.problem.points.region, factor=self.shift)
+        metrics = [r.metric for r in self.problem.regions] if metrics is None else metrics
+        return shifted_state(eps, sig, eps_star, sig_star, metrics, self.problem.points.region, factor=self.shift)
 
     def _iterate(self, state: MaterialStates, projection=None, *, accelerate: bool | None = None,
-                 max_iterations: int | None = None, abandon_above: float = np.inf) -> _Pass:
+                 max_iterations: int | None = None, abandon_above: float = np.inf,
+                 shift_metrics: Sequence | None = None) -> _Pass:
         """The staggered iteration from ``state`` until no material state moves (or, with
         plain updates, the global distance has not fallen for :data:`STALL` iterations: only
         near-ties still move; a global distance lower by round-off, :data:`ROUND_OFF`, is no
         progress). ``projection``: P_D (default the problem's); ``accelerate``:
         the accelerated update (default as the solver's); ``abandon_above``: stop, not
-        converged, when the global distance of the first iteration exceeds it."""
+        converged, when the global distance of the first iteration exceeds it; ``shift_metrics``:
+        the regions' metrics of the accelerated update's shift (default the problem's; the
+        distances, the safeguard and the stall are measured under the problem's metric)."""
         pts, cs = self.problem.points, self.problem.constraint
         proj = self.problem.projection if projection is None else projection
         t_search = 0.0
@@ -405,7 +474,7 @@ class DDSolver:
             y = state
             eps, sig = cs.project(y.eps, y.sig)
             ts = perf_counter()
-            query = self._query(eps, sig, y.eps, y.sig, guard.accelerate)
+            query = self._query(eps, sig, y.eps, y.sig, guard.accelerate, shift_metrics)
             new, dist, tie_move = proj.project(*query, y, self.warm_start)
             t_search += perf_counter() - ts
             # the RMS state norm and the RMS local distance, computed only by projections that use them
