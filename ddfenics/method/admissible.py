@@ -114,6 +114,7 @@ step: 91 DD iterations and stress error 0.0037 against FE, against 189 and 0.017
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from collections.abc import Callable, Iterator, Sequence
@@ -128,7 +129,6 @@ from .accelerated import shifted_state
 from .admissible_sets import LIST_BLOCK, AdmissibleSets
 from .candidates import CandidateLists
 from .convex import LocalConvex, moved_beyond, simplex_combination
-from .metric import Metric
 from .projection import GAP_REACH, GAP_REACH_CAP, ROUND_OFF_TIE, DataProjection, Region
 from .search import DEFAULT_BACKEND
 from .states import MaterialStates, StateKey, same_state_radius
@@ -753,8 +753,6 @@ class AdmissibleProjection(DataProjection):
         #: the share of all material points (all ranks) that the last :meth:`predict` started
         #: from a state several paths share (0 with interpolated states: they start from their support)
         self.shared_start = 0.0
-        self._options = {"backend": backend, "workers": workers, "tie_tolerance": tie_tolerance, "k0": k0,
-                         "k_max": k_max, "lookahead": lookahead, "screening": screening, "comm": comm}
         #: per metric scale, this projection under the scaled metric (:meth:`softened`)
         self._softened: dict[float, AdmissibleProjection] = {}
 
@@ -884,20 +882,31 @@ class AdmissibleProjection(DataProjection):
         parameter of the method (paper §2.1): where the data hold the solution it is a fixed
         point under every C, but the staggered iteration takes another way to it, and stops at
         other spurious fixed points (:class:`~ddfenics.solve.solver.DDSolver`, crowded steps).
-        Made at the first call for a scale (its own search trees: as much memory again as this
-        projection's) and kept. Collective."""
+        Made at the first call for a scale and kept: its own whitened data, search trees and
+        lists (as much memory again as those of this projection), this projection's paths and
+        groups of equal states. Collective."""
         scale = float(scale)
         if not (scale > 0.0 and np.isfinite(scale)):
             raise ValueError(f"the metric scale must be a positive number, got {scale}")
         twin = self._softened.get(scale)
         if twin is None:
-            regions = [replace(r, metric=Metric(scale * r.metric.C)) for r in self.regions]
-            twin = AdmissibleProjection(regions, self.point_region, self.current.index, self.rule, self.local_convex,
-                                        **self._options)
+            twin = copy.copy(self)
+            twin._scaled_metric(scale)
             self._softened[scale] = twin
         twin._commit(self.current)
         twin._forget_lists()
         return twin
+
+    def _scaled_metric(self, scale: float) -> None:
+        super()._scaled_metric(scale)
+        # the paths, windows, successors, revisits and the dissipation order stay (no metric in them)
+        self._z = [z[0:len(z)] for z in self._z]
+        self._tables = [self._state_table(r) for r in range(len(self.regions))]
+        self._sets = [AdmissibleSets(sel.size, 2 * self.ncomp) for sel in self._members]
+        self._lists = {}
+        self._softened = {}
+        self.shared_start = 0.0
+        self.stats = {"rounds": 0, "widened": 0, "capped": 0}
 
     def _continued(self, neighbours: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """``neighbours`` with every data point that has other visits on its path (the same

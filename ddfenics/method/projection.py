@@ -218,8 +218,28 @@ class DataProjection:
         #: (:class:`~ddfenics.method.screening.ScreeningMemory`), and the query of the last call
         self._screen = ScreeningMemory(M, dim)
         self._seen = np.full((M, dim), np.nan)
-        self._index = [build_index(RowView(self._whitener(reg), rep.size, 2 * self.ncomp, rep), backend, workers,
-                                   single=single) for reg, rep in zip(self.regions, self._rep)]
+        self._search_options = {"backend": backend, "workers": workers, "single": single}
+        self._index = self._search_trees()
+
+    def _search_trees(self) -> list:
+        """Per region, the search tree of its distinct states' whitened points."""
+        return [build_index(RowView(self._whitener(reg), rep.size, 2 * self.ncomp, rep), **self._search_options)
+                for reg, rep in zip(self.regions, self._rep)]
+
+    def _scaled_metric(self, scale: float) -> None:
+        """Make this projection (a fresh copy of another) search under the metric ``scale`` C
+        of every region: what the metric defines is made anew (the whitened data, the search
+        trees, the screening's memory); what it does not is kept (the groups of equal states,
+        their radius: a state is the same state under any metric, and this is where the
+        original decided it). Subclasses add what they derive from the whitened data."""
+        self.regions = [Region(r.dataset, Metric(scale * r.metric.C), r.tag, r.name) for r in self.regions]
+        self._metric_rows = metric_rows([r.metric for r in self.regions], self.point_region)
+        self._z = [RowView(self._whitener(r), len(r.dataset), 2 * self.ncomp) for r in self.regions]
+        M, dim = self.point_region.shape[0], 2 * self.ncomp
+        self._screen = ScreeningMemory(M, dim)
+        self._seen = np.full((M, dim), np.nan)
+        self.searched = 0
+        self._index = self._search_trees()
 
     # ------------------------------------------------------------------ same states
     def _key_of(self, region: Region) -> StateKey:
