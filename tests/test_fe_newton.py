@@ -73,6 +73,24 @@ def test_elastic_range_equals_linear_elastic_fe(cell):
         assert np.abs(step.reactions - r_ref).max() <= 1e-10 * np.abs(r_ref).max()
 
 
+def test_an_elastic_body_brought_back_to_no_load_converges():
+    """An elastic box loaded and brought back to its initial displacement and no load: the
+    stress is 0 up to round-off, and Newton converges in one iteration (the residual is judged
+    against the forces of the load history; against the state's own round-off force it stalled
+    at a relative residual of 0.25 and the step failed)."""
+    msh, ft = tagged_box((2, 2, 2), (1.0, 1.0, 1.0), mesh.CellType.hexahedron)
+    model = DruckerPrager(E=6e4, nu=0.3, cohesion=500.0)
+    top = [2e-4, 4e-4, 2e-4, 0.0]
+    dirichlet = [Dirichlet(BOTTOM, 0.0), Dirichlet(TOP, lambda t: top[int(round(t)) - 1], component=2)]
+    fe = ConstitutiveFE(vector_space(msh), model, dirichlet, facet_tags=ft)
+    peak = 0.0
+    for k in range(1, len(top) + 1):
+        step = fe.solve(k)
+        assert step.iterations == 1
+        peak = max(peak, np.abs(fe.stress).max())
+    assert np.abs(fe.stress).max() <= 1e-10 * peak
+
+
 # ---------------------------------------------------------------------------- (b) triaxial
 def test_homogeneous_triaxial_equals_the_material_driver():
     """Drained triaxial test from -P0 I on a box to 5 % axial strain (elastic, then plastic

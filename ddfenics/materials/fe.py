@@ -23,9 +23,12 @@ mapping). Newton's method on
 with K re-assembled and re-factorised (MUMPS LU: K is non-symmetric for non-associated flow)
 at every iteration; the first iteration of a step uses the tangent and stress of the last
 converged state and imposes the new Dirichlet values (lifting), later ones have homogeneous
-Dirichlet increments. Convergence: ``|R_free| <= rtol · max(|F_int|, |f|)`` (Euclidean norms;
-``F_int = Σ_e w_e B_eᵀ σ_e`` over all dofs, so the scale includes the reactions), checked after
-every solve (at least one per step). An update that does not lower the residual below the
+Dirichlet increments. Convergence: ``|R_free| <= rtol · max(|F_int|, |f|, F_ref)`` (Euclidean
+norms; ``F_int = Σ_e w_e B_eᵀ σ_e`` over all dofs, so the scale includes the reactions; F_ref the
+largest |F_int| of the committed states, so that a state of no force, an elastic body brought
+back to its initial displacement, is judged against the forces of the load history and not
+against its own round-off: without it Newton stalled there at a relative residual of 0.25),
+checked after every solve (at least one per step). An update that does not lower the residual below the
 last one is halved up to ``line_search`` times (backtracking: where a non-smooth return, the
 Drucker-Prager apex under extension, makes full updates stall; the band cylinder reversed into
 extension stalled at a residual of 0.92 and converges in 9 iterations with it). A failing step
@@ -242,6 +245,8 @@ class ConstitutiveFE:
         self._assign_quadrature(self._sig_n, self._C_n)
         self._assemble_internal()
         self._F_n = self._F.copy()
+        #: the largest |F_int| of the committed states: the force scale of the convergence test
+        self._force_scale = self._F.norm()
         self._P_n = self._F.copy()
         self._u_n = self.u.x.petsc_vec.copy()
         self._R.waxpy(-1.0, f0, self._F)
@@ -417,7 +422,7 @@ class ConstitutiveFE:
         self._R.waxpy(-1.0, f, self._F)
         self._R.copy(self._Rfree)
         fpetsc.set_bc(self._Rfree, self.boundary.bcs_homogeneous)
-        scale = max(self._F.norm(), f.norm())
+        scale = max(self._F.norm(), f.norm(), self._force_scale)
         r = self._Rfree.norm() / scale if scale > 0 else self._Rfree.norm()
         t7 = perf_counter()
         tm["evaluate"] += t5 - t4
@@ -440,6 +445,7 @@ class ConstitutiveFE:
             vec.destroy()
         self._P_n = P
         self._F.copy(self._F_n)
+        self._force_scale = max(self._force_scale, self._F.norm())
         self.u.x.petsc_vec.copy(self._u_n)
         self.reactions = self.boundary.reactions(self._R)
         for p in self.boundary.platens:
