@@ -733,18 +733,10 @@ class AdmissibleProjection(DataProjection):
         #: per region: the largest |D| of its data (the scale of the round-off of D)
         self._d_max = [max(float(np.abs(r.dataset.dissipation).max(initial=0.0)), 1e-300) for r in self.regions]
         self._s0 = [1e-12 * max(np.abs(r.dataset.free_energy).max(), d_max) for r, d_max in zip(self.regions, self._d_max)]
-        # the whitened data points, kept: the search, the candidate lists and the hulls read
-        # them many times per iteration (made on demand they cost a tenth of the DD time);
-        # 8 x 2 ncomp bytes per data point, 9.6 MB for 1e5 points in 3D (history data sets are
-        # small: every point stands for a step of a response path)
-        self._z = [z[0:len(z)] for z in self._z]
-        #: per region: the listed admissible sets of its points for the step (nearest-point search)
-        self._sets = [AdmissibleSets(sel.size, 2 * self.ncomp) for sel in self._members]
         #: per region: the distinct states by increasing D, their D, and the slack below D_n
         #: within which the second law can admit one (None: D falls along a path, no filter)
         self._by_dissipation = [self._dissipation_order(r) for r in range(len(self.regions))]
-        #: per region: the distinct states in that order, as columns (the listing's blocks)
-        self._tables = [self._state_table(r) for r in range(len(self.regions))]
+        self._whitened_tables()
         self._commit(self.from_index(self._checked_index(initial_state)))
         #: counters of the last projection: candidate rounds, widened and capped points
         self.stats = {"rounds": 0, "widened": 0, "capped": 0}
@@ -897,12 +889,24 @@ class AdmissibleProjection(DataProjection):
         twin._forget_lists()
         return twin
 
+    def _whitened_tables(self) -> None:
+        """Make what this projection derives from the whitened data points: the points
+        themselves kept in memory (the search, the candidate lists and the hulls read them many
+        times per iteration: made on demand they cost a tenth of the DD time; 8 x 2 ncomp bytes
+        per data point, 9.6 MB for 1e5 points in 3D: history data sets are small, every point
+        stands for a step of a response path), the state tables of the listing and the empty
+        listed admissible sets."""
+        self._z = [z[0:len(z)] for z in self._z]
+        #: per region: the listed admissible sets of its points for the step (nearest-point search)
+        self._sets = [AdmissibleSets(sel.size, 2 * self.ncomp) for sel in self._members]
+        #: per region: the distinct states by increasing D, as columns (the listing's blocks)
+        self._tables = [self._state_table(r) for r in range(len(self.regions))]
+
     def _scaled_metric(self, scale: float) -> None:
         super()._scaled_metric(scale)
         # the paths, windows, successors, revisits and the dissipation order stay (no metric in them)
-        self._z = [z[0:len(z)] for z in self._z]
-        self._tables = [self._state_table(r) for r in range(len(self.regions))]
-        self._sets = [AdmissibleSets(sel.size, 2 * self.ncomp) for sel in self._members]
+        self._whitened_tables()
+        # the copy's own containers, not the original's
         self._lists = {}
         self._softened = {}
         self.shared_start = 0.0

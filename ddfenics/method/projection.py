@@ -197,10 +197,6 @@ class DataProjection:
         self.point_region = np.asarray(point_region)
         self.ncomp = self.regions[0].metric.ncomp
         self._members = [np.flatnonzero(self.point_region == r) for r in range(len(self.regions))]
-        #: the points of each metric (:func:`~ddfenics.method.metric.metric_rows`), for the moved states
-        self._metric_rows = metric_rows([r.metric for r in self.regions], self.point_region)
-        #: per region: the whitened data points (eq. 8 Euclidean), made row by row when read
-        self._z = [RowView(self._whitener(r), len(r.dataset), 2 * self.ncomp) for r in self.regions]
         self._state_key = [self._key_of(r) for r in self.regions]
         #: per region: the same-state radius, the group (first equal data point) of every data
         #: point, and the data indices of the distinct states (duplicates are searched once)
@@ -211,6 +207,16 @@ class DataProjection:
             self._group.append(row_groups(key, self._same[-1]))
         self._rep = [np.unique(g) for g in self._group]
         self.screening = bool(screening)
+        self._search_options = {"backend": backend, "workers": workers, "single": single}
+        self._metric_state()
+
+    def _metric_state(self) -> None:
+        """Make what the regions' metrics define: the points of each metric, the whitened data,
+        the screening's memory and the search trees."""
+        #: the points of each metric (:func:`~ddfenics.method.metric.metric_rows`), for the moved states
+        self._metric_rows = metric_rows([r.metric for r in self.regions], self.point_region)
+        #: per region: the whitened data points (eq. 8 Euclidean), made row by row when read
+        self._z = [RowView(self._whitener(r), len(r.dataset), 2 * self.ncomp) for r in self.regions]
         #: points searched by the last :meth:`project` (the others were proven unchanged)
         self.searched = 0
         M, dim = self.point_region.shape[0], 2 * self.ncomp
@@ -218,28 +224,17 @@ class DataProjection:
         #: (:class:`~ddfenics.method.screening.ScreeningMemory`), and the query of the last call
         self._screen = ScreeningMemory(M, dim)
         self._seen = np.full((M, dim), np.nan)
-        self._search_options = {"backend": backend, "workers": workers, "single": single}
-        self._index = self._search_trees()
-
-    def _search_trees(self) -> list:
-        """Per region, the search tree of its distinct states' whitened points."""
-        return [build_index(RowView(self._whitener(reg), rep.size, 2 * self.ncomp, rep), **self._search_options)
-                for reg, rep in zip(self.regions, self._rep)]
+        self._index = [build_index(RowView(self._whitener(reg), rep.size, 2 * self.ncomp, rep), **self._search_options)
+                       for reg, rep in zip(self.regions, self._rep)]
 
     def _scaled_metric(self, scale: float) -> None:
         """Make this projection (a fresh copy of another) search under the metric ``scale`` C
-        of every region: what the metric defines is made anew (the whitened data, the search
-        trees, the screening's memory); what it does not is kept (the groups of equal states,
-        their radius: a state is the same state under any metric, and this is where the
-        original decided it). Subclasses add what they derive from the whitened data."""
+        of every region: what the metric defines is made anew (:meth:`_metric_state`); what it
+        does not is kept (the groups of equal states, their radius: a state is the same state
+        under any metric, and this is where the original decided it). Subclasses add what they
+        derive from the whitened data."""
         self.regions = [Region(r.dataset, Metric(scale * r.metric.C), r.tag, r.name) for r in self.regions]
-        self._metric_rows = metric_rows([r.metric for r in self.regions], self.point_region)
-        self._z = [RowView(self._whitener(r), len(r.dataset), 2 * self.ncomp) for r in self.regions]
-        M, dim = self.point_region.shape[0], 2 * self.ncomp
-        self._screen = ScreeningMemory(M, dim)
-        self._seen = np.full((M, dim), np.nan)
-        self.searched = 0
-        self._index = self._search_trees()
+        self._metric_state()
 
     # ------------------------------------------------------------------ same states
     def _key_of(self, region: Region) -> StateKey:
