@@ -70,22 +70,29 @@ def test_strain_path_data_refuses_other_components():
         strain_path_data(MODEL, np.zeros((2, 3, 4)), np.zeros(6), 10)
 
 
-def plate():
-    """A plate with a stiffer, weaker inclusion (plane strain, quadrilaterals), pulled,
-    unloaded and pulled on, and its Newton FE solution: (V, facet tags, cell tags, Dirichlet
-    conditions, models, load times, all ranks' strain paths in global order, their regions,
-    the FE stresses and dissipations per step)."""
-    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[0.0, 0.0], [2.0, 1.0]], [8, 4], mesh.CellType.quadrilateral)
+WEAK_DISC = J2Plasticity(E=3e5, yield_stress=150.0, isotropic_hardening=3e3, kinematic_hardening=3e3)
+
+
+def plate(cell: mesh.CellType = mesh.CellType.quadrilateral, cells_xy: tuple[int, int] = (8, 4),
+          disc: float = 0.1, programme: np.ndarray = np.array([0.5, 1.0, 0.6, 0.3, 1.0, 1.3]) * 6e-3,
+          weak: J2Plasticity = WEAK_DISC):
+    """A 2 x 1 plate in plane strain with a weaker disc (radius squared ``disc``, model
+    ``weak``; the default: stiffer too) on ``cell`` cells (triangles: one diagonal), its right
+    edge displaced by ``programme`` (one value per load step; the default pulls, unloads and
+    pulls on), and its Newton FE solution: (V, facet tags, cell tags, Dirichlet conditions,
+    models, load times, all ranks' strain paths in global order, their regions, the FE stresses
+    and dissipations per step)."""
+    kw = {"diagonal": mesh.DiagonalType.right} if cell == mesh.CellType.triangle else {}
+    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[0.0, 0.0], [2.0, 1.0]], list(cells_xy), cell, **kw)
     facets = dd.tag_facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 2.0)})
-    cells = dd.tag_cells(msh, {2: lambda x: (x[0] - 1.0) ** 2 + (x[1] - 0.5) ** 2 < 0.1}, default=1)
+    cells = dd.tag_cells(msh, {2: lambda x: (x[0] - 1.0) ** 2 + (x[1] - 0.5) ** 2 < disc}, default=1)
     V = vector_space(msh)
-    programme = np.array([0.5, 1.0, 0.6, 0.3, 1.0, 1.3]) * 6e-3
     times = np.arange(1.0, programme.size + 1)
     dirichlet = [dd.Dirichlet(1, 0.0, component=0),
                  dd.Dirichlet(lambda x: np.isclose(x[0], 0.0) & np.isclose(x[1], 0.0), 0.0, component=1),
                  dd.Dirichlet(2, lambda t: float(np.interp(t, np.concatenate([[0.0], times]),
                                                            np.concatenate([[0.0], programme]))), component=0)]
-    models = [MODEL, J2Plasticity(E=3e5, yield_stress=150.0, isotropic_hardening=3e3, kinematic_hardening=3e3)]
+    models = [MODEL, weak]
     fe = ConstitutiveFE(V, models, dirichlet, facet_tags=facets, cell_tags=cells, region_tags=[1, 2])
     strain, stress, D_fe = [], [], []
     for t in times:
@@ -132,31 +139,13 @@ def test_plane_strain_history_dd_with_every_path_is_exact():
 
 
 def cst_plate(pull: float = 1.5e-3):
-    """A J2 plate with a weaker disc of the same elasticity on constant-strain triangles (one
-    diagonal), its right edge pulled by ``pull`` a step in four steps, and its Newton FE
-    solution: (V, facet tags, cell tags, Dirichlet conditions, models, load times, all ranks'
-    strain paths, their regions, the FE stresses per step). With the default pull step 1 is
-    elastic and homogeneous: every point ends at one state, which all the data paths share,
-    and step 2, the first plastic one, starts from it; with 1.2e-2 step 1 goes deep into
-    plasticity from the virgin state, which the paths share too."""
-    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[0.0, 0.0], [2.0, 1.0]], [20, 10], mesh.CellType.triangle,
-                                diagonal=mesh.DiagonalType.right)
-    facets = dd.tag_facets(msh, {1: lambda x: np.isclose(x[0], 0.0), 2: lambda x: np.isclose(x[0], 2.0)})
-    cells = dd.tag_cells(msh, {2: lambda x: (x[0] - 1.0) ** 2 + (x[1] - 0.5) ** 2 < 0.09}, default=1)
-    V = vector_space(msh)
-    times = np.arange(1.0, 5.0)
-    dirichlet = [dd.Dirichlet(1, 0.0, component=0),
-                 dd.Dirichlet(lambda x: np.isclose(x[0], 0.0) & np.isclose(x[1], 0.0), 0.0, component=1),
-                 dd.Dirichlet(2, lambda t: pull * float(t), component=0)]
-    models = [MODEL, J2Plasticity(yield_stress=150.0, isotropic_hardening=3e3, kinematic_hardening=3e3)]
-    fe = ConstitutiveFE(V, models, dirichlet, facet_tags=facets, cell_tags=cells, region_tags=[1, 2])
-    strain, stress = [], []
-    for t in times:
-        fe.solve(t)
-        strain.append(fe.strain.copy())
-        stress.append(fe.stress.copy())
-    paths, region = global_strain_paths(fe.points, strain)
-    return V, facets, cells, dirichlet, models, times, paths, region, stress
+    """:func:`plate` on constant-strain triangles (one diagonal) with a weaker disc of the
+    same elasticity, its right edge pulled by ``pull`` a step in four steps. With the default
+    pull step 1 is elastic and homogeneous: every point ends at one state, which all the data
+    paths share, and step 2, the first plastic one, starts from it; with 1.2e-2 step 1 goes deep
+    into plasticity from the virgin state, which the paths share too."""
+    return plate(mesh.CellType.triangle, (20, 10), 0.09, pull * np.arange(1.0, 5.0),
+                 J2Plasticity(yield_stress=150.0, isotropic_hardening=3e3, kinematic_hardening=3e3))
 
 
 @pytest.mark.parametrize("pull, scale, exact", [(1.5e-3, None, True), (1.5e-3, 1.0, False), (1.2e-2, None, True),
@@ -169,7 +158,7 @@ def test_a_crowded_first_plastic_step_on_triangles_is_exact(pull, scale, exact):
     (measured: global distance 0.015 where the data hold one of 0, stress error 1.3e-2), and
     the deep first step does so under 0.5 C too (2e-2); the default two passes, the first
     under 0.25 C (ddfenics.solve.solver, crowded steps), give the FE stresses at every step (c)."""
-    V, facets, cells, dirichlet, models, times, paths, region, stress = cst_plate(pull)
+    V, facets, cells, dirichlet, models, times, paths, region, stress, _ = cst_plate(pull)
     sets = [strain_path_data(m, paths[region == r], np.zeros(6), int((region == r).sum()) * (times.size + 1), seed=r)
             for r, m in enumerate(models)]
     problem = plate_problem(V, facets, cells, dirichlet, sets)
