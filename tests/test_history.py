@@ -456,6 +456,17 @@ def test_screened_points_alternating_between_two_queries_are_proven():
     assert proven[:2] == [0, 0] and min(proven[3:]) > M // 2, proven
 
 
+def _admissible_matrix(rule: Admissibility, ds: MaterialDataSet, cur: np.ndarray) -> np.ndarray:
+    """(M, N) brute force of the admissible sets: whether data point j is admissible from the
+    committed data point ``cur[i]`` under ``rule`` (staying always is)."""
+    s0 = 1e-12 * max(np.abs(ds.free_energy).max(), ds.dissipation.max())
+    adm = rule.admissible(ds.strain[cur][:, None], ds.stress[cur][:, None], ds.free_energy[cur][:, None],
+                          ds.dissipation[cur][:, None], ds.strain[None], ds.stress[None], ds.free_energy[None],
+                          ds.dissipation[None], s0)
+    adm[np.arange(cur.size), cur] = True    # staying is always admissible
+    return adm
+
+
 @pytest.mark.parametrize("lists", ["listed", "full", "large"])
 def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, monkeypatch):
     """Most data points inadmissible: the tree's first candidates hold no admissible one, the
@@ -473,17 +484,14 @@ def test_the_widening_search_finds_the_nearest_admissible_point_far_away(lists, 
     rng = np.random.default_rng(11)
     N, M = 4000, 300
     ds = _scattered_history_data(rng, N, 50.0)
-    strain, stress, A, D = ds.strain, ds.stress, ds.free_energy, ds.dissipation
+    strain, stress = ds.strain, ds.stress
     rule = Admissibility(energy_tolerance=0.05, follow_paths=False)
     cur = rng.integers(0, N, size=M)
     proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), cur, rule, k0=8,
                                 k_max=64 if lists == "full" else N)
     eps = strain[cur] + rng.normal(scale=1e-2, size=(M, 6))
     sig = stress[cur] + rng.normal(scale=50.0, size=(M, 6))
-    s0 = 1e-12 * max(np.abs(A).max(), D.max())
-    adm = rule.admissible(strain[cur][:, None], stress[cur][:, None], A[cur][:, None], D[cur][:, None],
-                          strain[None], stress[None], A[None], D[None], s0)
-    adm[np.arange(M), cur] = True    # staying is always admissible
+    adm = _admissible_matrix(rule, ds, cur)
     assert adm.mean() < 0.05
 
     def brute_force(eps, sig):
@@ -617,17 +625,14 @@ def test_the_softened_projection_searches_the_same_admissible_sets_under_the_sca
     rng = np.random.default_rng(3)
     N, M, a = 2000, 200, 0.35
     ds = _scattered_history_data(rng, N, 20.0)
-    strain, stress, A, D = ds.strain, ds.stress, ds.free_energy, ds.dissipation
+    strain, stress = ds.strain, ds.stress
     rule = Admissibility(energy_tolerance=0.5, follow_paths=False)
     proj = AdmissibleProjection([Region(ds, METRIC)], np.zeros(M, dtype=int), rng.integers(0, N, size=M), rule)
-    s0 = 1e-12 * max(np.abs(A).max(), D.max())
     soft_metric = Metric(a * METRIC.C)
     differ = 0
     for step in range(2):
         cur = proj.current.index
-        adm = rule.admissible(strain[cur][:, None], stress[cur][:, None], A[cur][:, None], D[cur][:, None],
-                              strain[None], stress[None], A[None], D[None], s0)
-        adm[np.arange(M), cur] = True
+        adm = _admissible_matrix(rule, ds, cur)
         eps = strain[cur] + rng.normal(scale=1e-2, size=(M, 6))
         sig = stress[cur] + rng.normal(scale=200.0, size=(M, 6))
         soft = proj.softened(a)
