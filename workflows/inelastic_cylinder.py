@@ -124,6 +124,7 @@ from ddfenics.data.dataset import MaterialDataSet
 from ddfenics.data.loading_path import LoadingPath
 from ddfenics.materials import DruckerPrager, MaterialModel, ModelOracle
 from ddfenics.materials.driver import isotropic_stress
+from ddfenics.fem.strain import STRAINS
 from ddfenics.materials.fe import ConstitutiveFE
 from ddfenics.materials.ideal_data import strain_path_data
 from ddfenics.method.metric import Metric
@@ -208,6 +209,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--admissibility", choices=["balance", "second_law"], default="balance",
                     help="admissible set of eq. (17): the energy balance, or its second-law relaxation (Fig. 2)")
     add_control_options(ap, outside=None, inside=None)
+    ap.add_argument("--strain", choices=list(STRAINS), default="standard",
+                    help="strain operator of DD and FE: b-bar frees the linear hexahedra of volumetric locking")
     ap.add_argument("--radius-factor", type=float, default=0.1, help="DBSCAN r / mean path distance (§4.2.4)")
     ap.add_argument("--min-samples-fraction", type=float, default=0.1, help="DBSCAN s_min / n_p (§4.2.4)")
     ap.add_argument("--noise", choices=["ignore", "sample"], default="sample",
@@ -395,7 +398,8 @@ def main(argv: Sequence[str] | None = None, materials: Mapping[str, MaterialMode
         shift = SHIFT   # softening data: a large shift destabilises their modes (ddfenics.method.accelerated, point 6)
     case = TriaxialCase(mesh, cell_tags, facet_tags, names, Metric(materials["outside"].elastic_stiffness(6)),
                         P0, EPS_A, H, cfg["n_steps"], Admissibility(args.admissibility), update=args.update,
-                        shift=shift, local_convex=local_convex, moved_fraction=args.moved_fraction)
+                        shift=shift, local_convex=local_convex, moved_fraction=args.moved_fraction,
+                        strain=args.strain)
     oracles = {n: ModelOracle(materials[n], initial_stress=SIG0, substeps=4) for n in names}
     initial = {nm: initial_data(oracles[nm], cfg["data_increments"], plane_strain=args.case == "localise")
                for nm in names}

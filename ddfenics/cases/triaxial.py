@@ -127,6 +127,8 @@ class TriaxialCase:
         :class:`~ddfenics.solve.problem.DDProblem`).
     moved_fraction : a DD step ends when the points that still move hold at most this volume
         fraction (``DDSolver(moved_fraction=...)``; approximate, 0: exact).
+    strain : the strain operator of the problem (and of the FE reference built from it),
+        ``"standard"`` or ``"b-bar"`` (:mod:`ddfenics.fem.strain`).
     """
 
     mesh: dmesh.Mesh
@@ -145,6 +147,7 @@ class TriaxialCase:
     local_convex: LocalConvex | None = None
     search_screening: bool = True
     moved_fraction: float = 0.0
+    strain: str = "standard"
 
     def __post_init__(self) -> None:
         checked_moved_fraction(self.moved_fraction)   # here, not at the first DD run after the initial data
@@ -180,7 +183,7 @@ class TriaxialCase:
         return DDProblem(self.V, regions, dirichlet, loads, facet_tags=self.facet_tags,
                          cell_tags=self.cell_tags if two else None, history=self.admissibility,
                          local_convex=self.local_convex, search_screening=self.search_screening,
-                         initial_state=initial)
+                         initial_state=initial, strain=self.strain)
 
     def simulation(self, log: Callable[[str], None], workflow: str,
                    writers: Callable[[DDProblem, int, Path], list] | None = None,

@@ -47,29 +47,39 @@ LINEAR_SOLVERS = ("mumps-lu", "mumps-cholesky", "cg-gamg")
 NULL_PIVOT_THRESHOLD = 1e-12
 
 
-def stiffness_form(V: fem.FunctionSpace, metrics: Sequence[Metric], region_tags: Sequence[int | None],
-                   dx: ufl.Measure, cell_tags: dmesh.MeshTags | None) -> ufl.Form:
-    """a(u, v) = sum_r int_{Omega_r} C_r eps(u) . eps(v) dx: the bilinear form of K.
+def moduli_form(metrics: Sequence[Metric], region_tags: Sequence[int | None], dx: ufl.Measure,
+                cell_tags: dmesh.MeshTags | None, trial: ufl.core.expr.Expr, test: ufl.core.expr.Expr) -> ufl.Form:
+    """sum_r int_{Omega_r} (C_r trial) . test dx: the metric of every region between two Mandel
+    vectors (the strains B du, B v of :func:`stiffness_form`, or the quadrature arguments of
+    the B-bar stiffness, :mod:`ddfenics.fem.strain`).
 
     Each C_r enters as a ``fem.Constant``, not as literals: the compiled form depends on the
     number of distinct metrics, never on their values, so a problem with a new metric reuses
     the compiled kernels (bench/metric_rebuild.py)."""
-    v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
+    mesh = dx.ufl_domain()
     groups: dict[int, list[int]] = {}
     for r, m in enumerate(metrics):
         key = next((i for i, other in enumerate(metrics[:r]) if np.array_equal(other.C, m.C)), r)
         groups.setdefault(key, []).append(r)
     if len(groups) == 1:
-        C = fem.Constant(V.mesh, metrics[0].C)
-        return ufl.inner(C * mandel_strain(du), mandel_strain(v)) * dx
+        C = fem.Constant(mesh, metrics[0].C)
+        return ufl.inner(C * trial, test) * dx
     if cell_tags is None or any(t is None for t in region_tags):
         raise ValueError("regions with different metrics need cell_tags and a tag per region")
-    dxr = ufl.Measure("dx", domain=V.mesh, subdomain_data=cell_tags, metadata=dx.metadata())
+    dxr = ufl.Measure("dx", domain=mesh, subdomain_data=cell_tags, metadata=dx.metadata())
     a = 0
     for key, regions in groups.items():
-        C = fem.Constant(V.mesh, metrics[key].C)
-        a = a + ufl.inner(C * mandel_strain(du), mandel_strain(v)) * dxr(tuple(int(region_tags[r]) for r in regions))
+        C = fem.Constant(mesh, metrics[key].C)
+        a = a + ufl.inner(C * trial, test) * dxr(tuple(int(region_tags[r]) for r in regions))
     return a
+
+
+def stiffness_form(V: fem.FunctionSpace, metrics: Sequence[Metric], region_tags: Sequence[int | None],
+                   dx: ufl.Measure, cell_tags: dmesh.MeshTags | None) -> ufl.Form:
+    """a(u, v) = sum_r int_{Omega_r} C_r eps(u) . eps(v) dx: the bilinear form of K with the
+    standard strain (:func:`moduli_form`)."""
+    v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
+    return moduli_form(metrics, region_tags, dx, cell_tags, mandel_strain(du), mandel_strain(v))
 
 
 class ConstraintSet:
@@ -109,14 +119,15 @@ class ConstraintSet:
         self._eps_u = points.strain_expression(self.u)
         self._eps_eta = points.strain_expression(self.eta)
         v = ufl.TestFunction(V)
-        self._a = fem.form(stiffness_form(V, self.metrics, region_tags, points.dx, cell_tags))
         self._L_u = fem.form(ufl.inner(self._Ceps_star, mandel_strain(v)) * points.dx)
         self._L_s = fem.form(ufl.inner(self._sig_star, mandel_strain(v)) * points.dx)
         self._b = fpetsc.create_vector(V)
         self._lift = fpetsc.create_vector(V)   # -K_{:,D} g of eq. (10), made by set_time
         t0 = perf_counter()
-        self.K = fpetsc.assemble_matrix(self._a, bcs=self.boundary.bcs_u)
-        self.K.assemble()
+        self._stiffness = points.strain.stiffness(
+            lambda trial, test: moduli_form(self.metrics, region_tags, points.dx, cell_tags, trial, test),
+            self.boundary.bcs_u)
+        self.K = self._stiffness.matrix
         t1 = perf_counter()
         self._ksp, null_pivots = self._make_solver(linear_solver, rtol)
         self._check_regular(null_pivots)
@@ -186,12 +197,11 @@ class ConstraintSet:
             p.value.value[...] = 1.0
             with self._b.localForm() as b_local:
                 b_local.set(0.0)
-            fpetsc.apply_lifting(self._b, [self._a], bcs=[bd.bcs_u])
-            self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            self._stiffness.lift(self._b)
             fpetsc.set_bc(self._b, bd.bcs_u)
             u1 = fem.Function(self.V)
             self._solve(u1)
-            eps1 = pts.evaluate(pts.strain_expression(u1))
+            eps1 = pts.evaluate_strain(pts.strain_expression(u1))
             self._unit.append((u1, eps1, self.apply_metric(eps1)))
             p.value.value[...] = 0.0
         n = len(self._unit)
@@ -217,8 +227,7 @@ class ConstraintSet:
         # every iteration of the step adds this vector instead of lifting again
         with self._lift.localForm() as lift_local:
             lift_local.set(0.0)
-        fpetsc.apply_lifting(self._lift, [self._a], bcs=[self.boundary.bcs_u])
-        self._lift.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self._stiffness.lift(self._lift)
 
     def advance(self) -> None:
         """Commit a converged load step (platen positions)."""
@@ -239,8 +248,9 @@ class ConstraintSet:
             raise RuntimeError("set_time(t) must be called before project()")
         pts, tm, bd = self.points, self.timings, self.boundary
         t0 = perf_counter()
-        pts.assign(self._Ceps_star, self.apply_metric(eps_star))
-        pts.assign(self._sig_star, sig_star)
+        # sum w Bbar^T s = sum w B^T (Pi s): the strain operator's map of the fields
+        pts.assign(self._Ceps_star, pts.strain.project(self.apply_metric(eps_star)))
+        pts.assign(self._sig_star, pts.strain.project(sig_star))
         # eq. (10): K u = sum w B^T C eps*, u = g on the Dirichlet boundary
         self._assemble_rhs(self._L_u)
         self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
@@ -257,8 +267,8 @@ class ConstraintSet:
         t3 = perf_counter()
         self._solve(self.eta)
         t4 = perf_counter()
-        eps = pts.evaluate(self._eps_u)                                   # eq. (12)
-        sig = sig_star + self.apply_metric(pts.evaluate(self._eps_eta))  # eq. (13)
+        eps = pts.evaluate_strain(self._eps_u)                                   # eq. (12)
+        sig = sig_star + self.apply_metric(pts.evaluate_strain(self._eps_eta))  # eq. (13)
         if bd.platens:
             self._platens_in_projection(eps_star, eps, sig)
         t5 = perf_counter()
@@ -299,11 +309,10 @@ class ConstraintSet:
         with self._b.localForm() as b_local:
             b_local.set(0.0)
         self._b.axpy(1.0, bd.f)
-        fpetsc.apply_lifting(self._b, [self._a], bcs=[bd.bcs_u])
-        self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self._stiffness.lift(self._b)
         fpetsc.set_bc(self._b, bd.bcs_u)
         self._solve(self.u)
-        eps = self.points.evaluate(self._eps_u)
+        eps = self.points.evaluate_strain(self._eps_u)
         force = self._force_platens()
         for p in bd.platens:
             p.delta = p.target
@@ -345,7 +354,7 @@ class ConstraintSet:
     # ------------------------------------------------------------------ checks and outputs
     def _internal_minus_external(self, sig: np.ndarray) -> PETSc.Vec:
         """sum_e w_e B_e^T sig_e - f, assembled (a new vector)."""
-        self.points.assign(self._sig_star, sig)
+        self.points.assign(self._sig_star, self.points.strain.project(sig))
         r = fpetsc.create_vector(self.V)
         with r.localForm() as rl:
             rl.set(0.0)
@@ -376,7 +385,7 @@ class ConstraintSet:
 
     def destroy(self) -> None:
         self._ksp.destroy()
-        self.K.destroy()
+        self._stiffness.destroy()
         self._b.destroy()
         self._lift.destroy()
         self.boundary.destroy()

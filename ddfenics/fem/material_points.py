@@ -16,6 +16,8 @@ from dolfinx import fem
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
+from .strain import StrainOperator, strain_operator
+
 
 class MaterialPoints:
     """Quadrature-point storage of a displacement space ``V`` (owned cells of this rank).
@@ -25,6 +27,8 @@ class MaterialPoints:
     V : vector Lagrange space of the displacement.
     degree : quadrature degree (default scheme; 2 on linear hexahedra = 2x2x2 Gauss points).
     cell_region : (n_owned_cells,) region index of every owned cell.
+    strain : the discrete strain operator, ``"standard"`` (B u) or ``"b-bar"`` (mean
+        dilatation, free of volumetric locking): :mod:`ddfenics.fem.strain`.
 
     Every per-point array of ddfenics (the solver's ``eps, sig, eps_star, sig_star``,
     ``distance``, ``index``) has one row per material point of this rank, in this order:
@@ -42,9 +46,11 @@ class MaterialPoints:
     region : (M,) region index of every point (into the problem's regions).
     cell : (M,) local cell index of every point.
     global_index : (M,) partition-independent point numbers (original cell x nq + point).
+    strain : the strain operator (:class:`~ddfenics.fem.strain.StrainOperator`).
     """
 
-    def __init__(self, V: fem.FunctionSpace, degree: int, cell_region: np.ndarray) -> None:
+    def __init__(self, V: fem.FunctionSpace, degree: int, cell_region: np.ndarray, *,
+                 strain: str = "standard") -> None:
         mesh = V.mesh
         self.mesh = mesh
         self.comm: MPI.Comm = mesh.comm
@@ -86,11 +92,18 @@ class MaterialPoints:
         gc = gather_rows(self.comm, ocell, None)
         self._point_order = None if gi is None else np.argsort(gi, kind="stable")
         self._cell_order = None if gc is None else np.argsort(gc, kind="stable")
+        self.strain: StrainOperator = strain_operator(strain, V, self)
 
     # ------------------------------------------------------------------ evaluation
     def strain_expression(self, w: fem.Function) -> fem.Expression:
-        """Compiled Mandel strain of ``w`` at the material points (compile once, evaluate often)."""
+        """Compiled standard Mandel strain B w at the material points (compile once, evaluate
+        often with :meth:`evaluate_strain`, which applies the strain operator)."""
         return fem.Expression(mandel_strain(w), self.points)
+
+    def evaluate_strain(self, expr: fem.Expression) -> np.ndarray:
+        """The strain of the points' operator (:attr:`strain`) from a compiled
+        :meth:`strain_expression`, shape (M, ncomp)."""
+        return self.strain.project(self.evaluate(expr))
 
     def evaluate(self, expr: fem.Expression) -> np.ndarray:
         """Values of a compiled expression at the owned material points, shape (M, value_size)."""

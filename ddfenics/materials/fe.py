@@ -157,6 +157,8 @@ class ConstitutiveFE:
     line_search : at most this many backtracking halvings of a Newton update whose residual
         has not fallen below the last one (0: full Newton updates). Non-smooth returns (the
         Drucker-Prager apex under extension) can make full updates stall.
+    strain : the strain operator, ``"standard"`` (default) or ``"b-bar"`` (mean dilatation, free
+        of volumetric locking; :mod:`ddfenics.fem.strain`); with ``points``, theirs.
     """
 
     def __init__(self, V: fem.FunctionSpace, models: MaterialModel | Sequence[MaterialModel],
@@ -166,7 +168,7 @@ class ConstitutiveFE:
                  region_tags: Sequence[int | None] = (None,), initial_stress: Any = None,
                  points: MaterialPoints | None = None, quadrature_degree: int | None = None,
                  rtol: float = 1e-10, max_iterations: int = 25, max_halvings: int = 0,
-                 line_search: int = 4) -> None:
+                 line_search: int = 4, strain: str | None = None) -> None:
         msh = V.mesh
         gdim = msh.geometry.dim
         if gdim not in (2, 3) or V.ufl_element().reference_value_shape != (gdim,):
@@ -186,8 +188,11 @@ class ConstitutiveFE:
             if len(region_tags) != n_regions:
                 raise ValueError(f"{n_regions} models but {len(region_tags)} region tags")
             degree = default_quadrature_degree(V) if quadrature_degree is None else int(quadrature_degree)
-            points = MaterialPoints(V, degree, cell_regions(msh, region_tags, cell_tags))
+            points = MaterialPoints(V, degree, cell_regions(msh, region_tags, cell_tags),
+                                    strain="standard" if strain is None else strain)
         else:
+            if strain is not None and strain != points.strain.name:
+                raise ValueError(f"strain {strain!r} differs from the points' strain {points.strain.name!r}")
             if tuple(region_tags) != (None,):
                 raise ValueError("give region_tags or points, not both: the points carry the regions")
             if points.mesh is not msh:
@@ -230,10 +235,11 @@ class ConstitutiveFE:
         self._sig_q = points.function()
         self._C_q = fem.Function(quadrature_space(msh, points.degree, (nc, nc)))
         self._eps_expr = points.strain_expression(self.u)
-        v, w = ufl.TestFunction(V), ufl.TrialFunction(V)
+        v = ufl.TestFunction(V)
         self._L = fem.form(ufl.inner(self._sig_q, mandel_strain(v)) * points.dx)
-        self._a = fem.form(ufl.inner(ufl.dot(self._C_q, mandel_strain(w)), mandel_strain(v)) * points.dx)
-        self.K = fpetsc.create_matrix(self._a)
+        self._stiffness = points.strain.stiffness(
+            lambda trial, test: ufl.inner(ufl.dot(self._C_q, trial), test) * points.dx, self.boundary.bcs_u)
+        self.K = self._stiffness.matrix
         self._F, self._R, self._Rfree, self._b = (fpetsc.create_vector(V) for _ in range(4))
         self._ksp = PETSc.KSP().create(msh.comm)
         self._ksp.setType("preonly")
@@ -359,14 +365,10 @@ class ConstitutiveFE:
         for _ in range(self.max_iterations):
             step.iterations += 1
             t0 = perf_counter()
-            self.K.zeroEntries()
-            fpetsc.assemble_matrix(self.K, self._a, bcs=self.boundary.bcs_u)
-            self.K.assemble()
+            self._stiffness.assemble()
             with self._b.localForm() as b_local:
                 b_local.set(0.0)
-            fpetsc.apply_lifting(self._b, [self._a], bcs=[self.boundary.bcs_u], x0=[self.u.x.petsc_vec],
-                                 alpha=-1.0)
-            self._b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            self._stiffness.lift(self._b, x0=self.u.x.petsc_vec, alpha=-1.0)
             self._b.axpy(1.0, self._F)                                    # b = R(u) = F_int - f, lifted
             self._b.axpy(-1.0, f)
             fpetsc.set_bc(self._b, self.boundary.bcs_u, x0=self.u.x.petsc_vec, alpha=-1.0)
@@ -408,7 +410,7 @@ class ConstitutiveFE:
         none)."""
         t4 = perf_counter()
         self.u.x.scatter_forward()
-        eps = self.initial_strain + self.points.evaluate(self._eps_expr)
+        eps = self.initial_strain + self.points.evaluate_strain(self._eps_expr)
         t5 = perf_counter()
         if not self.mesh.comm.allreduce(bool(np.all(np.isfinite(eps))), op=MPI.LAND):   # all ranks alike
             return np.inf, self._sig_n, self._C_n, "non-finite displacement"
@@ -461,7 +463,8 @@ class ConstitutiveFE:
 
     # ------------------------------------------------------------------ helpers
     def _assign_quadrature(self, sig: np.ndarray, C: np.ndarray) -> None:
-        self.points.assign(self._sig_q, sig)
+        # sum w Bbar^T sig = sum w B^T (Pi sig) (:mod:`ddfenics.fem.strain`)
+        self.points.assign(self._sig_q, self.points.strain.project(sig))
         self.points.assign(self._C_q, C.reshape(C.shape[0], -1))
 
     def _assemble_internal(self) -> None:
@@ -483,7 +486,7 @@ class ConstitutiveFE:
 
     def destroy(self) -> None:
         self._ksp.destroy()
-        self.K.destroy()
+        self._stiffness.destroy()
         for vec in (self._F, self._R, self._Rfree, self._b, self._F_n, self._P_n, self._u_n):
             vec.destroy()
         self.boundary.destroy()

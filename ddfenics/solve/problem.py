@@ -40,6 +40,10 @@ class DDProblem:
         gmsh model's physical groups, or :func:`~ddfenics.fem.tagging.tag_facets` and
         :func:`~ddfenics.fem.tagging.tag_cells`).
     quadrature_degree : default :func:`default_quadrature_degree`.
+    strain : the strain operator B_e of eq. (1): ``"standard"`` (default, B u) or ``"b-bar"``
+        (the mean dilatation of each element, free of volumetric locking on linear quadrilaterals
+        and hexahedra; :mod:`ddfenics.fem.strain`). K, the right-hand sides and the strains
+        of eq. (10)-(13) all use it.
     linear_solver : "mumps-lu" (default), "mumps-cholesky", "cg-gamg".
     search_backend : nearest-neighbour backend (``ddfenics.method.search.BACKENDS``).
     search_workers : threads per search query (keep 1 under MPI).
@@ -68,7 +72,7 @@ class DDProblem:
     def __init__(self, V: fem.FunctionSpace, regions: Sequence[Region],
                  dirichlet: Sequence[Dirichlet] = (), loads: Sequence[Traction | Pressure | BodyForce] = (), *,
                  facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
-                 quadrature_degree: int | None = None, linear_solver: str = "mumps-lu",
+                 quadrature_degree: int | None = None, strain: str = "standard", linear_solver: str = "mumps-lu",
                  search_backend: str = DEFAULT_BACKEND, search_workers: int = 1, search_screening: bool = True,
                  tie_tolerance: float = 1e-8, history: Admissibility | None = None,
                  initial_state: Sequence[int] | np.ndarray | None = None,
@@ -95,7 +99,7 @@ class DDProblem:
         self.cell_tags = cell_tags
         cell_region = cell_regions(msh, [r.tag for r in regions], cell_tags, [r.name for r in regions])
         self.quadrature_degree = default_quadrature_degree(V) if quadrature_degree is None else int(quadrature_degree)
-        self.points = MaterialPoints(V, self.quadrature_degree, cell_region)
+        self.points = MaterialPoints(V, self.quadrature_degree, cell_region, strain=strain)
         self.constraint = ConstraintSet(V, self.points, [r.metric for r in regions], dirichlet, loads,
                                         facet_tags, cell_tags, [r.tag for r in regions], linear_solver)
         if (search_approximate or search_single) and (history is not None or local_convex is not None):

@@ -44,6 +44,8 @@ class LinearElasticFE:
     quadrature_degree : default :func:`~ddfenics.solve.problem.default_quadrature_degree`, the DD
         problem's, so that the Gauss points and their order (``points``) are the same.
     linear_solver : as for :class:`DDProblem`.
+    strain : the strain operator, ``"standard"`` (default) or ``"b-bar"`` (mean dilatation,
+        free of volumetric locking; :mod:`ddfenics.fem.strain`); of a DDProblem: the problem's.
 
     After :meth:`solve`: ``u`` (displacement Function), ``eps`` and ``sig`` ((M, ncomp)
     Gauss-point strain and stress in the order of ``points``, a
@@ -54,7 +56,7 @@ class LinearElasticFE:
                  dirichlet: Sequence[Dirichlet] = (), loads: Sequence[Traction | Pressure | BodyForce] = (), *,
                  facet_tags: dmesh.MeshTags | None = None, cell_tags: dmesh.MeshTags | None = None,
                  region_tags: Sequence[int] | None = None, quadrature_degree: int | None = None,
-                 linear_solver: str = "mumps-lu") -> None:
+                 linear_solver: str = "mumps-lu", strain: str | None = None) -> None:
         C = np.asarray(stiffness, dtype=float)
         if C.ndim not in (2, 3):
             raise ValueError(f"stiffness must be one (n, n) matrix or a sequence of them, got shape {C.shape}")
@@ -62,7 +64,7 @@ class LinearElasticFE:
             problem = V
             given = [k for k, v in (("dirichlet", dirichlet), ("loads", loads), ("facet_tags", facet_tags),
                                     ("cell_tags", cell_tags), ("region_tags", region_tags),
-                                    ("quadrature_degree", quadrature_degree))
+                                    ("quadrature_degree", quadrature_degree), ("strain", strain))
                      if v is not None and not (isinstance(v, (list, tuple)) and len(v) == 0)]
             if given:
                 raise ValueError(f"LinearElasticFE of a DDProblem takes its {', '.join(given)} from the problem")
@@ -86,7 +88,8 @@ class LinearElasticFE:
             if V.ufl_element().reference_value_shape != (gdim,):
                 raise ValueError(f"V must be a vector Lagrange space with {gdim} components")
             degree = default_quadrature_degree(V) if quadrature_degree is None else int(quadrature_degree)
-            points = MaterialPoints(V, degree, cell_regions(V.mesh, tags, cell_tags))
+            points = MaterialPoints(V, degree, cell_regions(V.mesh, tags, cell_tags),
+                                    strain="standard" if strain is None else strain)
             if mats[0].ncomp != points.ncomp:
                 raise ValueError(f"a {gdim}D problem needs a {points.ncomp}x{points.ncomp} stiffness, "
                                  f"got {mats[0].ncomp}x{mats[0].ncomp}")
