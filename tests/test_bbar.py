@@ -168,7 +168,8 @@ def test_dd_with_the_b_bar_strain_is_exact_on_its_own_fe_states():
 def test_constitutive_fe_with_b_bar_is_the_elastic_b_bar_solution_and_converges_quadratically():
     """ConstitutiveFE(strain="b-bar") with J2 plasticity: elastic at the first step, where it
     equals LinearElasticFE(strain="b-bar") to the Newton tolerance; in isochoric plastic flow
-    every step converges in a few iterations, superlinearly (the tangent is the B-bar one)."""
+    every step converges in a few iterations, superlinearly (the tangent is the B-bar one), and
+    the external work equals the stored and dissipated energy (the residual is the B-bar one)."""
     model = J2Plasticity(E=E, nu=0.49, yield_stress=2e-3, isotropic_hardening=1e-2, kinematic_hardening=0.0)
     V, ft, dirichlet = _compressed_block("b-bar")
     fe = ConstitutiveFE(V, model, dirichlet, facet_tags=ft, strain="b-bar")
@@ -183,6 +184,8 @@ def test_constitutive_fe_with_b_bar_is_the_elastic_b_bar_solution_and_converges_
         assert step.iterations <= 8 and last[-1] <= 1e-10
         assert last[-1] <= last[-2] ** 1.5
     assert fe.dissipation.max() > 0.0
+    W_ext, stored = fe.energy_balance        # J2's mid-point energy identity: exact with any B
+    assert W_ext == pytest.approx(stored, rel=1e-8)
     assert ConstitutiveFE(V, model, dirichlet, facet_tags=ft, strain="standard").points.strain.name == "standard"
 
 

@@ -14,19 +14,20 @@ HERE = Path(__file__).parent
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
 
 
-def _run(n: int, out: Path) -> None:
+def _run(n: int, out: Path, strain: str) -> None:
     env = os.environ | {"OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join([str(HERE), str(HERE.parent)])}
-    cmd = [str(MPIEXEC), "-n", str(n), sys.executable, str(HERE / "mpi_dd_case.py"), str(out)]
+    cmd = [str(MPIEXEC), "-n", str(n), sys.executable, str(HERE / "mpi_dd_case.py"), str(out), strain]
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-3000:]
 
 
 @pytest.mark.mpi
-def test_serial_and_two_ranks_agree(tmp_path):
+@pytest.mark.parametrize("strain", ["standard", "b-bar"])
+def test_serial_and_two_ranks_agree(tmp_path, strain):
     if not MPIEXEC.exists():
         pytest.skip("mpiexec of the mpich wheel not found")
-    _run(1, tmp_path / "serial.h5")
-    _run(2, tmp_path / "mpi2.h5")
+    _run(1, tmp_path / "serial.h5", strain)
+    _run(2, tmp_path / "mpi2.h5", strain)
     a, b = DDResults(tmp_path / "serial.h5"), DDResults(tmp_path / "mpi2.h5")
     assert a.complete and b.complete and a.n_steps == b.n_steps == 3
     assert np.array_equal(a.iterations, b.iterations)

@@ -25,7 +25,7 @@ Pi s, and the stiffness
 
     K = sum_e w_e Bbar_e^T C_e Bbar_e = P^T (W C) P,   P = Pi B,
 
-is a product of sparse matrices (PETSc PtAP), W C the block-diagonal matrix of the w_e C_e
+is a product of sparse matrices (P^T and P kept, W C P and its product re-made), W C the block-diagonal matrix of the w_e C_e
 (any C_e: a metric per region, a tangent per point). With an isotropic C it is the mixed
 displacement / piecewise-constant pressure element (Q1/P0) with the pressure condensed out. On
 constant-strain simplices (P1 triangles and tetrahedra, one Gauss point) Pi is the identity.
@@ -120,11 +120,15 @@ class StandardStrain:
 class _ProductStiffness:
     """K = P^T (W C) P with the Dirichlet rows and columns zeroed (module doc)."""
 
-    def __init__(self, P: PETSc.Mat, form: fem.Form, V: fem.FunctionSpace, bcs: Sequence[fem.DirichletBC]) -> None:
+    def __init__(self, P: PETSc.Mat, form: fem.Form, Q: fem.FunctionSpace, V: fem.FunctionSpace,
+                 bcs: Sequence[fem.DirichletBC]) -> None:
         self._P, self._form, self._bcs = P, form, list(bcs)
-        self._WC = fpetsc.assemble_matrix(form)
-        self._WC.assemble()
-        self._full = self._WC.ptap(P)
+        self._WC = _point_block_matrix(form, Q)
+        self.assemble_moduli()
+        # P^T (W C P) with P^T kept: half the time of PETSc's PtAP (24 against 50 ms on 8 192 points)
+        self._Pt = P.transpose(PETSc.Mat())       # a new matrix (without one: in place)
+        self._WCP = self._WC.matMult(P)
+        self._full = self._Pt.matMult(self._WCP)
         self.matrix = self._full.duplicate(copy=True)
         imap, bs = V.dofmap.index_map, V.dofmap.index_map_bs
         rows = [np.empty(0, dtype=np.int64)]
@@ -136,11 +140,16 @@ class _ProductStiffness:
         self.matrix.zeroRowsColumns(self._rows, 1.0)
         self._x, self._y = self._full.createVecRight(), self._full.createVecLeft()
 
-    def assemble(self) -> None:
+    def assemble_moduli(self) -> None:
+        """W C from the moduli form (the explicit zeros between points skipped)."""
         self._WC.zeroEntries()
         fpetsc.assemble_matrix(self._WC, self._form)
         self._WC.assemble()
-        self._WC.ptap(self._P, result=self._full)
+
+    def assemble(self) -> None:
+        self.assemble_moduli()
+        self._WC.matMult(self._P, result=self._WCP)
+        self._Pt.matMult(self._WCP, result=self._full)
         self._full.copy(self.matrix, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
         self.matrix.zeroRowsColumns(self._rows, 1.0)
 
@@ -151,7 +160,7 @@ class _ProductStiffness:
         b.axpy(-alpha, self._y)
 
     def destroy(self) -> None:
-        for obj in (self._WC, self._full, self.matrix, self._x, self._y):
+        for obj in (self._WC, self._Pt, self._WCP, self._full, self.matrix, self._x, self._y):
             obj.destroy()
 
 
@@ -179,7 +188,7 @@ class MeanDilatation:
     def stiffness(self, moduli: ModuliForm, bcs: Sequence[fem.DirichletBC]) -> Stiffness:
         Q = self._points.Q
         form = fem.form(moduli(ufl.TrialFunction(Q), ufl.TestFunction(Q)))
-        return _ProductStiffness(self._product(), form, self._V, bcs)
+        return _ProductStiffness(self._product(), form, Q, self._V, bcs)
 
     def _product(self) -> PETSc.Mat:
         """P = Pi B as a sparse matrix from the displacement dofs to the Gauss-point Mandel
@@ -240,6 +249,29 @@ class MeanDilatation:
                                    csr=(indptr, c.astype(PETSc.IntType), v), comm=pts.comm)
         Pi.assemble()
         return Pi
+
+
+def _point_block_matrix(form: fem.Form, Q: fem.FunctionSpace) -> PETSc.Mat:
+    """An empty matrix for the moduli form on the quadrature space ``Q``, with the pattern of
+    its values only: one ncomp x ncomp block per point. dolfinx would allocate the coupling of
+    all points of a cell (8x more entries on linear hexahedra), whose values are zero (a
+    quadrature basis function vanishes at the other points); they are dropped at insertion
+    (IGNORE_ZERO_ENTRIES), and an entry outside the blocks raises (NEW_NONZERO_LOCATION_ERR)."""
+    imap, bs = Q.dofmap.index_map, Q.dofmap.index_map_bs
+    n = imap.size_local
+    first = imap.local_range[0] * bs
+    rows = np.arange(n * bs, dtype=np.int64)
+    indices = ((first + rows // bs * bs)[:, None] + np.arange(bs)[None, :]).reshape(-1)
+    indptr = np.arange(0, n * bs * bs + 1, bs, dtype=PETSc.IntType)
+    size = (n * bs, imap.size_global * bs)
+    A = PETSc.Mat().createAIJ(size=(size, size), bsize=bs, csr=(indptr, indices.astype(PETSc.IntType),
+                                                                  np.zeros(indices.size)), comm=Q.mesh.comm)
+    template = fpetsc.create_matrix(form)
+    A.setLGMap(*template.getLGMap())
+    template.destroy()
+    A.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
+    A.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATION_ERR, True)
+    return A
 
 
 def strain_operator(name: str, V: fem.FunctionSpace, points) -> StrainOperator:
