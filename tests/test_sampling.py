@@ -211,6 +211,8 @@ def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
     (dict(duplicate_tolerance=-1e-9), "duplicate_tolerance must be a non-negative number"),
     (dict(mode="paths"), "mode must be 'state' or 'path', got 'paths'"),
     (dict(max_iterations=0), "max_iterations must be >= 1, got 0"),
+    (dict(strain_paths=0), "strain_paths drives the representatives' DD strain paths: path mode only"),
+    (dict(mode="path", strain_paths=-1), "strain_paths must be None or an iteration number >= 0, got -1"),
 ])
 def test_sampling_options_are_checked_when_made(kwargs, words):
     """A bad option fails at construction, not after the first DD run (issue 16, item 4)."""

@@ -211,6 +211,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     add_control_options(ap, outside=None, inside=None)
     ap.add_argument("--strain", choices=list(STRAINS), default="standard",
                     help="strain operator of DD and FE: b-bar frees the linear hexahedra of volumetric locking")
+    ap.add_argument("--strain-paths", type=int, default=None, metavar="K",
+                    help="from iteration K on, also drive every representative along its DD strain path under "
+                         "strain control")
     ap.add_argument("--radius-factor", type=float, default=0.1, help="DBSCAN r / mean path distance (§4.2.4)")
     ap.add_argument("--min-samples-fraction", type=float, default=0.1, help="DBSCAN s_min / n_p (§4.2.4)")
     ap.add_argument("--noise", choices=["ignore", "sample"], default="sample",
@@ -411,7 +414,8 @@ def main(argv: Sequence[str] | None = None, materials: Mapping[str, MaterialMode
     sampling = {nm: RegionSampling(oracles[nm], case.metric, rule) for nm, rule in control_rules(args, names).items()}
     clustering = Clustering(args.radius_factor, args.min_samples_fraction, noise=args.noise,
                             max_noise_samples=args.max_noise_samples)
-    options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering)
+    options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering,
+                              strain_paths=args.strain_paths)
     loop = AdaptiveSampling(args.out, case.simulation(log, "inelastic_cylinder", ref.writers, ref.finish), sampling,
                             initial, options, case.evaluation(ref.curves, ref.extra), log,
                             run_options=options_of(args, ("out", "fresh", "consistency_sample"), added=ADDED_OPTIONS),

@@ -136,6 +136,11 @@ class SamplingOptions:
     clustering : the DBSCAN of the poorly covered samples.
     volume_weight : path mode: "relative" or "absolute" (:meth:`Coverage.analyse`).
     duplicate_tolerance : relative tolerance of the duplicate check (:func:`expand`).
+    strain_paths : path mode: from this iteration on (None: never) every representative is
+        also driven along its own DD strain path under full strain control, besides its
+        mixed-control experiment (two experiments per cluster): the data then hold the
+        material's stresses at the strains the DD solution reached, a fixed point of the loop
+        like FE^2's (docs/history.md, "Experiments along the DD strain paths").
     """
 
     mode: str = "state"                        # "state" (§4.1) or "path" (§4.2)
@@ -145,10 +150,16 @@ class SamplingOptions:
     clustering: Clustering = field(default_factory=Clustering)
     volume_weight: str = "relative"            # path mode: see Coverage.analyse
     duplicate_tolerance: float = 1e-9
+    strain_paths: int | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("state", "path"):
             raise ValueError(f"mode must be 'state' or 'path', got {self.mode!r}")
+        if self.strain_paths is not None:
+            if isinstance(self.strain_paths, bool) or int(self.strain_paths) != self.strain_paths or self.strain_paths < 0:
+                raise ValueError(f"strain_paths must be None or an iteration number >= 0, got {self.strain_paths!r}")
+            if self.mode != "path":
+                raise ValueError("strain_paths drives the representatives' DD strain paths: path mode only")
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
         if not (np.isfinite(self.global_distance_tol) and self.global_distance_tol >= 0):
@@ -230,7 +241,7 @@ class AdaptiveSampling:
         return {"sampling": {"mode": opt.mode, "max_iterations": opt.max_iterations,
                              "global_distance_tol": opt.global_distance_tol, "threshold": opt.threshold,
                              "clustering": dict(vars(opt.clustering)), "volume_weight": opt.volume_weight,
-                             "duplicate_tolerance": opt.duplicate_tolerance},
+                             "duplicate_tolerance": opt.duplicate_tolerance, "strain_paths": opt.strain_paths},
                 "regions": regions, "caller": self.run_options}
 
     def records(self) -> list[dict[str, Any]]:
@@ -387,12 +398,16 @@ class AdaptiveSampling:
             if rs.max_experiments is not None and len(reps) > rs.max_experiments:
                 keep = np.sort(np.argsort(-cov.distance[sel][reps], kind="stable")[: rs.max_experiments])
                 reps, rep_labels = reps[keep], rep_labels[keep]
-            paths = []
+            paths, rep_labels_all = [], []
             for rep, label in zip(reps, rep_labels):
                 meta = {"iteration": k, "region": name, "cluster": int(label), "cell": int(cells[rep]),
                         "step": int(steps[rep])}
                 paths.append(state_path(e[rep], s[rep], rs.mask(k, int(steps[rep])), meta) if opt.mode == "state"
                              else mechanical_path(e[rep], s[rep], path_masks, meta))
+                rep_labels_all.append(int(label))
+                if opt.strain_paths is not None and k >= opt.strain_paths:
+                    paths.append(mechanical_path(e[rep], s[rep], np.zeros_like(path_masks), meta | {"control": "strain"}))
+                    rep_labels_all.append(int(label))
             outcomes = []
             if paths:
                 self._say(f"sampling: iteration {k}: {len(paths)} experiment(s) in region {name!r} "
@@ -414,7 +429,7 @@ class AdaptiveSampling:
                                             which="last" if opt.mode == "state" else "all",
                                             duplicate_tolerance=opt.duplicate_tolerance, iteration=k,
                                             source=f"oracle:{rs.oracle.name}", produced_by="AdaptiveSampling",
-                                            clusters=[int(c) for c in rep_labels])
+                                            clusters=rep_labels_all)
             n_clusters += clusters.n_clusters
             n_exp += len(paths)
             n_added += report.n_added
