@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from ddfenics.sampling.efficiency import points_needed
-from ddfenics.sampling.random_paths import random_strain_paths
+from ddfenics.sampling.random_paths import mixed_control_paths, random_strain_paths
 
 
 def test_random_strain_paths_are_monotonic_ramps_to_uniform_points_of_the_box():
@@ -30,6 +30,27 @@ def test_random_strain_paths_refuse_bad_input(args):
         random_strain_paths(*args)
 
 
+def test_mixed_control_paths_are_straight_paths_to_a_latin_hypercube_of_the_box():
+    """Every component's end points fall one in each of the n equal strata of [lo, hi] (the Latin
+    hypercube property), the increments are equal, the control is the given mask."""
+    lo, hi = np.array([-0.1, -5.0, -0.2, 0.0, -1.0, 0.0]), np.array([0.1, 5.0, 0.0, 0.0, 1.0, 2.0])
+    mask = np.array([True, True, False, True, True, True])
+    paths = mixed_control_paths(50, 4, lo, hi, mask, seed=1, metadata={"region": "r"})
+    final = np.array([p.increments.sum(axis=0) for p in paths])
+    for p in paths:
+        assert p.n_increments == 4 and np.array_equal(p.stress_controlled, np.broadcast_to(mask, (4, 6)))
+        np.testing.assert_allclose(p.increments, np.broadcast_to(p.increments[0], (4, 6)), rtol=1e-15, atol=0)
+        assert p.metadata["region"] == "r" and p.metadata["baseline"] == "mixed-control LHS"
+    assert np.all(final >= lo - 1e-15) and np.all(final <= hi + 1e-15)
+    for i in np.flatnonzero(hi > lo):
+        strata = np.floor((final[:, i] - lo[i]) / (hi[i] - lo[i]) * 50 - 1e-9).astype(int)
+        assert sorted(strata.tolist()) == list(range(50))
+    again = mixed_control_paths(50, 4, lo, hi, mask, seed=1)
+    assert all(np.array_equal(a.increments, b.increments) for a, b in zip(paths, again))
+    with pytest.raises(ValueError, match="stress_controlled must have 6 entries"):
+        mixed_control_paths(5, 4, lo, hi, mask[:3])
+
+
 def test_points_needed_finds_the_first_size_reaching_the_target():
     calls = []
 
@@ -41,6 +62,21 @@ def test_points_needed_finds_the_first_size_reaching_the_target():
     assert calls == [100, 200, 400, 800, 1600]
     assert eff.points_needed == 1600 and eff.ratio == 16.0 and eff.ratio_lower_bound == 16.0
     assert [r["database_size"] for r in eff.runs] == calls
+
+
+def test_points_needed_runs_the_sizes_beyond_the_first_that_reaches_the_target():
+    calls = []
+
+    def run(n):
+        calls.append(n)
+        return {"database_size": n, "err": 10.0 / n}
+
+    eff = points_needed(0.01, 100, run, error_key="err", max_size=5000, beyond=2)
+    assert calls == [100, 200, 400, 800, 1600, 3200] and eff.points_needed == 1600   # 6400 > max_size
+    eff = points_needed(0.01, 100, run, error_key="err", max_size=10**5, beyond=1)
+    assert eff.points_needed == 1600 and [r["database_size"] for r in eff.runs][-2:] == [1600, 3200]
+    with pytest.raises(ValueError, match="beyond must be a non-negative integer"):
+        points_needed(0.01, 100, run, error_key="err", max_size=10**5, beyond=-1)
 
 
 def test_points_needed_reports_a_lower_bound_when_never_reached():

@@ -136,7 +136,7 @@ from ddfenics.sampling.consistency import add_consistency_option, consistency_ch
 from ddfenics.sampling.experiments import add_control_options, control_mask, control_rules
 from ddfenics.sampling.efficiency import Efficiency, points_needed
 from ddfenics.sampling.orchestrator import AdaptiveSampling, RegionSampling, SamplingOptions
-from ddfenics.sampling.random_paths import random_strain_paths
+from ddfenics.sampling.random_paths import mixed_control_paths, random_strain_paths
 from ddfenics.cases.triaxial import (ADDED_OPTIONS, TriaxialCase, add_solver_options, dataset_from_responses,
                                      monotonic_path)
 from ddfenics.output import plotting
@@ -224,6 +224,11 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--baselines", action="store_true",
                     help="band cases: after the loop, random-path data sets of growing size until they reach "
                          "the adaptive run's final stress error (data efficiency, error_vs_size.png)")
+    ap.add_argument("--baseline-paths", choices=["mixed", "strain"], default="mixed",
+                    help="random paths of --baselines: under the loop's control to Latin-hypercube end points "
+                         "(mixed), or strain paths to uniform final strains (strain)")
+    ap.add_argument("--baseline-beyond", type=int, default=2, metavar="K",
+                    help="baseline sizes run after the one that reaches the adaptive error (the curve beyond it)")
     ap.add_argument("--max-baseline-size", type=int, default=40000, help="largest random-path data set")
     add_consistency_option(ap, 4)
     args = ap.parse_args(argv)
@@ -246,6 +251,7 @@ class Reference:
     summary: dict = field(default_factory=dict)
     fe_strain: list[np.ndarray] | None = None   # gathered FE strains per step (localise)
     strain_box: tuple[np.ndarray, np.ndarray] | None = None   # the FE strains' range (all points, steps)
+    stress_box: tuple[np.ndarray, np.ndarray] | None = None   # the FE stresses' range, minus SIG0
 
 
 def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm, log) -> Reference:
@@ -268,7 +274,8 @@ def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm,
     curves = macroscopic_response(np.array(strains), np.array(stresses), pts.weights, pts.coordinates[:, 2], H,
                                   comm=comm)
     ref = Reference(curves, writers=lambda pb, k, d: [ErrorHistory(pb, fields.__getitem__)],
-                    summary={"fe_halvings": halvings}, strain_box=strain_range(strains, comm))
+                    summary={"fe_halvings": halvings}, strain_box=strain_range(strains, comm),
+                    stress_box=strain_range([s - SIG0 for s in stresses], comm))
     fe_ratio = None
     if localise:   # band/outside strain ratio of the FE solution, over all ranks' points
         ref.fe_strain = [pts.gather_points(e) for e in strains]
@@ -309,27 +316,41 @@ def oracle_reference(case: TriaxialCase, oracle: ModelOracle) -> Reference:
 
 
 def random_path_baseline(case: TriaxialCase, materials: dict, ref: Reference, out: Path, increments: int,
-                         log) -> Callable[[int], dict]:
-    """``run(n)``: the DD solution with n random-path data points (n / regions per region:
-    paths of ``increments`` increments from the consolidated state to final strains uniform in
-    the box of the FE solution's strains; :mod:`ddfenics.sampling.random_paths`), its errors
-    against the direct FE solution. Runs are kept in out/random_paths/N<n>/."""
+                         log, sampling: dict[str, RegionSampling], kind: str) -> Callable[[int], dict]:
+    """``run(n)``: the DD solution with n random-path data points (n / regions per region, paths
+    of ``increments`` increments from the consolidated state; :mod:`ddfenics.sampling.random_paths`),
+    its errors against the direct FE solution. ``kind`` "mixed": under each region's control of
+    the loop's experiments (``sampling``), to end points of a Latin hypercube over the box of the
+    FE solution's changes of the controlled quantities, run by the region's oracle; "strain":
+    strain paths to final strains uniform in the box of the FE strains. Runs are kept in
+    out/random_paths/<kind>-N<n>/."""
     simulate = case.simulation(log, "inelastic_cylinder", ref.writers, ref.finish)
     evaluate = case.evaluation(ref.curves, ref.extra)
 
+    def region_data(r: int, nm: str, per_region: int) -> tuple[MaterialDataSet, int]:
+        n_paths = max(1, per_region // (increments + 1))
+        if kind == "strain":
+            paths = random_strain_paths(n_paths, increments, *ref.strain_box, seed=r)
+            return strain_path_data(materials[nm], paths, SIG0, per_region, seed=r), 0
+        mask = sampling[nm].mask(0, 0)
+        lo, hi = (np.where(mask, s, e) for s, e in zip(ref.stress_box, ref.strain_box))
+        oracle = sampling[nm].oracle
+        outcomes = oracle.run_many(mixed_control_paths(n_paths, increments, lo, hi, mask, seed=r, metadata={"region": nm}))
+        responses = [o for o in outcomes if not isinstance(o, BaseException)]
+        return dataset_from_responses(responses, [oracle.name] * len(responses)), len(outcomes) - len(responses)
+
     def run(n: int) -> dict:
-        d = out / "random_paths" / f"N{n}"
+        d = out / "random_paths" / f"{kind}-N{n}"
         if (d / "record.json").exists():
             return json.loads((d / "record.json").read_text())
         d.mkdir(parents=True, exist_ok=True)
         per_region = n // len(case.region_names)
-        sets = {nm: strain_path_data(materials[nm], random_strain_paths(max(1, per_region // (increments + 1)),
-                                                                        increments, *ref.strain_box, seed=r),
-                                     SIG0, per_region, seed=r)
-                for r, nm in enumerate(case.region_names)}
+        made = {nm: region_data(r, nm, per_region) for r, nm in enumerate(case.region_names)}
+        sets = {nm: ds for nm, (ds, _) in made.items()}
         rec = evaluate(0, DDResults(simulate(sets, 0, d)), sets)
         keep = ("stress_error", "stress_error_element", "displacement_error", "response_error", "volumetric_error")
-        out_rec = {"database_size": sum(len(s) for s in sets.values())} | {k: rec[k] for k in keep}
+        out_rec = ({"database_size": sum(len(s) for s in sets.values()), "failed_paths": sum(f for _, f in made.values())}
+                   | {k: rec[k] for k in keep})
         if case.mesh.comm.rank == 0:
             (d / "record.json").write_text(json.dumps(out_rec))
         return out_rec
@@ -426,8 +447,10 @@ def main(argv: Sequence[str] | None = None, materials: Mapping[str, MaterialMode
     if args.baselines and band:   # the data efficiency against random-path sampling (§4.1)
         last = records[-1]
         efficiency = points_needed(last[ERROR_KEY], last["database_size"],
-                                   random_path_baseline(case, materials, ref, args.out, cfg["data_increments"], log),
-                                   error_key=ERROR_KEY, max_size=args.max_baseline_size, log=log)
+                                   random_path_baseline(case, materials, ref, args.out, cfg["data_increments"], log,
+                                                        sampling, args.baseline_paths),
+                                   error_key=ERROR_KEY, max_size=args.max_baseline_size,
+                                   beyond=args.baseline_beyond, log=log)
 
     # plot and report (Figs. 8b, 10-14)
     if comm.rank == 0:

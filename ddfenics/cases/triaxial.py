@@ -50,7 +50,8 @@ from .triaxial_loading import BOTTOM, LATERAL, TOP, curve_error, localisation_ra
 REGION_TAGS = {"outside": OUTSIDE, "inside": BAND}
 #: options of the triaxial workflows added after run folders were first written, with the value
 #: that gives what the older runs did (:func:`ddfenics.output.runfolder.options_of`)
-ADDED_OPTIONS = {"moved_fraction": 0.0}
+ADDED_OPTIONS = {"moved_fraction": 0.0, "strain": "standard", "strain_paths": None, "baseline_paths": "strain",
+                 "baseline_beyond": 0}
 
 
 def add_solver_options(parser: argparse.ArgumentParser) -> None:

@@ -48,10 +48,14 @@ class Efficiency:
 
 
 def points_needed(target_error: float, adaptive_size: int, run: Callable[[int], dict], *, error_key: str,
-                  max_size: int, factor: float = 2.0, log: Callable[[str], None] | None = None) -> Efficiency:
+                  max_size: int, factor: float = 2.0, beyond: int = 0,
+                  log: Callable[[str], None] | None = None) -> Efficiency:
     """Run the baseline ``run(n) -> record`` (a dict with ``database_size`` and ``error_key``)
     at sizes ``adaptive_size * factor**j`` up to ``max_size`` until ``record[error_key] <=
-    target_error`` (module docstring)."""
+    target_error`` (module docstring), and ``beyond`` sizes more after that (where the
+    baseline's curve goes on; still up to ``max_size``)."""
+    if int(beyond) != beyond or beyond < 0:
+        raise ValueError(f"beyond must be a non-negative integer, got {beyond!r}")
     if adaptive_size < 1 or max_size < adaptive_size:
         raise ValueError(f"need 1 <= adaptive_size <= max_size, got {adaptive_size} and {max_size}")
     if not factor > 1.0:
@@ -66,8 +70,11 @@ def points_needed(target_error: float, adaptive_size: int, run: Callable[[int], 
         if log is not None:
             log(f"data efficiency: N = {rec['database_size']}: {error_key} {rec[error_key]:.3e} "
                 f"(adaptive {target_error:.3e} with {adaptive_size})")
-        if rec[error_key] <= target_error:
+        if out.points_needed is None and rec[error_key] <= target_error:
             out.points_needed = int(rec["database_size"])
+        elif out.points_needed is not None:
+            beyond -= 1
+        if out.points_needed is not None and beyond <= 0:
             break
         n *= factor
     return out

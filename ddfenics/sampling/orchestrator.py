@@ -238,10 +238,13 @@ class AdaptiveSampling:
                 np.asarray(rs.control, dtype=bool).tolist()
             regions[name] = {"oracle": oracle_record(rs.oracle), "metric": rs.metric.C.tolist(), "control": control,
                              "max_experiments": rs.max_experiments}
-        return {"sampling": {"mode": opt.mode, "max_iterations": opt.max_iterations,
-                             "global_distance_tol": opt.global_distance_tol, "threshold": opt.threshold,
-                             "clustering": dict(vars(opt.clustering)), "volume_weight": opt.volume_weight,
-                             "duplicate_tolerance": opt.duplicate_tolerance, "strain_paths": opt.strain_paths},
+        sampling = {"mode": opt.mode, "max_iterations": opt.max_iterations,
+                    "global_distance_tol": opt.global_distance_tol, "threshold": opt.threshold,
+                    "clustering": dict(vars(opt.clustering)), "volume_weight": opt.volume_weight,
+                    "duplicate_tolerance": opt.duplicate_tolerance}
+        if opt.strain_paths is not None:   # recorded when used: folders written before the option resume
+            sampling["strain_paths"] = opt.strain_paths
+        return {"sampling": sampling,
                 "regions": regions, "caller": self.run_options}
 
     def records(self) -> list[dict[str, Any]]:
