@@ -35,14 +35,16 @@ configuration whose error falls with the data, docs/history.md); ``--update plai
 --interpolation 0`` gives the paper's plain scheme with nearest admissible points.
 
 Data efficiency (``--baselines``, band cases): after the loop, DD runs with random-path data
-sets (:mod:`ddfenics.sampling.random_paths`: monotonic strain paths to final strains uniform in
-the box of the FE strains, responses of the same model) at sizes doubling from the adaptive
-final size, until one reaches the adaptive final element stress error
-(:func:`ddfenics.sampling.efficiency.points_needed`). The results go to summary.json
-``data_efficiency`` and error_vs_size.png (both error measures). Measured with --quick: none of
-1178-38812 random-path points reaches the adaptive 0.040 with 1213 points (element errors
-0.51-1.42; their DD steps end at the iteration cap), so adaptive sampling is at least 32x more
-data-efficient.
+sets (:mod:`ddfenics.sampling.random_paths`) at sizes doubling from the adaptive final size,
+until one reaches the adaptive final element stress error, and ``--baseline-beyond`` sizes more
+(:func:`ddfenics.sampling.efficiency.points_needed`). ``--baseline-paths mixed`` (default): each
+region's oracle under the loop's control, to end points of a Latin hypercube over the FE box
+of the controlled quantities; ``strain``: monotonic strain paths to final strains uniform in the
+box of the FE strains. The results go to summary.json ``data_efficiency`` and error_vs_size.png
+(both error measures). Measured with --quick (docs/history.md): the mixed-control baseline
+reaches the adaptive 0.040 with 2 294 points against 1 169 (2.0x), and levels off near 0.04
+up to 18 662 points; the strain paths never converge (element errors 0.51-1.42 up to 38 812
+points).
 * ``localise``: the band mesh with a weaker band that softens (friction angle 26°, cohesion
   20 kPa softening linearly to 0 over a plastic shear strain of 0.15, H = 100 kPa: net
   softening while the cohesion falls) in the band case's outside (35°, H = 500 kPa). The
