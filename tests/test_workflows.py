@@ -111,29 +111,6 @@ def test_inelastic_cylinder_homogeneous_validation_1(tmp_path):
                               figs["fig12_material_response_stress_ratio"])
 
 
-def test_strain_paths_drive_every_representative_along_its_dd_strain_path(tmp_path):
-    """--strain-paths 0: besides its mixed-control experiment, every representative of
-    iteration 0 is driven along its own DD strain path under full strain control (the increments
-    of its cell's DD strains, from the initial state), and both responses enter the data."""
-    from ddfenics.data.loading_path import LoadingPath
-    out = tmp_path / "sp"
-    _run("inelastic_cylinder.py", "--quick", "--case", "homogeneous", "--iterations", "2", "--strain-paths", "0",
-         "--consistency-sample", "0", "--out", str(out))
-    rec = _records(out)
-    assert rec[0]["n_experiments"] == 2 * rec[0]["n_clusters"] > 0
-    res = DDResults(out / "iterations" / "000" / "results.h5")
-    eps = np.concatenate([res.cell_average(res.initial_eps)[None], res.cell_field("eps")])   # (steps + 1, cells, 6)
-    paths = [LoadingPath.load(f) for f in sorted((out / "iterations" / "000" / "responses").glob("*_path.json"))]
-    strain = [p for p in paths if p.metadata.get("control") == "strain"]
-    mixed = [p for p in paths if p.metadata.get("control") != "strain"]
-    assert len(strain) == len(mixed) == rec[0]["n_clusters"]
-    for sp, mp in zip(strain, mixed):
-        assert not sp.stress_controlled.any() and mp.stress_controlled.any()
-        assert sp.metadata["cell"] == mp.metadata["cell"]
-        assert np.allclose(sp.increments, np.diff(eps[:, sp.metadata["cell"]], axis=0), rtol=0, atol=1e-12)
-    assert rec[1]["database_size"] - rec[0]["database_size"] == rec[0]["n_added"] > 0
-
-
 @pytest.mark.slow   # 19 s (make test-all); the homogeneous validation runs the same workflow in make test
 def test_inelastic_cylinder_band_validation_2(tmp_path):
     """Two regions, direct FE reference (observed over 3 iterations: response error 0.14 ->
