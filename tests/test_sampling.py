@@ -136,7 +136,7 @@ def test_run_dd_passes_the_update_on(tmp_path):
 
 
 def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=None, sampling_metric=METRIC,
-          oracle=None):
+          oracle=None, consistency_tol=0.0):
     V, ft, test, bcs, loads = _small_case()
     times = test.times()
 
@@ -167,7 +167,7 @@ def _loop(workdir, crash_at=None, iterations=6, radius_factor=0.3, run_options=N
     mask = control_mask("zz")
     regions = {"m": RegionSampling(oracle or LinearElasticOracle(E, NU), sampling_metric,
                                    lambda it, step: np.ones(6, bool) if times[step] <= 1 else mask)}
-    opts = SamplingOptions(max_iterations=iterations,
+    opts = SamplingOptions(max_iterations=iterations, consistency_tol=consistency_tol,
                            clustering=Clustering(radius_factor=radius_factor, min_samples_fraction=0.05))
     return AdaptiveSampling(workdir, simulate, regions, {"m": init}, opts, evaluate, log=lambda s: None,
                             run_options=run_options)
@@ -201,6 +201,25 @@ def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
     assert ds1.provenance[-1]["iteration"] == 0 and ds1.provenance[-1]["source"] == "oracle:linear_elastic"
 
 
+def test_the_loop_stops_when_the_consistency_error_meets_its_tolerance(tmp_path):
+    """With consistency_tol between the first and the second iteration's consistency errors
+    (measured by a loop without the rule, which it leaves alone otherwise), the loop stops after
+    the second DD simulation, before running that iteration's experiments."""
+    free = _loop(tmp_path / "free", iterations=3).run()
+    ec = [r["consistency_error"] for r in free]
+    assert ec[1] < ec[0] and free[1]["n_experiments"] > 0
+    tol = 0.5 * (ec[0] + ec[1])
+    loop = _loop(tmp_path / "tol", iterations=3, consistency_tol=tol)
+    rec = loop.run()
+    assert len(rec) == 2 and rec[1]["stop"] == f"consistency error {ec[1]:.3e} <= tolerance {tol:.3e}"
+    assert rec[1]["consistency_error"] == pytest.approx(ec[1], rel=1e-12)
+    assert rec[1]["n_experiments"] == 0 and rec[0]["n_experiments"] == free[0]["n_experiments"]
+    assert not (loop.iteration_dir(1) / "responses").exists() and not loop.iteration_dir(2).exists()
+    assert json.loads((tmp_path / "tol" / "summary.json").read_text())["options"]["sampling"]["consistency_tol"] == tol
+    with pytest.raises(ValueError, match="stops on the consistency check"):
+        AdaptiveSampling(tmp_path / "x", lambda *a: None, {}, {}, SamplingOptions(consistency_tol=0.1), consistency=None)
+
+
 @pytest.mark.parametrize("kwargs, words", [
     (dict(threshold="mean"), "threshold must be 'median', 'q<quantile>' or a number, got 'mean'"),
     (dict(threshold="q1.5"), r"threshold quantile must lie in \[0, 1\], got 'q1.5'"),
@@ -213,6 +232,7 @@ def test_adaptive_loop_lowers_distance_and_errors(tmp_path):
     (dict(max_iterations=0), "max_iterations must be >= 1, got 0"),
     (dict(strain_paths=0), "strain_paths drives the representatives' DD strain paths: path mode only"),
     (dict(mode="path", strain_paths=-1), "strain_paths must be None or an iteration number >= 0, got -1"),
+    (dict(consistency_tol=-0.1), "consistency_tol must be a non-negative number, got -0.1"),
 ])
 def test_sampling_options_are_checked_when_made(kwargs, words):
     """A bad option fails at construction, not after the first DD run (issue 16, item 4)."""

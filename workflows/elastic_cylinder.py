@@ -207,6 +207,7 @@ class ElasticCylinder:
 def main() -> None:
     # configure
     args = parse_args()
+    consistency = consistency_check(args)   # the options checked before any work
     cfg = SIZES["full" if args.full else "quick"]
     comm = MPI.COMM_WORLD
     log = prepare_output(args.out, args.fresh, comm)
@@ -214,14 +215,15 @@ def main() -> None:
     clustering = Clustering(radius_factor=args.radius_factor, min_samples_fraction=args.min_samples_fraction,
                             noise=args.noise)
     options = SamplingOptions(mode="state", max_iterations=args.iterations or cfg["iterations"],
-                              clustering=clustering)
+                              clustering=clustering, consistency_tol=args.consistency_tol)
     sampling = {REGION: RegionSampling(LinearElasticOracle(E, NU), case.metric, case.control(args.control))}
 
     # call the library: the adaptive loop, then the data efficiency of the baselines
     loop = AdaptiveSampling(args.out, case.simulate, sampling, {REGION: initial_data(case.test, case.metric.C)},
                             options, case.evaluation(not args.no_baselines), log,
-                            run_options=options_of(args, ignore=("out", "fresh", "max_baseline_size", "consistency_sample")),
-                            comm=comm, consistency=consistency_check(args))
+                            run_options=options_of(args, ignore=("out", "fresh", "max_baseline_size", "consistency_sample",
+                                                                 "consistency_tol")),
+                            comm=comm, consistency=consistency)
     t0 = time.perf_counter()
     records = loop.run()
     efficiency = None if args.no_baselines else data_efficiency(

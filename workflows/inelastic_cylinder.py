@@ -407,6 +407,7 @@ def main(argv: Sequence[str] | None = None, materials: Mapping[str, MaterialMode
     """
     # configure (§4.2.1): the cylinder, its materials, the initial data and the reference
     args = parse_args(argv)
+    consistency = consistency_check(args)   # the options checked before any work
     cfg = SIZES["full" if args.full else "quick"]
     comm = MPI.COMM_WORLD
     band = args.case in ("band", "localise")
@@ -438,11 +439,11 @@ def main(argv: Sequence[str] | None = None, materials: Mapping[str, MaterialMode
     clustering = Clustering(args.radius_factor, args.min_samples_fraction, noise=args.noise,
                             max_noise_samples=args.max_noise_samples)
     options = SamplingOptions(mode="path", max_iterations=args.iterations or cfg["iterations"], clustering=clustering,
-                              strain_paths=args.strain_paths)
+                              strain_paths=args.strain_paths, consistency_tol=args.consistency_tol)
     loop = AdaptiveSampling(args.out, case.simulation(log, "inelastic_cylinder", ref.writers, ref.finish), sampling,
                             initial, options, case.evaluation(ref.curves, ref.extra), log,
-                            run_options=options_of(args, ("out", "fresh", "consistency_sample"), added=ADDED_OPTIONS),
-                            comm=comm, consistency=consistency_check(args))
+                            run_options=options_of(args, ("out", "fresh", "consistency_sample", "consistency_tol"), added=ADDED_OPTIONS),
+                            comm=comm, consistency=consistency)
     t0 = time.perf_counter()
     records = loop.run()
     efficiency = None

@@ -205,6 +205,7 @@ def cell_curve(response, axial: np.ndarray) -> dict[str, np.ndarray]:
 def main() -> None:
     # configure
     args = parse_args()
+    consistency = consistency_check(args)   # the options checked before any work
     name = "smoke" if args.smoke else "full" if args.full else "default"
     band = args.case == "band"
     regions = ["outside", "inside"] if band else ["outside"]
@@ -248,12 +249,14 @@ def main() -> None:
     control = control_rules(args, regions)
     sampling = {r: RegionSampling(oracles[r], metric, control[r], max_experiments=max_exp) for r in regions}
     options = SamplingOptions(mode="path", max_iterations=iterations,
-                              clustering=Clustering(noise="sample", max_noise_samples=max_exp))
+                              clustering=Clustering(noise="sample", max_noise_samples=max_exp),
+                              consistency_tol=args.consistency_tol)
     loop = AdaptiveSampling(args.out, case.simulation(log, "sand_cylinder"), sampling, initial, options,
                             case.evaluation(reference, (lambda k, res: case.localisation(res)) if band else None), log,
                             run_options=options_of(args, ignore=("out", "fresh", "workers", "dask", "yade_workdir",
-                                                                 "consistency_sample"), added=ADDED_OPTIONS),
-                            comm=comm, consistency=consistency_check(args))
+                                                                 "consistency_sample", "consistency_tol"),
+                                                 added=ADDED_OPTIONS),
+                            comm=comm, consistency=consistency)
     records = loop.run()
 
     # record and plot

@@ -143,16 +143,26 @@ def _ratios(num: np.ndarray, den: np.ndarray) -> list[float]:
 
 def add_consistency_option(parser: argparse.ArgumentParser, default: int) -> None:
     """A workflow's ``--consistency-sample N``: the random elements per region of the
-    consistency check of every iteration (the cluster representatives besides; 0: no check)."""
+    consistency check of every iteration (the cluster representatives besides; 0: no check),
+    and ``--consistency-tol E``: stop the loop once the check's error is at most E
+    (``SamplingOptions.consistency_tol``, recorded by the loop; 0: never)."""
     parser.add_argument("--consistency-sample", type=int, default=default, metavar="N",
                         help="consistency check of every DD solution: the oracle along the DD strain paths of "
                              f"N random elements per region and of the representatives (0: none; default {default})")
+    parser.add_argument("--consistency-tol", type=float, default=0.0, metavar="E",
+                        help="stop the loop once the consistency error is at most E, before that iteration's "
+                             "experiments (0: never)")
 
 
 def consistency_check(args: argparse.Namespace) -> ConsistencyCheck | None:
-    """The :class:`ConsistencyCheck` of ``--consistency-sample`` (None for 0), a SystemExit
-    for a negative size."""
-    n = args.consistency_sample
+    """The :class:`ConsistencyCheck` of ``--consistency-sample`` (None for 0); a SystemExit
+    for a negative size, a negative or non-finite ``--consistency-tol``, or a tolerance
+    without a check."""
+    n, tol = args.consistency_sample, args.consistency_tol
     if n < 0:
         raise SystemExit(f"--consistency-sample must be >= 0, got {n}")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise SystemExit(f"--consistency-tol must be a non-negative number, got {tol}")
+    if tol > 0 and n == 0:
+        raise SystemExit("--consistency-tol stops on the consistency check: give --consistency-sample N > 0")
     return ConsistencyCheck(n) if n else None

@@ -42,6 +42,7 @@ import numpy as np
 from ..collective import on_root
 from ..data.atomic import write_json
 from ..data.dataset import MaterialDataSet, load_datasets, save_datasets
+from ..data.loading_path import LoadingPath
 from ..method.metric import Metric
 from ..oracle import Oracle
 from ..output.progress import Tracker
@@ -124,6 +125,23 @@ class RegionSampling:
         return m
 
 
+@dataclass
+class _Plan:
+    """The experiments of one region in one iteration: their loading paths, each with the
+    label of its cluster, and the metric their responses are keyed with."""
+
+    region: str
+    metric: Metric
+    n_clusters: int
+    n_noise: int
+    paths: list[LoadingPath] = field(default_factory=list)
+    labels: list[int] = field(default_factory=list)
+
+    def add(self, path: LoadingPath, label: int) -> None:
+        self.paths.append(path)
+        self.labels.append(label)
+
+
 @dataclass(frozen=True)
 class SamplingOptions:
     """Options of the loop (defaults from the paper), checked when they are made.
@@ -141,6 +159,10 @@ class SamplingOptions:
         mixed-control experiment (two experiments per cluster): the data then hold the
         material's stresses at the strains the DD solution reached, a fixed point of the loop
         like FE^2's (docs/history.md, "Experiments along the DD strain paths").
+    consistency_tol : stop when the consistency error of the iteration's DD solution is at most
+        this (:mod:`.consistency`; 0: never), before its experiments are run: a solution the
+        lower-scale model confirms along its own strain paths needs no more data. Needs the
+        loop's consistency check.
     """
 
     mode: str = "state"                        # "state" (§4.1) or "path" (§4.2)
@@ -151,6 +173,7 @@ class SamplingOptions:
     volume_weight: str = "relative"            # path mode: see Coverage.analyse
     duplicate_tolerance: float = 1e-9
     strain_paths: int | None = None
+    consistency_tol: float = 0.0
 
     def __post_init__(self) -> None:
         if self.mode not in ("state", "path"):
@@ -160,6 +183,8 @@ class SamplingOptions:
                 raise ValueError(f"strain_paths must be None or an iteration number >= 0, got {self.strain_paths!r}")
             if self.mode != "path":
                 raise ValueError("strain_paths drives the representatives' DD strain paths: path mode only")
+        if not (np.isfinite(self.consistency_tol) and self.consistency_tol >= 0):
+            raise ValueError(f"consistency_tol must be a non-negative number, got {self.consistency_tol!r}")
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be >= 1, got {self.max_iterations}")
         if not (np.isfinite(self.global_distance_tol) and self.global_distance_tol >= 0):
@@ -197,7 +222,8 @@ class AdaptiveSampling:
         paths of the cluster representatives and of a fixed random sample of elements;
         ``consistency_error`` and its companions in the record); None: no check. It costs
         ``consistency.sample_size`` experiments per region and iteration plus one per
-        representative, and changes nothing the loop decides (not a recorded option).
+        representative, and changes nothing the loop decides (not a recorded option) but its
+        stop with ``SamplingOptions.consistency_tol``.
     """
 
     def __init__(self, workdir: str | os.PathLike, simulate: Simulation, sampling: Mapping[str, RegionSampling],
@@ -219,6 +245,9 @@ class AdaptiveSampling:
         self.comm = comm
         if consistency is not None and not isinstance(consistency, ConsistencyCheck):
             raise TypeError(f"consistency must be a ConsistencyCheck or None, got {type(consistency).__name__}")
+        if consistency is None and self.options.consistency_tol > 0:
+            raise ValueError("SamplingOptions(consistency_tol=...) stops on the consistency check: give the loop "
+                             "one (consistency=ConsistencyCheck(...))")
         self.consistency = consistency
         self._recorded_options: dict[str, Any] | None = None
         self._say = log          # the lines of an iteration: through the progress tracker while the loop runs
@@ -244,6 +273,8 @@ class AdaptiveSampling:
                     "duplicate_tolerance": opt.duplicate_tolerance}
         if opt.strain_paths is not None:   # recorded when used: folders written before the option resume
             sampling["strain_paths"] = opt.strain_paths
+        if opt.consistency_tol > 0:
+            sampling["consistency_tol"] = opt.consistency_tol
         return {"sampling": sampling,
                 "regions": regions, "caller": self.run_options}
 
@@ -333,13 +364,16 @@ class AdaptiveSampling:
             stop = f"global distance {rec['global_distance']:.3e} <= tolerance {opt.global_distance_tol:.3e}"
         elif cov.n_poorly_covered == 0:
             stop = "no poorly covered element"
-        new_sets, n_clusters, n_exp, n_added, analysis, failed = datasets, 0, 0, 0, {}, []
+        new_sets, n_exp, n_added, failed = datasets, 0, 0, []
+        plans: list[_Plan] = []
+        analysis: dict[str, RegionAnalysis] = {}
         if stop is None and not last:
-            new_sets, n_clusters, n_exp, n_added, analysis, failed = self._expand(k, results, cov, datasets)
-            if n_exp == 0:
+            plans, analysis = self._plan(k, results, cov)
+            if not any(pl.paths for pl in plans):
                 stop = "no cluster: nothing to sample"
         elif stop is None:
             stop = f"iteration budget ({opt.max_iterations} DD simulations) reached"
+        n_clusters = sum(pl.n_clusters for pl in plans)
         Analysis(cov.distance, cov.cell, cov.step, cov.region, cov.poorly_covered, analysis).save(d / ANALYSIS_FILE)
         check = ""
         if self.consistency is not None:
@@ -347,6 +381,10 @@ class AdaptiveSampling:
             result = self.consistency.run(results, {n: rs.oracle for n, rs in self.sampling.items()}, reps)
             rec.update(result.record())
             check = f", consistency error {result.error:.3e} ({result.n_experiments} experiment(s))"
+            if stop is None and opt.consistency_tol > 0 and result.error <= opt.consistency_tol:
+                stop = f"consistency error {result.error:.3e} <= tolerance {opt.consistency_tol:.3e}"
+        if stop is None:
+            new_sets, n_exp, n_added, failed = self._sample(k, plans, datasets)
         rec.update(n_clusters=n_clusters, n_experiments=n_exp, n_added=n_added, failed_experiments=failed,
                    stop=stop, wall_time_s=time.perf_counter() - t0)
         self._say(f"sampling: iteration {k}: global distance {rec['global_distance']:.4e}, "
@@ -359,17 +397,15 @@ class AdaptiveSampling:
         write_json(d / "record.json", rec)
         return rec
 
-    def _expand(self, k: int, results: DDResults, cov: Coverage, datasets: dict[str, MaterialDataSet]):
-        """Cluster, run the experiments and expand the data sets of every sampled region.
-        Returns (data sets, clusters, experiments, points added, clusterings by region, failures)."""
+    def _plan(self, k: int, results: DDResults, cov: Coverage) -> tuple[list[_Plan], dict[str, RegionAnalysis]]:
+        """Cluster the poorly covered samples of every sampled region and make the loading
+        path of each experiment (one per representative; with ``strain_paths`` from this
+        iteration, two). Returns the plans and the clusterings by region."""
         opt = self.options
         eps = results.cell_field("eps")   # (steps, cells, ncomp)
         sig = results.cell_field("sig")
-        new_sets = dict(datasets)
-        n_clusters = n_exp = n_added = 0
+        plans: list[_Plan] = []
         analysis: dict[str, RegionAnalysis] = {}
-        failed: list[dict[str, Any]] = []
-        (self.iteration_dir(k) / "responses").mkdir(exist_ok=True)
         for r, name in enumerate(results.region_names):
             if name not in self.sampling:
                 raise ValueError(f"the DD results have a region {name!r} without a RegionSampling")
@@ -401,26 +437,40 @@ class AdaptiveSampling:
             if rs.max_experiments is not None and len(reps) > rs.max_experiments:
                 keep = np.sort(np.argsort(-cov.distance[sel][reps], kind="stable")[: rs.max_experiments])
                 reps, rep_labels = reps[keep], rep_labels[keep]
-            paths, rep_labels_all = [], []
+            plan = _Plan(name, metric, clusters.n_clusters, clusters.n_noise)
             for rep, label in zip(reps, rep_labels):
                 meta = {"iteration": k, "region": name, "cluster": int(label), "cell": int(cells[rep]),
                         "step": int(steps[rep])}
-                paths.append(state_path(e[rep], s[rep], rs.mask(k, int(steps[rep])), meta) if opt.mode == "state"
-                             else mechanical_path(e[rep], s[rep], path_masks, meta))
-                rep_labels_all.append(int(label))
+                plan.add(state_path(e[rep], s[rep], rs.mask(k, int(steps[rep])), meta) if opt.mode == "state"
+                         else mechanical_path(e[rep], s[rep], path_masks, meta), int(label))
                 if opt.strain_paths is not None and k >= opt.strain_paths:
-                    paths.append(mechanical_path(e[rep], s[rep], np.zeros_like(path_masks), meta | {"control": "strain"}))
-                    rep_labels_all.append(int(label))
+                    plan.add(mechanical_path(e[rep], s[rep], np.zeros_like(path_masks), meta | {"control": "strain"}),
+                             int(label))
+            plans.append(plan)
+            analysis[name] = RegionAnalysis(sel, clusters.labels, sel[reps] if len(reps) else np.zeros(0, np.int64),
+                                            clusters.radius, clusters.min_samples)
+        return plans, analysis
+
+    def _sample(self, k: int, plans: list[_Plan], datasets: dict[str, MaterialDataSet]):
+        """Run the planned experiments and expand the data sets with their responses.
+        Returns (data sets, experiments, points added, failures)."""
+        opt = self.options
+        new_sets = dict(datasets)
+        n_exp = n_added = 0
+        failed: list[dict[str, Any]] = []
+        (self.iteration_dir(k) / "responses").mkdir(exist_ok=True)
+        for plan in plans:
+            name, rs = plan.region, self.sampling[plan.region]
             outcomes = []
-            if paths:
-                self._say(f"sampling: iteration {k}: {len(paths)} experiment(s) in region {name!r} "
-                         f"({clusters.n_clusters} cluster(s), {clusters.n_noise} noise sample(s)) with {rs.oracle.name}")
+            if plan.paths:
+                self._say(f"sampling: iteration {k}: {len(plan.paths)} experiment(s) in region {name!r} "
+                         f"({plan.n_clusters} cluster(s), {plan.n_noise} noise sample(s)) with {rs.oracle.name}")
                 t_exp = time.perf_counter()
-                outcomes = rs.oracle.run_many(paths)
+                outcomes = rs.oracle.run_many(plan.paths)
                 self._say(f"sampling: iteration {k}: region {name!r}: experiments done in "
                          f"{time.perf_counter() - t_exp:.1f} s")
             responses = []
-            for i, (path, resp) in enumerate(zip(paths, outcomes)):
+            for i, (path, resp) in enumerate(zip(plan.paths, outcomes)):
                 path.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}_path.json")
                 if isinstance(resp, BaseException):
                     failed.append({"region": name, "experiment": i, "error": f"{type(resp).__name__}: {resp}"})
@@ -428,17 +478,14 @@ class AdaptiveSampling:
                     continue
                 resp.save(self.iteration_dir(k) / "responses" / f"{name}_{i:03d}.npz")
                 responses.append(resp)
-            new_sets[name], report = expand(datasets[name], responses, metric,
+            new_sets[name], report = expand(datasets[name], responses, plan.metric,
                                             which="last" if opt.mode == "state" else "all",
                                             duplicate_tolerance=opt.duplicate_tolerance, iteration=k,
                                             source=f"oracle:{rs.oracle.name}", produced_by="AdaptiveSampling",
-                                            clusters=rep_labels_all)
-            n_clusters += clusters.n_clusters
-            n_exp += len(paths)
+                                            clusters=plan.labels)
+            n_exp += len(plan.paths)
             n_added += report.n_added
-            analysis[name] = RegionAnalysis(sel, clusters.labels, sel[reps] if len(reps) else np.zeros(0, np.int64),
-                                            clusters.radius, clusters.min_samples)
-        return new_sets, n_clusters, n_exp, n_added, analysis, failed
+        return new_sets, n_exp, n_added, failed
 
     def write_summary(self, records: list[dict[str, Any]] | None = None, **extra: Any) -> dict[str, Any]:
         """Write ``summary.json`` atomically: the records (default: those on disk), the
