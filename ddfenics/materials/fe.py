@@ -10,7 +10,8 @@ in plane strain on quadrilaterals or triangles, the points carrying the in-plane
 components and the models' states the 3D ones), material points e with volume weights w_e
 at the Gauss points of the DD problem
 (:class:`~ddfenics.fem.material_points.MaterialPoints`, same quadrature), Mandel strain
-``ε_e = ε⁰_e + B_e u`` where ``ε⁰`` is the strain of the initial material state (zero, or
+``ε_e = ε⁰_e + B_e u`` (B_e the points' strain operator: standard, or the mean-dilatation
+B-bar of :mod:`ddfenics.fem.strain`, also in R and K) where ``ε⁰`` is the strain of the initial material state (zero, or
 ``C⁻¹σ⁰`` under an initial stress σ⁰: the body starts at σ⁰ with u = 0). Each region r has
 its own model; at load step k+1 (time t) the model maps ``ε_e`` and the state committed at
 step k to ``σ_e`` and the consistent tangent ``C_e = ∂σ_e/∂ε_e`` (backward-Euler return
