@@ -94,6 +94,12 @@ class MaterialPoints:
         self._cell_order = None if gc is None else np.argsort(gc, kind="stable")
         self.strain: StrainOperator = strain_operator(strain, V, self)
 
+    @property
+    def quadrature_dofs(self) -> np.ndarray:
+        """(M,) the local dof (block) of every point in the quadrature spaces, in this
+        class's point order."""
+        return self._qdofs
+
     # ------------------------------------------------------------------ evaluation
     def strain_expression(self, w: fem.Function) -> fem.Expression:
         """Compiled standard Mandel strain B w at the material points (compile once, evaluate

@@ -123,7 +123,7 @@ class _ProductStiffness:
     def __init__(self, P: PETSc.Mat, form: fem.Form, Q: fem.FunctionSpace, V: fem.FunctionSpace,
                  bcs: Sequence[fem.DirichletBC]) -> None:
         self._P, self._form, self._bcs = P, form, list(bcs)
-        self._WC = _point_block_matrix(form, Q)
+        self._WC = _point_block_matrix(Q)
         self.assemble_moduli()
         # P^T (W C P) with P^T kept: half the time of PETSc's PtAP (24 against 50 ms on 8 192 points)
         self._Pt = P.transpose(PETSc.Mat())       # a new matrix (without one: in place)
@@ -201,7 +201,7 @@ class MeanDilatation:
                                                        ufl.TestFunction(Q)) * pts.dx))
         Bw.assemble()                                          # rows: w_e B_e
         inv_w = Bw.createVecLeft()
-        blocks = np.asarray(pts._qdofs, dtype=np.int64)
+        blocks = np.asarray(pts.quadrature_dofs, dtype=np.int64)
         n_owned = Q.dofmap.index_map.size_local
         if blocks.size and blocks.max() >= n_owned:
             raise RuntimeError("a material point's quadrature dof is not owned by its cell's rank")
@@ -251,8 +251,8 @@ class MeanDilatation:
         return Pi
 
 
-def _point_block_matrix(form: fem.Form, Q: fem.FunctionSpace) -> PETSc.Mat:
-    """An empty matrix for the moduli form on the quadrature space ``Q``, with the pattern of
+def _point_block_matrix(Q: fem.FunctionSpace) -> PETSc.Mat:
+    """An empty matrix for a moduli form on the quadrature space ``Q``, with the pattern of
     its values only: one ncomp x ncomp block per point. dolfinx would allocate the coupling of
     all points of a cell (8x more entries on linear hexahedra), whose values are zero (a
     quadrature basis function vanishes at the other points); they are dropped at insertion
@@ -266,9 +266,9 @@ def _point_block_matrix(form: fem.Form, Q: fem.FunctionSpace) -> PETSc.Mat:
     size = (n * bs, imap.size_global * bs)
     A = PETSc.Mat().createAIJ(size=(size, size), bsize=bs, csr=(indptr, indices.astype(PETSc.IntType),
                                                                   np.zeros(indices.size)), comm=Q.mesh.comm)
-    template = fpetsc.create_matrix(form)
-    A.setLGMap(*template.getLGMap())
-    template.destroy()
+    local = np.arange(n + imap.num_ghosts, dtype=np.int32)             # the assembler's local (block) numbers
+    lgmap = PETSc.LGMap().create(imap.local_to_global(local).astype(PETSc.IntType), bsize=bs, comm=Q.mesh.comm)
+    A.setLGMap(lgmap, lgmap)
     A.setOption(PETSc.Mat.Option.IGNORE_ZERO_ENTRIES, True)
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATION_ERR, True)
     return A
