@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from ddfenics.data.loading_path import LoadingPath
 from ddfenics.output.results import DDResults
@@ -18,6 +19,7 @@ def _records(out: Path) -> list[dict]:
     return json.loads((out / "summary.json").read_text())["iterations"]
 
 
+@pytest.mark.slow   # 8 s (make test-all): the workflow end to end; make test checks the option's validation
 def test_strain_paths_drive_every_representative_along_its_dd_strain_path(tmp_path):
     """--strain-paths 0: besides its mixed-control experiment, every representative of
     iteration 0 is driven along its own DD strain path under full strain control (the increments
