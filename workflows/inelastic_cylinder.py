@@ -276,8 +276,8 @@ def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm,
     curves = macroscopic_response(np.array(strains), np.array(stresses), pts.weights, pts.coordinates[:, 2], H,
                                   comm=comm)
     ref = Reference(curves, writers=lambda pb, k, d: [ErrorHistory(pb, fields.__getitem__)],
-                    summary={"fe_halvings": halvings}, strain_box=strain_range(strains, comm),
-                    stress_box=strain_range([s - SIG0 for s in stresses], comm))
+                    summary={"fe_halvings": halvings}, strain_box=value_range(strains, comm),
+                    stress_box=value_range([s - SIG0 for s in stresses], comm))
     fe_ratio = None
     if localise:   # band/outside strain ratio of the FE solution, over all ranks' points
         ref.fe_strain = [pts.gather_points(e) for e in strains]
@@ -301,10 +301,10 @@ def fe_reference(case: TriaxialCase, pb0, materials: dict, localise: bool, comm,
     return ref
 
 
-def strain_range(strains: list[np.ndarray], comm) -> tuple[np.ndarray, np.ndarray]:
-    """Componentwise minimum and maximum of the strains of every step and point of all ranks
-    (collective)."""
-    everywhere = np.concatenate(strains)
+def value_range(values: list[np.ndarray], comm) -> tuple[np.ndarray, np.ndarray]:
+    """Componentwise minimum and maximum of point values (strains, stresses) of every step and
+    point of all ranks (collective)."""
+    everywhere = np.concatenate(values)
     lo, hi = everywhere.min(axis=0), everywhere.max(axis=0)
     comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
     comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)

@@ -106,8 +106,8 @@ class StandardStrain:
 
     name = "standard"
 
-    def __init__(self, V: fem.FunctionSpace, dx: ufl.Measure) -> None:
-        self._V, self._dx = V, dx
+    def __init__(self, V: fem.FunctionSpace) -> None:
+        self._V = V
 
     def project(self, values: np.ndarray) -> np.ndarray:
         return values
@@ -277,7 +277,7 @@ def _point_block_matrix(Q: fem.FunctionSpace) -> PETSc.Mat:
 def strain_operator(name: str, V: fem.FunctionSpace, points) -> StrainOperator:
     """The strain operator called ``name`` (:data:`STRAINS`) of the material points ``points``."""
     if name == "standard":
-        return StandardStrain(V, points.dx)
+        return StandardStrain(V)
     if name == "b-bar":
         return MeanDilatation(V, points)
     raise ValueError(f"unknown strain {name!r}; choose one of {STRAINS}")
